@@ -1,0 +1,4 @@
+"""roadbn's user-facing layer: time, ordering, files and the command line.
+
+It calls ``dbn`` (probability) and ``sensors`` (readings to likelihoods).
+"""

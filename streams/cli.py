@@ -1,0 +1,127 @@
+"""The ``roadbn`` command line (also ``python -m streams``).
+
+Every failure caused by the user's input ends with a one-line message on
+stderr and exit code 2, never a traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    """A problem with the user's input: printed as one line, exit code 2."""
+
+
+def _atomic_path(path: Path):
+    """A temporary file beside ``path``; the caller renames it into place."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent or ".")
+    os.close(fd)
+    return Path(tmp)
+
+
+def write_csv_atomic(path: Path, header, rows) -> None:
+    """Write a CSV file so that a failure leaves no partial file behind."""
+    tmp = _atomic_path(path)
+    try:
+        with tmp.open("w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(header)
+            writer.writerows(rows)
+        tmp.replace(path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _check_output(path: str | None, suffix: str) -> Path | None:
+    if path is None:
+        return None
+    out = Path(path)
+    if out.suffix.lower() != suffix:
+        raise UsageError(f"{path}: the file name must end in {suffix}")
+    if not out.parent.exists():
+        raise UsageError(f"{path}: the folder {out.parent} does not exist")
+    return out
+
+
+def cmd_domain(args) -> int:
+    import dbn
+    from dbn.domain import evaluate
+
+    out = _check_output(args.out, ".csv")
+    plot = _check_output(args.plot, ".png")
+    try:
+        net = dbn.paper_network(camera=args.camera)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    results = evaluate(net)
+    camera_note = (f"camera matrix from {args.camera}" if args.camera else
+                   "ILLUSTRATIVE camera matrix (not the paper's; rows with C are not the paper's numbers)")
+    print(f"Average distance to the truth over all {_n_assignments(net):,} assignments with p > 0; {camera_note}")
+    print(format_domain_table(results))
+    if out:
+        write_csv_atomic(out, ["target", "sensors", "metric", "value"],
+                         [(r.target, r.sensors_label, r.metric, f"{r.value:.10g}") for r in results])
+        print(f"wrote {out}")
+    if plot:
+        from .plots import plot_domain
+
+        plot_domain(results, plot, title=camera_note)
+        print(f"wrote {plot}")
+    return 0
+
+
+def _n_assignments(net) -> int:
+    from dbn.domain import full_joint
+
+    return int((full_joint(net) > 0).sum())
+
+
+def format_domain_table(results) -> str:
+    targets = list(dict.fromkeys(r.target for r in results))
+    subsets = list(dict.fromkeys(r.sensors_label for r in results))
+    value = {(r.target, r.sensors_label): r for r in results}
+    heads = [f"{t} ({value[t, subsets[0]].metric})" for t in targets]
+    width = max(len(s) for s in subsets) + 2
+    lines = ["sensors".ljust(width) + "".join(h.rjust(len(h) + 3) for h in heads)]
+    for s in subsets:
+        cells = "".join(f"{value[t, s].value:.3f}".rjust(len(h) + 3) for t, h in zip(targets, heads))
+        lines.append(s.ljust(width) + cells)
+    return "\n".join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="roadbn",
+        description="Road condition and tire-road friction estimation with Bayesian networks.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("domain", help="the paper's model evaluation over the whole domain (section 5)",
+                       description="Average Hellinger (R, W) and Wasserstein (mu_max) distance over every "
+                                   "assignment with p > 0, for every subset of the sensor groups C, T, RCS, FO.")
+    p.add_argument("--out", metavar="FILE.csv", help="write the table as CSV (target, sensors, metric, value)")
+    p.add_argument("--plot", metavar="FILE.png", help="draw the three panels of the paper's Fig. 5")
+    p.add_argument("--camera", metavar="MATRIX", help="a camera confusion matrix file (JSON or CSV) "
+                                                       "instead of the illustrative one")
+    p.set_defaults(func=cmd_domain)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except UsageError as err:
+        print(f"roadbn {args.command}: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    except BrokenPipeError:  # the reader of stdout went away (roadbn ... | head)
+        sys.stderr.close()
+        return 0
