@@ -143,9 +143,9 @@ class Engine:
         pattern = self._patterns.pop(key, None)
         if pattern is None:
             pattern = _Pattern(self, query, key[1:])
-            while len(self._patterns) >= self.MAX_PATTERNS:
-                del self._patterns[next(iter(self._patterns))]
-        self._patterns[key] = pattern
+        self._patterns[key] = pattern  # the most recently used is last
+        while len(self._patterns) > self.MAX_PATTERNS:
+            del self._patterns[next(iter(self._patterns))]
         return pattern
 
     @staticmethod
@@ -155,6 +155,7 @@ class Engine:
 
     def query(self, variables, evidence=None) -> np.ndarray:
         if isinstance(variables, str):
+            self.net.variable(variables)
             return self._query_one(variables, parse_evidence(self.net, evidence))
         names = list(variables)
         if not names:

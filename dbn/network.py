@@ -25,6 +25,7 @@ class Variable:
 
     def __post_init__(self):
         object.__setattr__(self, "states", tuple(str(s) for s in self.states))
+        object.__setattr__(self, "_positions", {s: i for i, s in enumerate(self.states)})
         if not self.name:
             raise ValueError("a variable needs a non-empty name")
         if len(self.states) == 0:
@@ -40,8 +41,8 @@ class Variable:
         """Index of ``state``, given as its name or as an index."""
         if isinstance(state, str):
             try:
-                return self.states.index(state)
-            except ValueError:
+                return self._positions[state]
+            except KeyError:
                 raise ValueError(
                     f"{self.name} has no state {state!r}; its states are {list(self.states)}"
                 ) from None
@@ -217,9 +218,10 @@ def parse_evidence(net: BayesNet, evidence) -> list[tuple[str, int | None, np.nd
     ``evidence`` is a mapping or an iterable of (node, value) pairs; a value is
     a state name, an index, or a likelihood vector (soft evidence).
     """
-    if evidence is None:
+    if not evidence:
         return []
     items = evidence.items() if isinstance(evidence, Mapping) else evidence
+    variables = net.variables
     parsed = []
     seen = set()
     for item in items:
@@ -227,19 +229,31 @@ def parse_evidence(net: BayesNet, evidence) -> list[tuple[str, int | None, np.nd
             name, value = item
         except (TypeError, ValueError):
             raise ValueError(f"evidence item {item!r} is not a (node, value) pair") from None
-        var = net.variable(name)
+        var = variables.get(name) if isinstance(name, str) else None
+        if var is None:
+            var = net.variable(name)
         if name in seen:
             raise ValueError(f"evidence on node {name!r} is given twice; give each node once")
         seen.add(name)
+        kind = type(value)
+        if kind is int and 0 <= value < var.card:  # the common cases first
+            parsed.append((name, value, None))
+            continue
+        if kind is str and value in var._positions:
+            parsed.append((name, var._positions[value], None))
+            continue
         if isinstance(value, (str, Integral)) and not isinstance(value, bool):
             parsed.append((name, var.index(value), None))
             continue
+        not_evidence = ValueError(
+            f"evidence on {name}: {value!r} is not a state name, an integer index or a likelihood vector"
+        )
+        if isinstance(value, bool) or np.ndim(value) == 0:
+            raise not_evidence
         try:
             vec = np.asarray(value, dtype=np.float64)
         except (TypeError, ValueError):
-            raise ValueError(
-                f"evidence on {name}: {value!r} is neither a state, an index nor a likelihood vector"
-            ) from None
+            raise not_evidence from None
         if vec.ndim != 1 or vec.shape[0] != var.card:
             raise ValueError(
                 f"evidence on {name}: a likelihood vector needs {var.card} entries "

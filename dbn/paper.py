@@ -58,9 +58,9 @@ def load_confusion_matrix(path, units: str | None = None) -> np.ndarray:
     else:
         with path.open(newline="") as fh:
             rows = [r for r in csv.reader(fh) if any(c.strip() for c in r)]
-        if rows and not _is_number(rows[0][-1]):
+        if rows and not any(_is_number(c) for c in rows[0]):
             classes, rows = [c.strip() for c in rows[0] if c.strip()], rows[1:]
-        if rows and not _is_number(rows[0][0]):
+        if rows and all(r and not _is_number(r[0]) for r in rows):
             rows = [r[1:] for r in rows]
         try:
             matrix = [[float(c) for c in r] for r in rows]

@@ -1,0 +1,1 @@
+"""roadbn's benchmarks: ``python -m bench`` (``--quick`` for a short run)."""
