@@ -10,3 +10,8 @@ __all__ = [
     "BayesNet", "CPT", "Variable", "CAMERA_CLASSES",
     "load_confusion_matrix", "load_network", "paper_network",
 ]
+from .dynamic import Channel, DynamicNetwork, ForwardFilter  # noqa: E402
+from .road import road_model  # noqa: E402
+from .transitions import CTMC, Relaxation  # noqa: E402
+
+__all__ += ["Channel", "DynamicNetwork", "ForwardFilter", "road_model", "CTMC", "Relaxation"]

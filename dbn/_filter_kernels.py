@@ -1,0 +1,364 @@
+"""Compiled kernels of the forward filter: arrays and scalars in, arrays out.
+
+The model arrives as two flat arrays built by :mod:`dbn.dynamic`: ``mi``
+(int64) and ``mf`` (float64). ``mi`` starts with a header of the slots
+``I_*``; it points at one row of ``OP_W`` ints per transition (in topological
+order), ``CH_W`` per evidence channel, ``TR_W`` per transient variable
+(summed out of the state, see :mod:`dbn.dynamic`) and ``AX_W`` per state
+axis. The filter's state is one float64 array with the slots ``S_*`` then the
+channels' last-evidence times, the transients' slice likelihoods and the
+belief (N entries, C order over the state axes).
+"""
+import math
+
+import numpy as np
+
+from ._numba import jit
+
+# model header slots (mi)
+I_N, I_NOPS, I_NCH, I_NTR, I_NAX, I_OPS, I_CH, I_TR, I_AX, I_NOUT, I_BELIEF, I_LCUR = range(12)
+HEADER = 12
+# transition rows
+OP_W = 10
+OP_RELAX, OP_EIGEN, OP_TAYLOR = 0, 1, 2
+# channel rows: k_obs, n_rows, code_off, tab_off, via, f_off (outlier, decorrelation), n_codes, spare
+CH_W = 8
+# transient rows: k, n_cfg, code_off, c_off, lcur_off (into state), out_off
+TR_W = 6
+# axis rows: k, outer, inner, out_off
+AX_W = 4
+# state slots
+S_T, S_S, S_STARTED, S_LOGEV = range(4)
+S_CH = 4
+
+#: Belief entries below this (after normalisation) are flushed to zero, so that
+#: long streams never compute on subnormal numbers.
+FLOOR = 1e-200
+#: Step results
+OK, REJECT_TIME, REJECT_DISTANCE, REJECT_ZERO = 0, 1, 2, 3
+
+
+@jit
+def expm_small(a, k, out, tmp, term):
+    """expm of the k x k matrix ``a`` by scaling and squaring a Taylor series."""
+    norm = 0.0
+    for i in range(k):
+        row = 0.0
+        for j in range(k):
+            row += abs(a[i, j])
+        norm = max(norm, row)
+    s = 0
+    while norm > 0.5:
+        norm *= 0.5
+        s += 1
+    scale = 0.5 ** s
+    for i in range(k):
+        for j in range(k):
+            out[i, j] = 1.0 if i == j else 0.0
+            term[i, j] = out[i, j]
+    for n in range(1, 24):
+        for i in range(k):
+            for j in range(k):
+                acc = 0.0
+                for l in range(k):
+                    acc += term[i, l] * a[l, j]
+                tmp[i, j] = acc * scale / n
+        for i in range(k):
+            for j in range(k):
+                term[i, j] = tmp[i, j]
+                out[i, j] += tmp[i, j]
+    for _ in range(s):
+        for i in range(k):
+            for j in range(k):
+                acc = 0.0
+                for l in range(k):
+                    acc += out[i, l] * out[l, j]
+                tmp[i, j] = acc
+        for i in range(k):
+            for j in range(k):
+                out[i, j] = tmp[i, j]
+
+
+@jit
+def predict(mi, mf, p, dt, ds, work, kmat):
+    """Apply every transition for (dt, ds) to the belief ``p`` in place."""
+    nops = mi[I_NOPS]
+    for op in range(nops):
+        r = mi[I_OPS] + op * OP_W
+        kind = mi[r]
+        k = mi[r + 1]
+        outer = mi[r + 2]
+        inner = mi[r + 3]
+        ncfg = mi[r + 4]
+        pco = mi[r + 5]
+        tab = mi[r + 6]
+        eig = mi[r + 7]
+        clock = mi[r + 8]
+        rate = mi[r + 9]
+        if kind == OP_RELAX:
+            h = 0.0
+            if dt > 0.0:
+                h += dt * mf[rate]
+            if ds > 0.0:
+                h += ds * mf[rate + 1]
+            if h == 0.0:
+                continue
+            stay = math.exp(-h)
+            move = -math.expm1(-h)
+            m = work[:inner]
+            for o in range(outer):
+                base = o * k * inner
+                for i in range(inner):
+                    m[i] = 0.0
+                for x in range(k):
+                    row = base + x * inner
+                    for i in range(inner):
+                        m[i] += p[row + i]
+                if ncfg == 1:
+                    for x in range(k):
+                        row = base + x * inner
+                        c = move * mf[tab + x]
+                        for i in range(inner):
+                            p[row + i] = stay * p[row + i] + c * m[i]
+                else:
+                    cbase = pco + o * inner
+                    for x in range(k):
+                        row = base + x * inner
+                        for i in range(inner):
+                            c = mf[tab + mi[cbase + i] * k + x]
+                            p[row + i] = stay * p[row + i] + move * c * m[i]
+        else:
+            tt = dt if clock == 0 else ds
+            if tt <= 0.0:
+                continue
+            if kind == OP_EIGEN:
+                # K = V diag(exp(lambda t)) V^-1, stored as V (k*k), lambda (k), V^-1 (k*k)
+                ex = kmat[k]
+                for l in range(k):
+                    ex[l] = math.exp(mf[eig + k * k + l] * tt)
+                for a in range(k):
+                    for b in range(k):
+                        acc = 0.0
+                        for l in range(k):
+                            acc += mf[eig + a * k + l] * ex[l] * mf[eig + k * k + k + l * k + b]
+                        kmat[a, b] = acc
+            else:
+                qa = kmat[k:2 * k, :k]
+                for a in range(k):
+                    for b in range(k):
+                        qa[a, b] = mf[eig + a * k + b] * tt
+                expm_small(qa, k, kmat[:k, :k], kmat[2 * k:3 * k, :k], kmat[3 * k:4 * k, :k])
+            tmp = work[:k * inner]
+            for o in range(outer):
+                base = o * k * inner
+                for xn in range(k):
+                    for i in range(inner):
+                        acc = 0.0
+                        for x in range(k):
+                            acc += kmat[x, xn] * p[base + x * inner + i]
+                        tmp[xn * inner + i] = acc
+                for j in range(k * inner):
+                    p[base + j] = tmp[j]
+
+
+@jit
+def channel_likelihood(mi, mf, state, c, obs, soft, t, lik):
+    """The channel's likelihood over its table rows, with outlier and tempering; returns the row count."""
+    r = mi[I_CH] + c * CH_W
+    kobs = mi[r]
+    nrows = mi[r + 1]
+    tab = mi[r + 3]
+    f = mi[r + 5]
+    eps = mf[f]
+    tau = mf[f + 1]
+    alpha = 1.0
+    last = state[S_CH + c]
+    if tau > 0.0 and not math.isnan(last):
+        alpha = -math.expm1(-(t - last) / tau)
+    if obs >= 0:
+        mean = 1.0 / kobs
+    else:
+        mean = 0.0
+        for j in range(kobs):
+            mean += soft[j]
+        mean /= kobs
+    for row in range(nrows):
+        if obs >= 0:
+            v = mf[tab + row * kobs + obs]
+        else:
+            v = 0.0
+            for j in range(kobs):
+                v += mf[tab + row * kobs + j] * soft[j]
+        v = (1.0 - eps) * v + eps * mean
+        if alpha != 1.0:
+            v = v ** alpha
+        lik[row] = v
+    return nrows
+
+
+@jit
+def update(mi, mf, state, c, obs, soft, t, work):
+    """Multiply a channel's evidence into the belief; returns the step's log-evidence.
+
+    Returns -inf, leaving the state unchanged, when the evidence has
+    probability zero (possible only with a zero outlier probability).
+    """
+    n = mi[I_N]
+    p = state[mi[I_BELIEF]:mi[I_BELIEF] + n]
+    r = mi[I_CH] + c * CH_W
+    via = mi[r + 4]
+    lik = work[:mi[r + 1]]
+    channel_likelihood(mi, mf, state, c, obs, soft, t, lik)
+    if via >= 0:
+        # The channel's node hangs on a transient variable V: its slice
+        # likelihood L(v) grows by this reading, and the belief over V's
+        # parents is reweighted by g_new / g_old with g = C_V @ L.
+        tr = mi[I_TR] + via * TR_W
+        kv = mi[tr]
+        ncfg = mi[tr + 1]
+        code = mi[tr + 2]
+        cv = mi[tr + 3]
+        lc = mi[tr + 4]
+        ratio = work[mi[r + 1]:mi[r + 1] + ncfg]
+        for cfg in range(ncfg):
+            g_old = 0.0
+            g_new = 0.0
+            for v in range(kv):
+                w = mf[cv + cfg * kv + v] * state[lc + v]
+                g_old += w
+                g_new += w * lik[v]
+            ratio[cfg] = g_new / g_old if g_old > 0.0 else 0.0
+        factors = ratio
+    else:
+        code = mi[r + 2]
+        factors = lik
+    z = 0.0
+    for j in range(n):
+        z += p[j] * factors[mi[code + j]]
+    if not z > 0.0:
+        return -np.inf
+    inv = 1.0 / z
+    for j in range(n):
+        v = p[j] * factors[mi[code + j]] * inv
+        p[j] = v if v >= FLOOR else 0.0
+    if via >= 0:
+        tr = mi[I_TR] + via * TR_W
+        lc = mi[tr + 4]
+        s = 0.0
+        for v in range(mi[tr]):
+            state[lc + v] *= lik[v]
+            s = max(s, state[lc + v])
+        for v in range(mi[tr]):  # keep L at scale 1; only its ratios matter
+            state[lc + v] /= s
+    state[S_CH + c] = t
+    return math.log(z)
+
+
+@jit
+def marginals(mi, mf, state, out, work):
+    """Every state axis's marginal, then every transient's, into ``out``."""
+    n = mi[I_N]
+    p = state[mi[I_BELIEF]:mi[I_BELIEF] + n]
+    for a in range(mi[I_NAX]):
+        r = mi[I_AX] + a * AX_W
+        k = mi[r]
+        outer = mi[r + 1]
+        inner = mi[r + 2]
+        off = mi[r + 3]
+        for x in range(k):
+            acc = 0.0
+            for o in range(outer):
+                base = o * k * inner + x * inner
+                for i in range(inner):
+                    acc += p[base + i]
+            out[off + x] = acc
+    for v_ in range(mi[I_NTR]):
+        tr = mi[I_TR] + v_ * TR_W
+        kv = mi[tr]
+        ncfg = mi[tr + 1]
+        code = mi[tr + 2]
+        cv = mi[tr + 3]
+        lc = mi[tr + 4]
+        off = mi[tr + 5]
+        bcfg = work[:ncfg]
+        for cfg in range(ncfg):
+            bcfg[cfg] = 0.0
+        for j in range(n):
+            bcfg[mi[code + j]] += p[j]
+        for v in range(kv):
+            out[off + v] = 0.0
+        total = 0.0
+        for cfg in range(ncfg):
+            if bcfg[cfg] == 0.0:
+                continue
+            g = 0.0
+            for v in range(kv):
+                g += mf[cv + cfg * kv + v] * state[lc + v]
+            if g > 0.0:
+                for v in range(kv):
+                    w = bcfg[cfg] * mf[cv + cfg * kv + v] * state[lc + v] / g
+                    out[off + v] += w
+                    total += w
+        if total > 0.0:
+            for v in range(kv):
+                out[off + v] /= total
+
+
+@jit
+def step(mi, mf, state, t, s, c, obs, soft, work, kmat, scratch):
+    """One event: advance to time ``t`` and odometer ``s``, then apply channel ``c``.
+
+    ``c < 0`` only advances. ``obs >= 0`` is a state of the channel's node;
+    ``obs < 0`` takes the likelihood vector ``soft``. Returns a status code;
+    the step's log-evidence is left in ``state[S_LOGEV]``. A rejected step
+    leaves the state unchanged.
+    """
+    n = mi[I_N]
+    b0 = mi[I_BELIEF]
+    if state[S_STARTED] == 0.0:
+        state[S_T] = t
+        state[S_S] = s
+        state[S_STARTED] = 1.0
+    dt = t - state[S_T]
+    ds = s - state[S_S]
+    if not dt >= 0.0:
+        return REJECT_TIME
+    if not ds >= 0.0:
+        return REJECT_DISTANCE
+    guarded = False
+    if c >= 0:
+        f = mi[mi[I_CH] + c * CH_W + 5]
+        guarded = mf[f] == 0.0  # without an outlier floor, evidence may be impossible
+    if guarded:
+        for j in range(state.shape[0]):
+            scratch[j] = state[j]
+    if dt > 0.0 or ds > 0.0:
+        predict(mi, mf, state[b0:b0 + n], dt, ds, work, kmat)
+        state[S_T] = t
+        state[S_S] = s
+        for j in range(mi[I_LCUR], b0):
+            state[j] = 1.0
+    state[S_LOGEV] = 0.0
+    if c >= 0:
+        le = update(mi, mf, state, c, obs, soft, t, work)
+        if le == -np.inf:
+            if guarded:
+                for j in range(state.shape[0]):
+                    state[j] = scratch[j]
+            state[S_LOGEV] = -np.inf
+            return REJECT_ZERO
+        state[S_LOGEV] = le
+    return OK
+
+
+@jit
+def run(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, work, kmat, scratch,
+        out, logev, status):
+    """The batch kernel: every event in order, marginals and log-evidence per event."""
+    for e in range(times.shape[0]):
+        row = soft_rows[e]
+        vec = soft[row] if row >= 0 else soft[0]
+        st = step(mi, mf, state, times[e], odometer[e], channels[e], obs[e], vec, work, kmat, scratch)
+        status[e] = st
+        logev[e] = state[S_LOGEV] if st == OK else (-np.inf if st == REJECT_ZERO else np.nan)
+        marginals(mi, mf, state, out[e], work)

@@ -1,0 +1,462 @@
+"""Two-slice dynamic Bayesian networks and their exact forward filter.
+
+A :class:`DynamicNetwork` is a slice (a :class:`~dbn.network.BayesNet`) plus
+a transition for every *persistent* variable (:mod:`dbn.transitions`) and a
+list of evidence :class:`Channel` objects. Its nodes fall into three kinds:
+
+* persistent variables: the axes of the filter's state, in the slice's
+  topological order. Their slice parents must be persistent too;
+* transient variables: interior nodes without a transition (the paper's
+  mu_max). They are redrawn from their CPT at every slice, have only evidence
+  nodes as children, and are summed out of the state exactly; the filter
+  keeps, per transient, the product of the likelihoods it received in the
+  current slice, so that several readings at one instant combine as one node;
+* evidence nodes: the leaves, observed through channels. A channel may also
+  observe a persistent node directly (soft evidence on it, e.g. the air
+  temperature class).
+
+Slices sit at event times; events at the same time and odometer reading share
+a slice. The state layout is C order over the persistent variables: flat
+index ``n`` holds state ``np.unravel_index(n, model.shape)``.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _filter_kernels as K
+from .inference import expand
+from .network import BayesNet
+from .transitions import CTMC, Relaxation
+
+
+@dataclass(frozen=True)
+class Channel:
+    """A stream of evidence on one node of the slice.
+
+    ``outlier``: the probability that a reading is an outlier, uninformative
+    about the road (it keeps every likelihood positive). ``decorrelation``:
+    seconds; a reading ``dt`` after the previous one of this channel counts
+    with the power ``1 - exp(-dt / decorrelation)`` (0 switches tempering off).
+    """
+
+    name: str
+    node: str
+    outlier: float = 0.0
+    decorrelation: float = 0.0
+
+    def __post_init__(self):
+        if not (0.0 <= self.outlier < 1.0):
+            raise ValueError(f"channel {self.name}: outlier probability must be in [0, 1), got {self.outlier!r}")
+        if not (self.decorrelation >= 0.0 and math.isfinite(self.decorrelation)):
+            raise ValueError(f"channel {self.name}: decorrelation time must be >= 0 seconds, got {self.decorrelation!r}")
+
+
+class DynamicNetwork:
+    """A two-slice network: a slice, transitions of its persistent variables, channels."""
+
+    def __init__(self, slice_net: BayesNet, transitions: Mapping[str, CTMC | Relaxation],
+                 channels: Sequence[Channel]):
+        self.slice = slice_net
+        self.transitions = dict(transitions)
+        self.channels = {c.name: c for c in channels}
+        if len(self.channels) != len(channels):
+            raise ValueError("two channels share a name")
+        names = list(slice_net.variables)
+        for v in self.transitions:
+            slice_net.variable(v)
+        self.persistent = tuple(n for n in names if n in self.transitions)
+        self.transient = tuple(n for n in names if n not in self.transitions and slice_net.children(n))
+        evidence_nodes = {c.node for c in channels}
+        for n in names:
+            if n in self.transitions:
+                bad = [p for p in slice_net.parents(n) if p not in self.transitions]
+                if bad:
+                    raise ValueError(f"persistent variable {n} has parents {bad} without a transition")
+                if isinstance(self.transitions[n], CTMC):
+                    tr = self.transitions[n]
+                    if slice_net.parents(n):
+                        raise ValueError(f"{n} has slice parents, so its transition must be a Relaxation, not a CTMC")
+                    if tr.card != slice_net.variables[n].card:
+                        raise ValueError(f"the generator of {n} is {tr.card}x{tr.card}, but {n} has "
+                                         f"{slice_net.variables[n].card} states")
+            elif n in self.transient:
+                if any(slice_net.children(c) for c in slice_net.children(n)):
+                    raise ValueError(f"{n} has no transition, so its children must be evidence nodes")
+                if any(p not in self.transitions for p in slice_net.parents(n)):
+                    raise ValueError(f"transient variable {n} must have only persistent parents")
+            else:  # a leaf
+                kinds = [p in self.transitions for p in slice_net.parents(n)]
+                if not all(kinds) and len(kinds) != 1:
+                    raise ValueError(f"evidence node {n} must hang on persistent variables or on one transient")
+        for c in channels:
+            slice_net.variable(c.node)
+            if c.node in self.transient:
+                raise ValueError(f"channel {c.name}: {c.node} is transient; observe one of its children")
+        self.shape = tuple(slice_net.variables[v].card for v in self.persistent)
+        self.size = math.prod(self.shape)
+        self.axis = {v: i for i, v in enumerate(self.persistent)}
+        self._compiled = None
+        del evidence_nodes
+
+    # -- structure --------------------------------------------------------
+    def __repr__(self):
+        return (f"DynamicNetwork(state {'x'.join(map(str, self.shape))} = {self.size}: "
+                f"{', '.join(self.persistent)}; transient {', '.join(self.transient) or '-'}; "
+                f"channels {', '.join(self.channels)})")
+
+    @property
+    def variables(self) -> tuple[str, ...]:
+        """Every variable whose marginal the filter reports: state axes, then transients."""
+        return self.persistent + self.transient
+
+    def channel(self, name: str) -> Channel:
+        try:
+            return self.channels[name]
+        except KeyError:
+            raise ValueError(f"unknown channel {name!r}; the model's channels are {list(self.channels)}") from None
+
+    def _via(self, channel: Channel) -> str | None:
+        """The transient variable a channel's node hangs on, if any."""
+        parents = self.slice.parents(channel.node) if channel.node not in self.transitions else ()
+        return parents[0] if len(parents) == 1 and parents[0] in self.transient else None
+
+    def _obs_table(self, channel: Channel) -> tuple[np.ndarray, tuple[str, ...]]:
+        """P(reading | rows) and the variables that index the rows."""
+        node = channel.node
+        var = self.slice.variables[node]
+        if node in self.transitions:
+            return np.eye(var.card), (node,)
+        cpt = self.slice.cpts[node]
+        return cpt.table.reshape(-1, var.card), tuple(p.name for p in cpt.parents)
+
+    def observation_vector(self, channel: str, value=None, scores=None) -> tuple[int, np.ndarray | None]:
+        """A reading as (state index, None) or (-1, likelihood vector over the node's states)."""
+        ch = self.channel(channel)
+        var = self.slice.variables[ch.node]
+        if scores is not None:
+            vec = np.asarray(scores, dtype=np.float64)
+            if vec.shape != (var.card,) or not np.all(np.isfinite(vec)) or np.any(vec < 0) or not vec.sum() > 0:
+                raise ValueError(f"channel {channel}: a likelihood needs {var.card} finite non-negative "
+                                 f"entries, not all zero; got {np.asarray(scores).tolist()}")
+            return -1, vec
+        return var.index(value), None
+
+    # -- dense views (numpy, for checking) ----------------------------------
+    def prior(self) -> np.ndarray:
+        """The slice's joint over the state axes (flat, length N)."""
+        joint = np.ones(self.shape)
+        for v in self.persistent:
+            cpt = self.slice.cpts[v]
+            axes = [self.axis[p.name] for p in cpt.parents] + [self.axis[v]]
+            joint = joint * expand(cpt.table, axes, len(self.shape))
+        return joint.ravel()
+
+    def transition_tensor(self, var: str, dt: float, ds: float) -> np.ndarray:
+        """K[parents..., x_old, x_new] of one persistent variable (scipy's expm for a CTMC)."""
+        tr = self.transitions[var]
+        if isinstance(tr, CTMC):
+            return tr.matrix(dt, ds)
+        table = self.slice.cpts[var].table
+        lead = table.shape[:-1]
+        out = np.empty(lead + (table.shape[-1],) * 2)
+        for cfg in np.ndindex(lead):
+            out[cfg] = tr.matrix(dt, ds, table[cfg])
+        return out
+
+    def dense_transition(self, dt: float, ds: float = 0.0) -> np.ndarray:
+        """The N x N transition, ``p_new = p_old @ K``, from each variable's kernel in turn."""
+        letters = [chr(ord("a") + i) for i in range(len(self.shape))]
+        m = np.eye(self.size).reshape((self.size,) + self.shape)
+        for v in self.persistent:
+            a = self.axis[v]
+            parents = [p.name for p in self.slice.cpts[v].parents]
+            new = "Z"
+            src = "Y" + "".join(letters)
+            ker = "".join(letters[self.axis[p]] for p in parents) + letters[a] + new
+            dst = "Y" + "".join(new if i == a else l for i, l in enumerate(letters))
+            m = np.einsum(f"{src},{ker}->{dst}", m, self.transition_tensor(v, dt, ds))
+        return m.reshape(self.size, self.size)
+
+    def dense_likelihood(self, channel: str, value=None, scores=None, power: float = 1.0) -> np.ndarray:
+        """One reading's likelihood over the state (N), with the outlier floor, in a fresh slice."""
+        ch = self.channel(channel)
+        obs, vec = self.observation_vector(channel, value, scores)
+        table, rows = self._obs_table(ch)
+        k = table.shape[1]
+        lam = np.eye(k)[obs] if obs >= 0 else vec
+        lik = (1.0 - ch.outlier) * (table @ lam) + ch.outlier * lam.mean()
+        lik = lik ** power
+        via = self._via(ch)
+        if via is not None:
+            cpt = self.slice.cpts[via]
+            lik = cpt.table.reshape(-1, cpt.variable.card) @ lik
+            rows = tuple(p.name for p in cpt.parents)
+        shape = [self.shape[self.axis[r]] for r in rows]
+        return np.broadcast_to(expand(lik.reshape(shape), [self.axis[r] for r in rows], len(self.shape)),
+                               self.shape).ravel().copy()
+
+    def marginal(self, var: str, joint: np.ndarray) -> np.ndarray:
+        """The marginal of ``var`` under a joint over the state (a transient as in a fresh slice)."""
+        joint = np.asarray(joint).reshape(self.shape)
+        if var in self.axis:
+            a = self.axis[var]
+            return joint.sum(axis=tuple(i for i in range(len(self.shape)) if i != a))
+        if var in self.transient:
+            cpt = self.slice.cpts[var]
+            axes = [self.axis[p.name] for p in cpt.parents]
+            pa = joint.sum(axis=tuple(i for i in range(len(self.shape)) if i not in axes))
+            pa = np.transpose(pa, np.argsort(np.argsort(axes)))
+            return np.tensordot(pa, cpt.table, axes=len(axes))
+        raise ValueError(f"{var!r} is not a state or transient variable of the model; those are {list(self.variables)}")
+
+    # -- the compiled form --------------------------------------------------
+    @property
+    def compiled(self) -> "Compiled":
+        if self._compiled is None:
+            self._compiled = Compiled(self)
+        return self._compiled
+
+    def filter(self) -> "ForwardFilter":
+        """A new exact forward filter on this model, at its prior."""
+        return ForwardFilter(self)
+
+
+class Compiled:
+    """The model as the flat arrays ``mi`` (int64) and ``mf`` (float64) of the kernels."""
+
+    def __init__(self, model: DynamicNetwork):
+        self.model = model
+        ints: list = [0] * K.HEADER
+        floats: list = []
+        n = model.size
+        shape = model.shape
+        grids = np.indices(shape).reshape(len(shape), n) if shape else np.zeros((0, 1), np.int64)
+
+        def put_i(arr) -> int:
+            off = len(ints)
+            ints.extend(int(x) for x in np.ravel(arr))
+            return off
+
+        def put_f(arr) -> int:
+            off = len(floats)
+            floats.extend(float(x) for x in np.ravel(arr))
+            return off
+
+        def codes(variables) -> np.ndarray:
+            axes = [model.axis[v] for v in variables]
+            if not axes:
+                return np.zeros(n, np.int64)
+            return np.ravel_multi_index(grids[axes], [shape[a] for a in axes])
+
+        # output layout: every state axis, then every transient
+        self.out_slices = {}
+        off = 0
+        for v in model.variables:
+            k = model.slice.variables[v].card
+            self.out_slices[v] = slice(off, off + k)
+            off += k
+        n_out = off
+
+        ops = []
+        for v in model.persistent:
+            a = model.axis[v]
+            k = shape[a]
+            outer = math.prod(shape[:a])
+            inner = math.prod(shape[a + 1:])
+            tr = model.transitions[v]
+            row = [0] * K.OP_W
+            row[1:4] = [k, outer, inner]
+            if isinstance(tr, Relaxation):
+                cpt = model.slice.cpts[v]
+                table = cpt.table.reshape(-1, k)
+                row[0] = K.OP_RELAX
+                row[4] = table.shape[0]
+                row[6] = put_f(table)
+                rates = [math.inf if tr.tau == 0 else 1.0 / tr.tau,
+                         math.inf if tr.length == 0 else 1.0 / tr.length]
+                row[9] = put_f(rates)
+                if table.shape[0] > 1:
+                    # parent configuration at each (outer, inner) position
+                    pc = codes([p.name for p in cpt.parents]).reshape(outer, k, inner)[:, 0, :]
+                    row[5] = put_i(pc)
+            else:
+                row[8] = 0 if tr.clock == "time" else 1
+                if tr._eigen is not None:
+                    vecs, lam, vinv = tr._eigen
+                    row[0] = K.OP_EIGEN
+                    row[7] = put_f(np.concatenate([vecs.ravel(), lam, vinv.ravel()]))
+                else:
+                    row[0] = K.OP_TAYLOR
+                    row[7] = put_f(tr.generator)
+            ops.append(row)
+
+        transients = []
+        lcur_off = {}
+        state_off = K.S_CH + len(model.channels)
+        for v in model.transient:
+            cpt = model.slice.cpts[v]
+            table = cpt.table.reshape(-1, cpt.variable.card)
+            lcur_off[v] = state_off
+            transients.append([cpt.variable.card, table.shape[0], put_i(codes([p.name for p in cpt.parents])),
+                               put_f(table), state_off, self.out_slices[v].start])
+            state_off += cpt.variable.card
+
+        chans = []
+        self.channel_index = {}
+        for i, ch in enumerate(model.channels.values()):
+            self.channel_index[ch.name] = i
+            table, rows = model._obs_table(ch)
+            via = model._via(ch)
+            row = [table.shape[1], table.shape[0], 0, put_f(table), -1,
+                   put_f([ch.outlier, ch.decorrelation]), 0, 0]
+            if via is None:
+                row[2] = put_i(codes(rows))
+                row[6] = table.shape[0]
+            else:
+                row[4] = model.transient.index(via)
+            chans.append(row)
+
+        axes = []
+        for v in model.persistent:
+            a = model.axis[v]
+            axes.append([shape[a], math.prod(shape[:a]), math.prod(shape[a + 1:]), self.out_slices[v].start])
+
+        ints[K.I_N] = n
+        ints[K.I_NOPS] = len(ops)
+        ints[K.I_NCH] = len(chans)
+        ints[K.I_NTR] = len(transients)
+        ints[K.I_NAX] = len(axes)
+        ints[K.I_OPS] = put_i(ops) if ops else len(ints)
+        ints[K.I_CH] = put_i(chans) if chans else len(ints)
+        ints[K.I_TR] = put_i(transients) if transients else len(ints)
+        ints[K.I_AX] = put_i(axes) if axes else len(ints)
+        ints[K.I_NOUT] = n_out
+        ints[K.I_LCUR] = K.S_CH + len(model.channels)
+        ints[K.I_BELIEF] = state_off
+        self.mi = np.array(ints, dtype=np.int64)
+        self.mf = np.array(floats or [0.0], dtype=np.float64)
+        self.n_out = n_out
+        self.state_size = state_off + n
+        self.belief = slice(state_off, state_off + n)
+        kmax = max([model.slice.variables[v].card for v in model.persistent] + [1])
+        widths = [r[1] * r[3] for r in ops] + [n] + [t[1] for t in transients] + [r[1] for r in chans]
+        self.work_size = max(widths) + max([t[1] for t in transients] + [0]) + 8
+        self.kmat_shape = (4 * kmax + 1, kmax)
+        self.kmax_obs = max([r[0] for r in chans] + [1])
+
+    def initial_state(self) -> np.ndarray:
+        state = np.zeros(self.state_size)
+        state[K.S_CH:K.S_CH + len(self.model.channels)] = np.nan
+        state[self.mi[K.I_LCUR]:self.belief.start] = 1.0
+        state[self.belief] = self.model.prior()
+        return state
+
+    def buffers(self):
+        return (np.zeros(self.work_size), np.zeros(self.kmat_shape), np.zeros(self.state_size))
+
+
+STATUS_TEXT = {K.OK: "ok", K.REJECT_TIME: "time goes backwards",
+               K.REJECT_DISTANCE: "odometer goes backwards",
+               K.REJECT_ZERO: "evidence has probability zero"}
+
+
+class ForwardFilter:
+    """The exact forward filter of a :class:`DynamicNetwork`, one event at a time.
+
+    ``step(t, s, channel, value=None, scores=None)`` advances to time ``t``
+    (seconds) and odometer ``s`` (metres), then applies the reading; it
+    returns the step's status code (0 = ok) and leaves the log-evidence in
+    ``log_evidence``. ``marginals()`` gives every variable's marginal.
+    """
+
+    def __init__(self, model: DynamicNetwork, state: np.ndarray | None = None):
+        self.model = model
+        self.compiled = model.compiled
+        self.state = self.compiled.initial_state() if state is None else np.array(state, dtype=np.float64)
+        if self.state.shape != (self.compiled.state_size,):
+            raise ValueError(f"a filter state for this model has {self.compiled.state_size} entries, "
+                             f"got {self.state.shape}")
+        self._work, self._kmat, self._scratch = self.compiled.buffers()
+        self._soft = np.zeros(self.compiled.kmax_obs)
+        self._out = np.zeros(self.compiled.n_out)
+
+    @property
+    def started(self) -> bool:
+        return self.state[K.S_STARTED] != 0.0
+
+    @property
+    def time(self) -> float:
+        return float(self.state[K.S_T]) if self.started else math.nan
+
+    @property
+    def odometer(self) -> float:
+        return float(self.state[K.S_S]) if self.started else math.nan
+
+    @property
+    def log_evidence(self) -> float:
+        return float(self.state[K.S_LOGEV])
+
+    @property
+    def belief(self) -> np.ndarray:
+        """The joint over the state axes (a view: do not write)."""
+        return self.state[self.compiled.belief]
+
+    def step(self, t: float, s: float, channel: str | None = None, value=None, scores=None) -> int:
+        if channel is None:
+            c, obs, soft = -1, 0, self._soft
+        else:
+            c = self.compiled.channel_index.get(channel)
+            if c is None:
+                self.model.channel(channel)
+            obs, vec = self.model.observation_vector(channel, value, scores)
+            soft = self._soft
+            if vec is not None:
+                soft = np.zeros(self.compiled.kmax_obs)
+                soft[:vec.shape[0]] = vec
+        return K.step(self.compiled.mi, self.compiled.mf, self.state, float(t), float(s), c, obs, soft,
+                      self._work, self._kmat, self._scratch)
+
+    def run(self, times, odometer, channels, values, soft=None, soft_rows=None):
+        """The batch kernel: every event in one compiled loop.
+
+        ``channels`` are channel indices (``compiled.channel_index``; -1 to
+        only advance), ``values`` state indices (-1 for soft evidence, whose
+        likelihood is ``soft[soft_rows[e]]``). Returns (marginals, one row per
+        event with the columns of ``compiled.out_slices``; log-evidence;
+        status codes).
+        """
+        times = np.ascontiguousarray(times, dtype=np.float64)
+        n = times.shape[0]
+        odometer = np.ascontiguousarray(odometer, dtype=np.float64)
+        channels = np.ascontiguousarray(channels, dtype=np.int64)
+        values = np.ascontiguousarray(values, dtype=np.int64)
+        if not (odometer.shape == channels.shape == values.shape == (n,)):
+            raise ValueError("times, odometer, channels and values must be 1-d arrays of one length")
+        if np.any((channels < -1) | (channels >= len(self.compiled.channel_index))):
+            raise ValueError("a channel index is out of range")
+        if soft is None:
+            soft = np.zeros((1, self.compiled.kmax_obs))
+            soft_rows = np.full(n, -1, dtype=np.int64)
+        soft = np.ascontiguousarray(soft, dtype=np.float64)
+        soft_rows = np.ascontiguousarray(soft_rows, dtype=np.int64)
+        if soft.ndim != 2 or soft.shape[1] < self.compiled.kmax_obs or soft_rows.shape != (n,):
+            raise ValueError(f"soft must be (rows, >= {self.compiled.kmax_obs}) and soft_rows one per event")
+        if np.any((values < 0) & (channels >= 0) & (soft_rows < 0)):
+            raise ValueError("an event with value -1 needs a soft likelihood row")
+        out = np.empty((n, self.compiled.n_out))
+        logev = np.empty(n)
+        status = np.empty(n, dtype=np.int8)
+        K.run(self.compiled.mi, self.compiled.mf, self.state, times, odometer, channels, values, soft_rows,
+              soft, self._work, self._kmat, self._scratch, out, logev, status)
+        return out, logev, status
+
+    def marginals(self) -> dict[str, np.ndarray]:
+        K.marginals(self.compiled.mi, self.compiled.mf, self.state, self._out, self._work)
+        return {v: self._out[sl].copy() for v, sl in self.compiled.out_slices.items()}
+
+    def copy(self) -> "ForwardFilter":
+        return ForwardFilter(self.model, self.state)

@@ -1,0 +1,112 @@
+"""roadbn's dynamic road model: the paper's slice, extended over time and distance.
+
+``road_model()`` builds a :class:`~dbn.dynamic.DynamicNetwork` whose slice is
+the paper's network (with the extensions switched off it *is* the paper's
+network) plus, with the extensions on:
+
+* ``rcs_lag``: a hidden node ``W_RCS``, the wetness as the acoustic sensors
+  currently report it, relaxing toward W with the sensors' time constant; the
+  RCS CPT of Table 6 hangs on it (and on R) instead of on W;
+* ``camera_mode``: a hidden node ``M`` {nominal, degraded} with sticky
+  transitions; the camera CPT is the nominal confusion matrix in mode nominal
+  and a documented degraded matrix in mode degraded;
+* ``tempering``: each channel's readings are tempered by its decorrelation
+  time (see :class:`~dbn.dynamic.Channel`).
+
+Transitions (defaults and their reasoning in ``data/road_model.json``): R is a
+chain in distance with uniform jumps; P and S_T are chains in time with
+uniform stationary laws; T, W and W_RCS relax toward their slice CPTs (Tables
+2 and 3, and W itself); mu_max is transient, drawn from Table 4 given (R, W)
+at every slice, as in the paper's slice.
+"""
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from .dynamic import Channel, DynamicNetwork
+from .network import CPT, BayesNet, Variable
+from .paper import DATA, camera_matrix, camera_row, paper_network
+from .transitions import CTMC, Relaxation
+
+ROAD_FILE = DATA / "road_model.json"
+_DOC = json.loads(Path(ROAD_FILE).read_text())
+#: Default parameters (seconds and metres) with the reasoning in road_model.json.
+DEFAULTS: dict[str, float] = {k: v["value"] for k, v in _DOC["parameters"].items()}
+DEFAULT_OUTLIER: dict[str, float] = {k: v for k, v in _DOC["outlier"].items() if k != "why"}
+DEFAULT_DECORRELATION: dict[str, float] = {k: v for k, v in _DOC["decorrelation"].items() if k != "why"}
+#: Evidence channels and the node each observes.
+CHANNEL_NODES = {"camera": "S_C", "rcs_left": "S_RCS1", "rcs_right": "S_RCS2",
+                 "air_temperature": "S_T", "friction_observer": "S_FO"}
+
+
+def degraded_camera_matrix() -> np.ndarray:
+    d = _DOC["degraded_camera"]
+    return camera_matrix(d["matrix"], units=d["units"], name="degraded camera matrix")
+
+
+def _per_channel(value, defaults: Mapping[str, float], what: str) -> dict[str, float]:
+    if value is None:
+        return dict(defaults)
+    if isinstance(value, Mapping):
+        unknown = set(value) - set(CHANNEL_NODES)
+        if unknown:
+            raise ValueError(f"{what} names unknown channels {sorted(unknown)}; channels are {list(CHANNEL_NODES)}")
+        return {**defaults, **{k: float(v) for k, v in value.items()}}
+    return {k: float(value) for k in defaults}
+
+
+def road_model(rcs_lag: bool = True, camera_mode: bool = True, tempering: bool = True,
+               outlier=None, camera=None, decorrelation=None, **params) -> DynamicNetwork:
+    """The dynamic road model.
+
+    ``outlier``: one probability for every channel or a mapping channel ->
+    probability (defaults in ``road_model.json``); 0.0 removes the floor.
+    ``camera``: the nominal confusion matrix (as for ``dbn.paper_network``).
+    ``decorrelation``: seconds per channel (or one value). ``params``
+    override the defaults in :data:`DEFAULTS` (segment_length, ..., in s and m).
+    """
+    unknown = set(params) - set(DEFAULTS)
+    if unknown:
+        raise ValueError(f"unknown road-model parameters {sorted(unknown)}; they are {sorted(DEFAULTS)}")
+    par = {**DEFAULTS, **{k: float(v) for k, v in params.items()}}
+    for k, v in par.items():
+        if not v > 0:
+            raise ValueError(f"road-model parameter {k} must be > 0 (seconds or metres), got {v!r}")
+    outliers = _per_channel(outlier, DEFAULT_OUTLIER, "outlier")
+    decor = _per_channel(decorrelation, DEFAULT_DECORRELATION, "decorrelation")
+
+    paper = paper_network(camera=camera)
+    cpts = {n: c for n, c in paper.cpts.items()}
+    v = paper.variables
+    if rcs_lag:
+        w_rcs = Variable("W_RCS", v["W"].states)
+        cpts["W_RCS"] = CPT(w_rcs, (v["W"],), np.eye(3), source="W_RCS starts equal to W")
+        for n in ("S_RCS1", "S_RCS2"):
+            old = cpts[n]
+            cpts[n] = CPT(old.variable, (w_rcs, v["R"]), old.table, source=old.source + "; on W_RCS, not W")
+    transitions = {
+        "R": CTMC.uniform_jumps(3, par["segment_length"], clock="distance"),
+        "P": CTMC.uniform_jumps(2, par["precipitation_dwell"]),
+        "S_T": CTMC.birth_death(4, par["air_class_dwell"]),
+        "T": Relaxation(tau=par["pavement_tau"]),
+        "W": Relaxation(tau=par["weather_tau"], length=par["weather_length"]),
+    }
+    if rcs_lag:
+        transitions["W_RCS"] = Relaxation(tau=par["rcs_tau"])
+    if camera_mode:
+        mode_chain = CTMC.two_state((par["camera_nominal_dwell"], par["camera_degraded_dwell"]))
+        mode = Variable("M", ("nominal", "degraded"))
+        cpts["M"] = CPT(mode, (), mode_chain.stationary(), source="stationary law of the camera-mode chain")
+        transitions["M"] = mode_chain
+        nominal = cpts["S_C"].table
+        degraded_m = degraded_camera_matrix()
+        degraded = np.array([[degraded_m[camera_row(r, w)] for w in v["W"].states] for r in v["R"].states])
+        cpts["S_C"] = CPT(v["S_C"], (v["R"], v["W"], mode), np.stack([nominal, degraded], axis=2),
+                          source=cpts["S_C"].source + "; degraded matrix in mode M = degraded")
+    channels = [Channel(name, node, outlier=outliers[name], decorrelation=decor[name] if tempering else 0.0)
+                for name, node in CHANNEL_NODES.items()]
+    return DynamicNetwork(BayesNet(cpts.values()), transitions, channels)

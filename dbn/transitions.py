@@ -1,0 +1,150 @@
+"""Transitions of a persistent variable between two slices.
+
+Each persistent variable has its own previous value as a parent, plus parents
+in the current slice. Its kernel over an elapsed time ``dt >= 0`` (seconds)
+and distance ``ds >= 0`` (metres) takes one of two forms:
+
+* :class:`CTMC` -- a continuous-time Markov chain with generator ``Q`` on one
+  clock, time or distance: ``K = expm(Q * dt)`` (or ``ds``). No parents.
+* :class:`Relaxation` -- ``K = e^(-h) I + (1 - e^(-h)) C(parents)`` with the
+  hazard ``h = dt / tau + ds / length``: the variable keeps its value, or, at
+  rate ``h``, is redrawn from the conditional ``C`` given its current-slice
+  parents. ``C`` is the slice CPT, so the chain returns to the paper's table.
+
+Both are exact for any ``dt, ds >= 0``; ``K(0, 0)`` is the identity.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+#: Largest |row sum| of a generator, and relative error of its eigen form, accepted.
+GENERATOR_TOL = 1e-9
+EIGEN_TOL = 1e-13
+
+
+@dataclass(frozen=True, eq=False)
+class CTMC:
+    """A continuous-time Markov chain: rates per second (``clock='time'``) or per metre."""
+
+    generator: np.ndarray
+    clock: str = "time"
+    source: str = ""
+
+    def __post_init__(self):
+        q = np.array(self.generator, dtype=np.float64)
+        if q.ndim != 2 or q.shape[0] != q.shape[1]:
+            raise ValueError(f"a generator must be a square matrix, got shape {q.shape}")
+        if not np.all(np.isfinite(q)):
+            raise ValueError("a generator's rates must be finite")
+        off = q - np.diag(np.diag(q))
+        if np.any(off < 0):
+            i, j = np.argwhere(off < 0)[0]
+            raise ValueError(f"a generator's off-diagonal rates must be >= 0; entry [{i}, {j}] is {q[i, j]}")
+        sums = q.sum(axis=1)
+        if np.any(np.abs(sums) > GENERATOR_TOL * max(1.0, np.abs(q).max())):
+            i = int(np.argmax(np.abs(sums)))
+            raise ValueError(f"each row of a generator must sum to 0; row {i} sums to {sums[i]!r}")
+        if self.clock not in ("time", "distance"):
+            raise ValueError(f"a CTMC's clock is 'time' or 'distance', not {self.clock!r}")
+        q.setflags(write=False)
+        object.__setattr__(self, "generator", q)
+        object.__setattr__(self, "_eigen", _eigen_form(q))
+
+    @property
+    def card(self) -> int:
+        return self.generator.shape[0]
+
+    def matrix(self, dt: float, ds: float) -> np.ndarray:
+        """The kernel K[x_old, x_new] by scipy's expm (the reference)."""
+        return scipy.linalg.expm(self.generator * (dt if self.clock == "time" else ds))
+
+    def stationary(self) -> np.ndarray:
+        """The stationary distribution (the left null vector of Q)."""
+        k = self.card
+        a = np.vstack([self.generator.T, np.ones(k)])
+        b = np.zeros(k + 1)
+        b[-1] = 1.0
+        return np.linalg.lstsq(a, b, rcond=None)[0]
+
+    @staticmethod
+    def uniform_jumps(k: int, mean_dwell: float, clock: str = "time", source: str = "") -> "CTMC":
+        """Leave the current state at rate 1/mean_dwell, to any other state alike (stationary uniform)."""
+        rate = 1.0 / mean_dwell
+        q = np.full((k, k), rate / (k - 1))
+        np.fill_diagonal(q, -rate)
+        return CTMC(q, clock, source)
+
+    @staticmethod
+    def birth_death(k: int, mean_dwell: float, clock: str = "time", source: str = "") -> "CTMC":
+        """Step to a neighbouring state only, each at the same rate (stationary uniform)."""
+        rate = 1.0 / mean_dwell
+        q = np.zeros((k, k))
+        for i in range(k - 1):
+            q[i, i + 1] = q[i + 1, i] = rate
+        np.fill_diagonal(q, -q.sum(axis=1))
+        return CTMC(q, clock, source)
+
+    @staticmethod
+    def two_state(mean_dwell: tuple[float, float], clock: str = "time", source: str = "") -> "CTMC":
+        """Two states with the given mean dwell times."""
+        a, b = 1.0 / mean_dwell[0], 1.0 / mean_dwell[1]
+        return CTMC(np.array([[-a, a], [b, -b]]), clock, source)
+
+
+def _eigen_form(q: np.ndarray):
+    """(V, lambda, V^-1) with real lambda when that form reproduces expm; else None."""
+    try:
+        lam, v = np.linalg.eig(q)
+    except np.linalg.LinAlgError:
+        return None
+    if np.max(np.abs(lam.imag)) > 1e-12 * max(1.0, np.abs(lam).max()):
+        return None
+    lam, v = lam.real, v.real
+    if np.linalg.cond(v) > 1e6:
+        return None
+    vinv = np.linalg.inv(v)
+    scale = max(np.abs(q).max(), 1e-300)
+    for t in (1e-4 / scale, 0.1 / scale, 1.0 / scale, 10.0 / scale, 1e4 / scale):
+        ref = scipy.linalg.expm(q * t)
+        got = (v * np.exp(lam * t)) @ vinv
+        if np.max(np.abs(got - ref)) > EIGEN_TOL:
+            return None
+    return v.copy(), lam.copy(), vinv
+
+
+@dataclass(frozen=True, eq=False)
+class Relaxation:
+    """Relax toward the slice CPT: hazard ``h = dt / tau + ds / length``.
+
+    ``tau`` (seconds) and ``length`` (metres) may be ``inf`` to switch that
+    clock off; ``tau = 0`` makes the variable redrawn at every slice.
+    """
+
+    tau: float = math.inf
+    length: float = math.inf
+    source: str = ""
+
+    def __post_init__(self):
+        for name in ("tau", "length"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v >= 0 and not math.isnan(v)):
+                raise ValueError(f"a relaxation's {name} must be a number >= 0 (inf to switch it off), got {v!r}")
+
+    def hazard(self, dt: float, ds: float) -> float:
+        h = 0.0
+        if dt > 0:
+            h += math.inf if self.tau == 0 else dt / self.tau
+        if ds > 0:
+            h += math.inf if self.length == 0 else ds / self.length
+        return h
+
+    def matrix(self, dt: float, ds: float, target_row: np.ndarray) -> np.ndarray:
+        """K[x_old, x_new] for one configuration of the parents, whose C row is ``target_row``."""
+        h = self.hazard(dt, ds)
+        stay = math.exp(-h)
+        k = target_row.shape[0]
+        return stay * np.eye(k) + (1.0 - stay) * np.broadcast_to(target_row, (k, k))
