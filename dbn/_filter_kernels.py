@@ -80,22 +80,72 @@ def expm_small(a, k, out, tmp, term):
 
 
 @jit
+def relax(p, outer, k, inner, stay, move, mf, tab, ncfg, mi, pco, m):
+    """p[o, x, i] <- stay p[o, x, i] + move C[cfg(o, i), x] sum_x' p[o, x', i].
+
+    Inner loops run over contiguous slices so that they vectorise; a short
+    ``inner`` takes a scalar path instead.
+    """
+    if inner <= 4:
+        for o in range(outer):
+            for i in range(inner):
+                tot = 0.0
+                for x in range(k):
+                    tot += p[(o * k + x) * inner + i]
+                cfg = mi[pco + o * inner + i] if ncfg > 1 else 0
+                for x in range(k):
+                    j = (o * k + x) * inner + i
+                    p[j] = stay * p[j] + move * mf[tab + cfg * k + x] * tot
+        return
+    mv = m[:inner]
+    for o in range(outer):
+        mv[:] = 0.0
+        for x in range(k):
+            row = p[(o * k + x) * inner:(o * k + x + 1) * inner]
+            for i in range(inner):
+                mv[i] += row[i]
+        if ncfg == 1:
+            for x in range(k):
+                row = p[(o * k + x) * inner:(o * k + x + 1) * inner]
+                c = move * mf[tab + x]
+                for i in range(inner):
+                    row[i] = stay * row[i] + c * mv[i]
+        else:
+            codes = mi[pco + o * inner:pco + (o + 1) * inner]
+            for x in range(k):
+                row = p[(o * k + x) * inner:(o * k + x + 1) * inner]
+                for i in range(inner):
+                    row[i] = stay * row[i] + move * mf[tab + codes[i] * k + x] * mv[i]
+
+
+@jit
+def apply_matrix(p, outer, k, inner, kmat, tmp):
+    """p[o, :, i] <- p[o, :, i] @ K for every (o, i)."""
+    buf = tmp[:k * inner]
+    for o in range(outer):
+        buf[:] = 0.0
+        for x in range(k):
+            src = p[(o * k + x) * inner:(o * k + x + 1) * inner]
+            for xn in range(k):
+                kx = kmat[x, xn]
+                dst = buf[xn * inner:(xn + 1) * inner]
+                for i in range(inner):
+                    dst[i] += kx * src[i]
+        block = p[o * k * inner:(o + 1) * k * inner]
+        block[:] = buf
+
+
+@jit
 def predict(mi, mf, p, dt, ds, work, kmat):
-    """Apply every transition for (dt, ds) to the belief ``p`` in place."""
-    nops = mi[I_NOPS]
-    for op in range(nops):
+    """Apply every transition for (dt, ds) to the belief ``p`` in place, in topological order."""
+    for op in range(mi[I_NOPS]):
         r = mi[I_OPS] + op * OP_W
         kind = mi[r]
         k = mi[r + 1]
         outer = mi[r + 2]
         inner = mi[r + 3]
-        ncfg = mi[r + 4]
-        pco = mi[r + 5]
-        tab = mi[r + 6]
-        eig = mi[r + 7]
-        clock = mi[r + 8]
-        rate = mi[r + 9]
         if kind == OP_RELAX:
+            rate = mi[r + 9]
             h = 0.0
             if dt > 0.0:
                 h += dt * mf[rate]
@@ -103,62 +153,31 @@ def predict(mi, mf, p, dt, ds, work, kmat):
                 h += ds * mf[rate + 1]
             if h == 0.0:
                 continue
-            stay = math.exp(-h)
-            move = -math.expm1(-h)
-            m = work[:inner]
-            for o in range(outer):
-                base = o * k * inner
-                for i in range(inner):
-                    m[i] = 0.0
-                for x in range(k):
-                    row = base + x * inner
-                    for i in range(inner):
-                        m[i] += p[row + i]
-                if ncfg == 1:
-                    for x in range(k):
-                        row = base + x * inner
-                        c = move * mf[tab + x]
-                        for i in range(inner):
-                            p[row + i] = stay * p[row + i] + c * m[i]
-                else:
-                    cbase = pco + o * inner
-                    for x in range(k):
-                        row = base + x * inner
-                        for i in range(inner):
-                            c = mf[tab + mi[cbase + i] * k + x]
-                            p[row + i] = stay * p[row + i] + move * c * m[i]
+            relax(p, outer, k, inner, math.exp(-h), -math.expm1(-h), mf, mi[r + 6], mi[r + 4], mi, mi[r + 5],
+                  work)
+            continue
+        tt = dt if mi[r + 8] == 0 else ds
+        if tt <= 0.0:
+            continue
+        eig = mi[r + 7]
+        if kind == OP_EIGEN:
+            # K = V diag(exp(lambda t)) V^-1, stored as V (k*k), lambda (k), V^-1 (k*k)
+            ex = kmat[k]
+            for l in range(k):
+                ex[l] = math.exp(mf[eig + k * k + l] * tt)
+            for a in range(k):
+                for b in range(k):
+                    acc = 0.0
+                    for l in range(k):
+                        acc += mf[eig + a * k + l] * ex[l] * mf[eig + k * k + k + l * k + b]
+                    kmat[a, b] = acc
         else:
-            tt = dt if clock == 0 else ds
-            if tt <= 0.0:
-                continue
-            if kind == OP_EIGEN:
-                # K = V diag(exp(lambda t)) V^-1, stored as V (k*k), lambda (k), V^-1 (k*k)
-                ex = kmat[k]
-                for l in range(k):
-                    ex[l] = math.exp(mf[eig + k * k + l] * tt)
-                for a in range(k):
-                    for b in range(k):
-                        acc = 0.0
-                        for l in range(k):
-                            acc += mf[eig + a * k + l] * ex[l] * mf[eig + k * k + k + l * k + b]
-                        kmat[a, b] = acc
-            else:
-                qa = kmat[k:2 * k, :k]
-                for a in range(k):
-                    for b in range(k):
-                        qa[a, b] = mf[eig + a * k + b] * tt
-                expm_small(qa, k, kmat[:k, :k], kmat[2 * k:3 * k, :k], kmat[3 * k:4 * k, :k])
-            tmp = work[:k * inner]
-            for o in range(outer):
-                base = o * k * inner
-                for xn in range(k):
-                    for i in range(inner):
-                        acc = 0.0
-                        for x in range(k):
-                            acc += kmat[x, xn] * p[base + x * inner + i]
-                        tmp[xn * inner + i] = acc
-                for j in range(k * inner):
-                    p[base + j] = tmp[j]
+            qa = kmat[k:2 * k, :k]
+            for a in range(k):
+                for b in range(k):
+                    qa[a, b] = mf[eig + a * k + b] * tt
+            expm_small(qa, k, kmat[:k, :k], kmat[2 * k:3 * k, :k], kmat[3 * k:4 * k, :k])
+        apply_matrix(p, outer, k, inner, kmat, work)
 
 
 @jit

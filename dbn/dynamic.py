@@ -96,11 +96,26 @@ class DynamicNetwork:
             slice_net.variable(c.node)
             if c.node in self.transient:
                 raise ValueError(f"channel {c.name}: {c.node} is transient; observe one of its children")
+        # Transitions apply in topological order; the state's axes are laid
+        # out so that the costly transitions act on axes with long contiguous
+        # runs (see _layout_rank).
+        self.order = self.persistent
+        self.persistent = tuple(sorted(self.order, key=self._layout_rank))
         self.shape = tuple(slice_net.variables[v].card for v in self.persistent)
         self.size = math.prod(self.shape)
         self.axis = {v: i for i, v in enumerate(self.persistent)}
         self._compiled = None
         del evidence_nodes
+
+    def _layout_rank(self, var: str):
+        """Outer axes first: general chains, then relaxations with parents (most
+        parent configurations first), then the cheap ones without parents."""
+        tr = self.transitions[var]
+        card = self.slice.variables[var].card
+        if isinstance(tr, CTMC) and tr._relaxation is None:
+            return (0, -card)
+        n_cfg = math.prod(p.card for p in self.slice.cpts[var].parents)
+        return (1, -n_cfg, -card) if n_cfg > 1 else (2, -card)
 
     # -- structure --------------------------------------------------------
     def __repr__(self):
@@ -171,7 +186,7 @@ class DynamicNetwork:
         """The N x N transition, ``p_new = p_old @ K``, from each variable's kernel in turn."""
         letters = [chr(ord("a") + i) for i in range(len(self.shape))]
         m = np.eye(self.size).reshape((self.size,) + self.shape)
-        for v in self.persistent:
+        for v in self.order:
             a = self.axis[v]
             parents = [p.name for p in self.slice.cpts[v].parents]
             new = "Z"
@@ -262,7 +277,7 @@ class Compiled:
         n_out = off
 
         ops = []
-        for v in model.persistent:
+        for v in model.order:
             a = model.axis[v]
             k = shape[a]
             outer = math.prod(shape[:a])
@@ -283,6 +298,12 @@ class Compiled:
                     # parent configuration at each (outer, inner) position
                     pc = codes([p.name for p in cpt.parents]).reshape(outer, k, inner)[:, 0, :]
                     row[5] = put_i(pc)
+            elif tr._relaxation is not None:
+                rate, pi = tr._relaxation
+                row[0] = K.OP_RELAX
+                row[4] = 1
+                row[6] = put_f(pi)
+                row[9] = put_f([rate, 0.0] if tr.clock == "time" else [0.0, rate])
             else:
                 row[8] = 0 if tr.clock == "time" else 1
                 if tr._eigen is not None:

@@ -53,6 +53,7 @@ class CTMC:
         q.setflags(write=False)
         object.__setattr__(self, "generator", q)
         object.__setattr__(self, "_eigen", _eigen_form(q))
+        object.__setattr__(self, "_relaxation", _relaxation_form(q))
 
     @property
     def card(self) -> int:
@@ -95,10 +96,27 @@ class CTMC:
         return CTMC(np.array([[-a, a], [b, -b]]), clock, source)
 
 
+def _relaxation_form(q: np.ndarray):
+    """(rate, pi) when Q = rate * (1 pi^T - I), so that expm(Q t) = e^(-rate t) I + (1 - e^(-rate t)) 1 pi^T."""
+    k = q.shape[0]
+    rate = -np.trace(q) / (k - 1)
+    if not rate > 0:
+        return None
+    pi = q[(np.arange(k) + 1) % k, np.arange(k)] / rate  # off-diagonal entries of each column
+    if abs(pi.sum() - 1.0) > 1e-12 or np.any(pi < 0):
+        return None
+    if np.max(np.abs(rate * (np.outer(np.ones(k), pi) - np.eye(k)) - q)) > 1e-14 * rate * k:
+        return None
+    return float(rate), pi
+
+
 def _eigen_form(q: np.ndarray):
     """(V, lambda, V^-1) with real lambda when that form reproduces expm; else None."""
     try:
-        lam, v = np.linalg.eig(q)
+        if np.allclose(q, q.T, rtol=0, atol=0):
+            lam, v = np.linalg.eigh(q)
+        else:
+            lam, v = np.linalg.eig(q)
     except np.linalg.LinAlgError:
         return None
     if np.max(np.abs(lam.imag)) > 1e-12 * max(1.0, np.abs(lam).max()):
