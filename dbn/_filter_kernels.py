@@ -20,7 +20,7 @@ I_N, I_NOPS, I_NCH, I_NTR, I_NAX, I_OPS, I_CH, I_TR, I_AX, I_NOUT, I_BELIEF, I_L
 HEADER = 12
 # transition rows
 OP_W = 10
-OP_RELAX, OP_EIGEN, OP_TAYLOR = 0, 1, 2
+OP_RELAX, OP_CHAIN = 0, 1
 # channel rows: k_obs, n_rows, code_off, tab_off, via, f_off (outlier, decorrelation), n_codes, spare
 CH_W = 8
 # transient rows: k, n_cfg, code_off, c_off, lcur_off (into state), out_off
@@ -39,34 +39,54 @@ OK, REJECT_TIME, REJECT_DISTANCE, REJECT_ZERO = 0, 1, 2, 3
 
 
 @jit
-def expm_small(a, k, out, tmp, term):
-    """expm of the k x k matrix ``a`` by scaling and squaring a Taylor series."""
-    norm = 0.0
+def expm_small(q, k, t, out, tmp, term):
+    """expm(Q t) of a k x k generator by uniformisation with scaling and squaring.
+
+    With A = Q t / 2^s = r (P - I), r <= 0.5 and P >= 0 entrywise, expm(A) =
+    e^-r sum_n r^n / n! P^n: every term is non-negative, so even the smallest
+    entries come out with full relative accuracy (an eigendecomposition only
+    gets them to within an absolute 1e-16, which evidence can amplify). The
+    series stops when a term no longer moves the smallest positive entry;
+    then the result is squared s times, its rows renormalised each time.
+    """
+    rate = 0.0
     for i in range(k):
-        row = 0.0
-        for j in range(k):
-            row += abs(a[i, j])
-        norm = max(norm, row)
+        rate = max(rate, -q[i, i])
+    r = rate * t
     s = 0
-    while norm > 0.5:
-        norm *= 0.5
+    while r > 0.5:
+        r *= 0.5
         s += 1
-    scale = 0.5 ** s
+    if rate == 0.0:
+        for i in range(k):
+            for j in range(k):
+                out[i, j] = 1.0 if i == j else 0.0
+        return
+    # P = I + Q / rate (non-negative); term_0 = I
     for i in range(k):
         for j in range(k):
-            out[i, j] = 1.0 if i == j else 0.0
-            term[i, j] = out[i, j]
-    for n in range(1, 24):
+            term[i, j] = 1.0 if i == j else 0.0
+            out[i, j] = term[i, j]
+    for n in range(1, 60):
         for i in range(k):
             for j in range(k):
                 acc = 0.0
                 for l in range(k):
-                    acc += term[i, l] * a[l, j]
-                tmp[i, j] = acc * scale / n
+                    pl = q[l, j] / rate + (1.0 if l == j else 0.0)
+                    acc += term[i, l] * pl
+                tmp[i, j] = acc * r / n
+        biggest = 0.0
+        smallest = np.inf
         for i in range(k):
             for j in range(k):
                 term[i, j] = tmp[i, j]
                 out[i, j] += tmp[i, j]
+                biggest = max(biggest, tmp[i, j])
+                if out[i, j] > 0.0:
+                    smallest = min(smallest, out[i, j])
+        if n >= k and biggest <= 1e-18 * smallest:
+            break
+    normalise_rows(out, k)
     for _ in range(s):
         for i in range(k):
             for j in range(k):
@@ -77,6 +97,20 @@ def expm_small(a, k, out, tmp, term):
         for i in range(k):
             for j in range(k):
                 out[i, j] = tmp[i, j]
+        normalise_rows(out, k)
+
+
+@jit
+def normalise_rows(m, k):
+    """Rows of a stochastic matrix sum to 1; restoring that keeps squaring from drifting.
+
+    (It also stands for the factor e^-r of the series.)"""
+    for i in range(k):
+        tot = 0.0
+        for j in range(k):
+            tot += m[i, j]
+        for j in range(k):
+            m[i, j] /= tot
 
 
 @jit
@@ -159,24 +193,12 @@ def predict(mi, mf, p, dt, ds, work, kmat):
         tt = dt if mi[r + 8] == 0 else ds
         if tt <= 0.0:
             continue
-        eig = mi[r + 7]
-        if kind == OP_EIGEN:
-            # K = V diag(exp(lambda t)) V^-1, stored as V (k*k), lambda (k), V^-1 (k*k)
-            ex = kmat[k]
-            for l in range(k):
-                ex[l] = math.exp(mf[eig + k * k + l] * tt)
-            for a in range(k):
-                for b in range(k):
-                    acc = 0.0
-                    for l in range(k):
-                        acc += mf[eig + a * k + l] * ex[l] * mf[eig + k * k + k + l * k + b]
-                    kmat[a, b] = acc
-        else:
-            qa = kmat[k:2 * k, :k]
-            for a in range(k):
-                for b in range(k):
-                    qa[a, b] = mf[eig + a * k + b] * tt
-            expm_small(qa, k, kmat[:k, :k], kmat[2 * k:3 * k, :k], kmat[3 * k:4 * k, :k])
+        gen = mi[r + 7]
+        q = kmat[k:2 * k, :k]
+        for a in range(k):
+            for b in range(k):
+                q[a, b] = mf[gen + a * k + b]
+        expm_small(q, k, tt, kmat[:k, :k], kmat[2 * k:3 * k, :k], kmat[3 * k:4 * k, :k])
         apply_matrix(p, outer, k, inner, kmat, work)
 
 
@@ -344,10 +366,11 @@ def step(mi, mf, state, t, s, c, obs, soft, work, kmat, scratch):
         return REJECT_TIME
     if not ds >= 0.0:
         return REJECT_DISTANCE
+    # With an outlier floor every likelihood is positive and no evidence can be
+    # impossible; without one the state is saved, to be restored on rejection.
     guarded = False
     if c >= 0:
-        f = mi[mi[I_CH] + c * CH_W + 5]
-        guarded = mf[f] == 0.0  # without an outlier floor, evidence may be impossible
+        guarded = mf[mi[mi[I_CH] + c * CH_W + 5]] == 0.0
     if guarded:
         for j in range(state.shape[0]):
             scratch[j] = state[j]
@@ -360,11 +383,10 @@ def step(mi, mf, state, t, s, c, obs, soft, work, kmat, scratch):
     state[S_LOGEV] = 0.0
     if c >= 0:
         le = update(mi, mf, state, c, obs, soft, t, work)
-        if le == -np.inf:
+        if le == -np.inf:  # (update leaves the belief as it was; undo the predict too)
             if guarded:
                 for j in range(state.shape[0]):
                     state[j] = scratch[j]
-            state[S_LOGEV] = -np.inf
             return REJECT_ZERO
         state[S_LOGEV] = le
     return OK

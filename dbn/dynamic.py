@@ -305,14 +305,9 @@ class Compiled:
                 row[6] = put_f(pi)
                 row[9] = put_f([rate, 0.0] if tr.clock == "time" else [0.0, rate])
             else:
+                row[0] = K.OP_CHAIN
+                row[7] = put_f(tr.generator)
                 row[8] = 0 if tr.clock == "time" else 1
-                if tr._eigen is not None:
-                    vecs, lam, vinv = tr._eigen
-                    row[0] = K.OP_EIGEN
-                    row[7] = put_f(np.concatenate([vecs.ravel(), lam, vinv.ravel()]))
-                else:
-                    row[0] = K.OP_TAYLOR
-                    row[7] = put_f(tr.generator)
             ops.append(row)
 
         transients = []

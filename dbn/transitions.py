@@ -21,9 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-#: Largest |row sum| of a generator, and relative error of its eigen form, accepted.
+#: Largest |row sum| of a generator accepted, relative to its largest rate.
 GENERATOR_TOL = 1e-9
-EIGEN_TOL = 1e-13
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,7 +51,6 @@ class CTMC:
             raise ValueError(f"a CTMC's clock is 'time' or 'distance', not {self.clock!r}")
         q.setflags(write=False)
         object.__setattr__(self, "generator", q)
-        object.__setattr__(self, "_eigen", _eigen_form(q))
         object.__setattr__(self, "_relaxation", _relaxation_form(q))
 
     @property
@@ -110,30 +108,6 @@ def _relaxation_form(q: np.ndarray):
     return float(rate), pi
 
 
-def _eigen_form(q: np.ndarray):
-    """(V, lambda, V^-1) with real lambda when that form reproduces expm; else None."""
-    try:
-        if np.allclose(q, q.T, rtol=0, atol=0):
-            lam, v = np.linalg.eigh(q)
-        else:
-            lam, v = np.linalg.eig(q)
-    except np.linalg.LinAlgError:
-        return None
-    if np.max(np.abs(lam.imag)) > 1e-12 * max(1.0, np.abs(lam).max()):
-        return None
-    lam, v = lam.real, v.real
-    if np.linalg.cond(v) > 1e6:
-        return None
-    vinv = np.linalg.inv(v)
-    scale = max(np.abs(q).max(), 1e-300)
-    for t in (1e-4 / scale, 0.1 / scale, 1.0 / scale, 10.0 / scale, 1e4 / scale):
-        ref = scipy.linalg.expm(q * t)
-        got = (v * np.exp(lam * t)) @ vinv
-        if np.max(np.abs(got - ref)) > EIGEN_TOL:
-            return None
-    return v.copy(), lam.copy(), vinv
-
-
 @dataclass(frozen=True, eq=False)
 class Relaxation:
     """Relax toward the slice CPT: hazard ``h = dt / tau + ds / length``.
@@ -163,6 +137,5 @@ class Relaxation:
     def matrix(self, dt: float, ds: float, target_row: np.ndarray) -> np.ndarray:
         """K[x_old, x_new] for one configuration of the parents, whose C row is ``target_row``."""
         h = self.hazard(dt, ds)
-        stay = math.exp(-h)
         k = target_row.shape[0]
-        return stay * np.eye(k) + (1.0 - stay) * np.broadcast_to(target_row, (k, k))
+        return math.exp(-h) * np.eye(k) - math.expm1(-h) * np.broadcast_to(target_row, (k, k))

@@ -1,0 +1,460 @@
+"""The two-slice network and its compiled forward filter."""
+import itertools
+import math
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+import dbn
+from dbn import _filter_kernels as K
+from dbn.dynamic import Channel, DynamicNetwork
+from dbn.network import CPT, BayesNet, Variable
+from dbn.transitions import CTMC, Relaxation
+from naive import DenseFilter
+
+SEED = 31337
+ROAD_CHANNELS = {"camera": 7, "rcs_left": 3, "rcs_right": 3, "air_temperature": 4, "friction_observer": 8}
+
+
+def random_stream(rng, model, n, soft_share=0.3, same_instant=0.2):
+    """Events with increasing time and odometer; some share an instant, some only advance."""
+    t = s = 0.0
+    events = []
+    names = list(model.channels)
+    for _ in range(n):
+        if rng.random() > same_instant:
+            t += float(rng.exponential(0.5))
+            s += float(rng.exponential(5.0)) if rng.random() < 0.8 else 0.0
+        if rng.random() < 0.1:
+            events.append((t, s, None, None, None))
+            continue
+        ch = str(rng.choice(names))
+        k = model.slice.variables[model.channels[ch].node].card
+        if rng.random() < soft_share:
+            events.append((t, s, ch, None, rng.random(k) + 0.01))
+        else:
+            events.append((t, s, ch, int(rng.integers(k)), None))
+    return events
+
+
+def assert_same(fast, dense, context):
+    got, want = fast.marginals(), dense.marginals()
+    for v in want:
+        np.testing.assert_allclose(got[v], want[v], rtol=0, atol=1e-12, err_msg=f"{v} {context}")
+    np.testing.assert_allclose(fast.belief, dense.p, rtol=0, atol=1e-12, err_msg=context)
+
+
+@pytest.mark.parametrize("options, n_streams, length", [
+    (dict(rcs_lag=False, camera_mode=False), 12, 60),
+    (dict(rcs_lag=True, camera_mode=False, outlier=0.05), 6, 40),
+    (dict(rcs_lag=False, camera_mode=True, tempering=False), 6, 40),
+    (dict(), 2, 25),
+])
+def test_compiled_filter_equals_dense_filter(options, n_streams, length):
+    model = dbn.road_model(**options)
+    for k in range(n_streams):
+        rng = np.random.default_rng(SEED + k)
+        fast, dense = model.filter(), DenseFilter(model)
+        for i, (t, s, ch, value, scores) in enumerate(random_stream(rng, model, length)):
+            assert fast.step(t, s, ch, value, scores) == K.OK
+            dense.step(t, s, ch, value, scores)
+            assert fast.log_evidence == pytest.approx(dense.log_evidence, abs=1e-12)
+            assert_same(fast, dense, f"stream {k} (seed {SEED + k}) event {i}: {ch} {value}")
+
+
+def test_batch_kernel_equals_single_steps():
+    model = dbn.road_model()
+    rng = np.random.default_rng(SEED)
+    events = random_stream(rng, model, 300)
+    single = model.filter()
+    rows = []
+    for t, s, ch, value, scores in events:
+        single.step(t, s, ch, value, scores)
+        m = single.marginals()
+        rows.append(np.concatenate([m[v] for v in model.variables]))
+    index = model.compiled.channel_index
+    soft = np.array([np.pad(sc, (0, 8 - len(sc))) for *_, sc in events if sc is not None])
+    soft_rows = np.cumsum([sc is not None for *_, sc in events]) - 1
+    soft_rows = np.where([sc is not None for *_, sc in events], soft_rows, -1)
+    batch = model.filter()
+    out, logev, status = batch.run([e[0] for e in events], [e[1] for e in events],
+                                   [index[e[2]] if e[2] else -1 for e in events],
+                                   [e[3] if e[3] is not None else -1 for e in events], soft, soft_rows)
+    assert np.all(status == K.OK)
+    np.testing.assert_array_equal(out, np.array(rows))
+    np.testing.assert_array_equal(batch.state, single.state)
+
+
+# -- brute force over every state path of a small model ---------------------
+
+def small_model(outlier=0.1, decorrelation=0.0):
+    a = Variable("A", ["a0", "a1"])
+    b = Variable("B", ["b0", "b1", "b2"])
+    c = Variable("C", ["c0", "c1"])
+    x = Variable("X", ["x0", "x1"])
+    e1 = Variable("E1", ["u", "v", "w"])
+    e2 = Variable("E2", ["lo", "hi"])
+    rng = np.random.default_rng(5)
+
+    def rows(*shape):
+        t = rng.random(shape) + 0.1
+        return t / t.sum(axis=-1, keepdims=True)
+
+    net = BayesNet([CPT(a, (), [0.3, 0.7]), CPT(b, (), [0.2, 0.5, 0.3]), CPT(c, (a, b), rows(2, 3, 2)),
+                    CPT(x, (c,), [[0.9, 0.1], [0.2, 0.8]]), CPT(e1, (a, c), rows(2, 2, 3)),
+                    CPT(e2, (x,), [[0.85, 0.15], [0.3, 0.7]])])
+    transitions = {
+        "A": CTMC(np.array([[-0.3, 0.3], [0.5, -0.5]])),
+        # not reversible: complex eigenvalues
+        "B": CTMC(np.array([[-1.0, 0.9, 0.1], [0.1, -1.0, 0.9], [0.9, 0.1, -1.0]]), clock="distance"),
+        "C": Relaxation(tau=2.0, length=3.0),
+    }
+    channels = [Channel("e1", "E1", outlier, decorrelation), Channel("e2", "E2", outlier, decorrelation),
+                Channel("direct", "B", outlier, decorrelation)]
+    return DynamicNetwork(net, transitions, channels)
+
+
+def brute_force(model, events):
+    """Filtered marginals and total log-evidence by enumerating every path of states and transients."""
+    net = model.slice
+    names = list(model.persistent)
+    states = list(itertools.product(*(range(net.variables[v].card) for v in names)))
+    slices = []  # (dt, ds, [events])
+    last_t = last_s = None
+    for ev in events:
+        t, s = ev[0], ev[1]
+        if last_t is None or t > last_t or s > last_s:
+            slices.append((0.0 if last_t is None else t - last_t, 0.0 if last_s is None else s - last_s, []))
+            last_t, last_s = t, s
+        slices[-1][2].append(ev)
+
+    def prior(x):
+        st = dict(zip(names, x))
+        return math.prod(net.cpts[v].table[tuple(st[p.name] for p in net.cpts[v].parents) + (st[v],)]
+                         for v in names)
+
+    def kernel(x_old, x_new, dt, ds):
+        old, new = dict(zip(names, x_old)), dict(zip(names, x_new))
+        p = 1.0
+        for v in model.order:
+            tr = model.transitions[v]
+            if isinstance(tr, CTMC):
+                p *= scipy.linalg.expm(tr.generator * (dt if tr.clock == "time" else ds))[old[v], new[v]]
+            else:
+                row = net.cpts[v].table[tuple(new[q.name] for q in net.cpts[v].parents)]
+                p *= tr.matrix(dt, ds, row)[old[v], new[v]]
+        return p
+
+    last_seen = {}
+    powers = []
+    for ev in events:
+        ch = model.channels[ev[2]]
+        powers.append(1.0 - math.exp(-(ev[0] - last_seen[ev[2]]) / ch.decorrelation)
+                      if ch.decorrelation > 0 and ev[2] in last_seen else 1.0)
+        last_seen[ev[2]] = ev[0]
+
+    def slice_factor(x, evs, powers_here):
+        """P(readings of one slice | state x), summing the transient X over its values."""
+        st = dict(zip(names, x))
+        total = 0.0
+        for xv in range(2):
+            w = net.cpts["X"].table[st["C"], xv]
+            for (t, s, chn, value, scores), pw in zip(evs, powers_here):
+                ch = model.channels[chn]
+                node = ch.node
+                var = net.variables[node]
+                lam = np.eye(var.card)[value] if scores is None else np.asarray(scores)
+                if node == "B":
+                    probs = np.eye(var.card)[st["B"]]
+                elif node == "E1":
+                    probs = net.cpts["E1"].table[st["A"], st["C"]]
+                else:
+                    probs = net.cpts["E2"].table[xv]
+                w *= ((1 - ch.outlier) * probs @ lam + ch.outlier * lam.mean()) ** pw
+            total += w
+        return total
+
+    results = []
+    for n_ev in range(1, len(events) + 1):
+        # the slices touched by the first n_ev events, with their events
+        used, count, k = [], 0, 0
+        for dt, ds, evs in slices:
+            if count >= n_ev:
+                break
+            take = evs[:n_ev - count]
+            used.append((dt, ds, take, powers[count:count + len(take)]))
+            count += len(take)
+        joint = {}
+        for path in itertools.product(states, repeat=len(used)):
+            w = prior(path[0])
+            for j, (dt, ds, evs, pws) in enumerate(used):
+                if j > 0:
+                    w *= kernel(path[j - 1], path[j], dt, ds)
+                w *= slice_factor(path[j], evs, pws)
+            joint[path[-1]] = joint.get(path[-1], 0.0) + w
+        z = sum(joint.values())
+        marg = {v: np.zeros(net.variables[v].card) for v in names}
+        for x, w in joint.items():
+            for v, xv in zip(names, x):
+                marg[v][xv] += w / z
+        results.append((marg, math.log(z)))
+    return results
+
+
+@pytest.mark.parametrize("seed, decorrelation", [(1, 0.0), (2, 0.0), (3, 0.8), (4, 0.8)])
+def test_filter_equals_brute_force_over_paths(seed, decorrelation):
+    model = small_model(decorrelation=decorrelation)
+    rng = np.random.default_rng(SEED + seed)
+    events = []
+    t = s = 0.0
+    for i in range(5):
+        if i and rng.random() < 0.7:
+            t += float(rng.exponential(1.0))
+            s += float(rng.exponential(1.0))
+        ch = str(rng.choice(["e1", "e2", "direct"]))
+        k = model.slice.variables[model.channels[ch].node].card
+        events.append((t, s, ch, int(rng.integers(k)), None) if rng.random() < 0.6
+                      else (t, s, ch, None, rng.random(k) + 0.05))
+    if len({(e[0], e[1]) for e in events}) > 3:  # keep the enumeration small
+        events = events[:4]
+    expected = brute_force(model, events)
+    f = model.filter()
+    total = 0.0
+    for (t, s, ch, value, scores), (marg, log_z) in zip(events, expected):
+        assert f.step(t, s, ch, value, scores) == K.OK
+        total += f.log_evidence
+        got = f.marginals()
+        for v in marg:
+            np.testing.assert_allclose(got[v], marg[v], rtol=0, atol=1e-12, err_msg=f"{v} seed {seed}")
+        assert total == pytest.approx(log_z, abs=1e-11)
+
+
+# -- the static network as a special case -------------------------------------
+
+def test_static_posteriors_with_extensions_off(paper_net):
+    model = dbn.road_model(rcs_lag=False, camera_mode=False, tempering=False, outlier=0.0)
+    rng = np.random.default_rng(SEED)
+    nodes = {"camera": "S_C", "rcs_left": "S_RCS1", "rcs_right": "S_RCS2",
+             "air_temperature": "S_T", "friction_observer": "S_FO"}
+    compared = 0
+    for _ in range(150):
+        chosen = [c for c in nodes if rng.random() < 0.8]
+        rng.shuffle(chosen)
+        evidence = {}
+        f = model.filter()
+        ok = True
+        for ch in chosen:
+            k = ROAD_CHANNELS[ch]
+            if rng.random() < 0.3:
+                vec = rng.random(k) + 0.01
+                evidence[nodes[ch]] = vec
+                status = f.step(12.5, 40.0, ch, scores=vec)
+            else:
+                v = int(rng.integers(k))
+                evidence[nodes[ch]] = v
+                status = f.step(12.5, 40.0, ch, v)
+            ok = ok and status == K.OK
+        if paper_net.evidence_probability(evidence) == 0.0:
+            assert not ok
+            continue
+        assert ok
+        got = f.marginals()
+        for var in ("R", "W", "T", "P", "S_T", "mu_max"):
+            np.testing.assert_allclose(got[var], paper_net.query(var, evidence), rtol=0, atol=1e-12,
+                                       err_msg=f"{var} given {evidence}")
+        compared += 1
+    assert compared > 100
+
+
+def test_prior_is_the_static_prior(paper_net):
+    model = dbn.road_model(rcs_lag=False, camera_mode=False)
+    f = model.filter()
+    f.step(0.0, 0.0)
+    for var, post in f.marginals().items():
+        np.testing.assert_allclose(post, paper_net.query(var, {}), rtol=0, atol=1e-15)
+
+
+# -- transitions --------------------------------------------------------------
+
+@pytest.mark.parametrize("generator", [
+    CTMC.uniform_jumps(3, 200.0).generator,                                  # relaxation form
+    CTMC.birth_death(4, 3600.0).generator,                                   # symmetric: eigen form
+    np.array([[-1.0, 0.9, 0.1], [0.1, -1.0, 0.9], [0.9, 0.1, -1.0]]),        # complex eigenvalues
+    np.array([[-1.0, 1.0, 0.0], [0.0, -1.0, 1.0], [0.0, 0.0, 0.0]]),         # defective
+    np.array([[-5.0, 4.0, 1.0], [0.001, -0.002, 0.001], [2.0, 0.0, -2.0]]),  # stiff
+])
+def test_chain_kernel_agrees_with_expm(generator):
+    var = Variable("Z", [f"z{i}" for i in range(generator.shape[0])])
+    k = var.card
+    model = DynamicNetwork(BayesNet([CPT(var, (), np.full(k, 1.0 / k))]), {"Z": CTMC(generator)}, [])
+    stationary = CTMC(generator).stationary()
+    rate = np.abs(np.diag(generator)).max()
+    for t in (1e-9, 1e-3, 0.37, 1.0, 17.0, 1e3, 1e6, 1e9):
+        for start in range(k):
+            f = model.filter()
+            f.state[f.compiled.belief] = np.eye(k)[start]
+            f.step(0.0, 0.0)
+            f.step(t, 0.0)
+            # scipy's expm squares its way to long times and loses accuracy there
+            # itself; far beyond the slowest rate the exact answer is the stationary law
+            want = scipy.linalg.expm(generator * t)[start] if t * rate <= 1e4 else stationary
+            if t * rate > 1e4 and np.linalg.matrix_rank(generator) < k - 1:
+                continue  # more than one closed class: no single stationary law
+            np.testing.assert_allclose(f.belief, want, rtol=0, atol=1e-12, err_msg=f"t={t}")
+
+
+@pytest.mark.parametrize("generator, message", [
+    ([[-1.0, 1.0], [1.0, -0.9]], "row 1 sums to"),
+    ([[-1.0, 1.0], [-0.5, 0.5]], "off-diagonal rates must be >= 0"),
+    ([[-1.0, 1.0, 0.0]], "square"),
+    ([[np.nan, 0.0], [0.0, 0.0]], "finite"),
+])
+def test_bad_generators(generator, message):
+    with pytest.raises(ValueError, match=message):
+        CTMC(np.array(generator))
+
+
+def test_bad_relaxation_and_channel():
+    with pytest.raises(ValueError, match="tau must be a number >= 0"):
+        Relaxation(tau=-1.0)
+    with pytest.raises(ValueError, match="outlier probability must be in"):
+        Channel("c", "S_C", outlier=1.0)
+    with pytest.raises(ValueError, match="unknown road-model parameters"):
+        dbn.road_model(segment_lenght=100.0)
+    with pytest.raises(ValueError, match="must be > 0"):
+        dbn.road_model(rcs_tau=0.0)
+
+
+def test_relaxation_zero_tau_redraws_from_the_table():
+    tr = Relaxation(tau=0.0)
+    np.testing.assert_allclose(tr.matrix(1e-6, 0.0, np.array([0.2, 0.8])), [[0.2, 0.8], [0.2, 0.8]])
+    np.testing.assert_array_equal(tr.matrix(0.0, 0.0, np.array([0.2, 0.8])), np.eye(2))
+
+
+# -- behaviour over time --------------------------------------------------------
+
+def test_long_gap_returns_to_the_stationary_law():
+    model = dbn.road_model()
+    f = model.filter()
+    f.step(0.0, 0.0, "camera", 6)
+    f.step(0.1, 1.0, "rcs_left", 2)
+    f.step(0.2, 2.0, "air_temperature", scores=[0.0, 0.1, 0.9, 0.0])
+    f.step(1e7, 1e7)
+    stationary = model.dense_transition(1e7, 1e7)[0]
+    np.testing.assert_allclose(f.belief, stationary, rtol=0, atol=1e-10)
+    got = f.marginals()
+    for var in ("R", "P", "S_T"):
+        np.testing.assert_allclose(got[var], 1.0 / len(got[var]), rtol=0, atol=1e-12)
+    mode = model.transitions["M"].stationary()
+    np.testing.assert_allclose(got["M"], mode, rtol=0, atol=1e-12)
+
+
+def posterior_after_frames(model, rate, duration, scores):
+    """Camera frames from a car standing still, so that the pavement cannot change."""
+    f = model.filter()
+    f.step(0.0, 0.0, "air_temperature", scores=[1.0, 0.0, 0.0, 0.0])
+    n = int(round(rate * duration))
+    for i in range(1, n + 1):
+        f.step(i / rate, 0.0, "camera", scores=scores)
+    return f.marginals()
+
+
+def test_tempering_makes_the_camera_rate_matter_little():
+    """k frames at 2f against k/2 frames at f: the evidence for concrete, as log-odds."""
+    weak_cw = [0.12, 0.12, 0.12, 0.28, 0.12, 0.12, 0.12]
+    gaps = {}
+    # without the camera mode and the outlier floor, which cap a camera's weight by themselves
+    for name, model in (("tempered", dbn.road_model(camera_mode=False, outlier=0.0)),
+                        ("plain", dbn.road_model(camera_mode=False, outlier=0.0, tempering=False))):
+        odds = []
+        for rate in (10.0, 20.0):
+            r = posterior_after_frames(model, rate, 2.0, weak_cw)["R"]
+            odds.append(np.log(r[1] / r[0]))
+        gaps[name] = (odds[1] - odds[0]) / odds[0]  # relative gain from doubling the frame rate
+    assert abs(gaps["tempered"]) < 0.1, gaps
+    assert gaps["plain"] > 0.5, gaps
+
+
+def test_camera_fault_is_explained_as_a_fault():
+    """A long run of snow labels at +15 degC with both RCS reporting water: wet, camera degraded."""
+    model = dbn.road_model()
+    f = model.filter()
+    f.step(0.0, 0.0, "air_temperature", scores=[1.0, 0.0, 0.0, 0.0])
+    for i in range(1, 151):
+        t = i * 0.1
+        f.step(t, 1.5 * i, "camera", 6)
+        if i % 2 == 0:
+            f.step(t, 1.5 * i, "rcs_left", 2)
+            f.step(t, 1.5 * i, "rcs_right", 2)
+    got = f.marginals()
+    assert got["W"][1] > 0.95, got["W"]
+    assert got["M"][1] > 0.9, got["M"]
+
+
+# -- robustness -------------------------------------------------------------
+
+def test_adversarial_streams_stay_finite_and_normalised():
+    model = dbn.road_model()
+    f = model.filter()
+    rng = np.random.default_rng(SEED)
+    # contradictory evidence, over and over: snow at +30 degC with water, dry and slip
+    for i in range(2000):
+        t = i * 0.01
+        f.step(t, 0.2 * i, "camera", 6)
+        f.step(t, 0.2 * i, "rcs_left", 2)
+        f.step(t, 0.2 * i, "rcs_right", 0)
+        f.step(t, 0.2 * i, "friction_observer", int(rng.integers(8)))
+        f.step(t, 0.2 * i, "air_temperature", scores=[1.0, 0.0, 0.0, 0.0] if i % 2 else [0, 0, 0, 1.0])
+        assert math.isfinite(f.log_evidence)
+    b = f.belief
+    assert np.all(np.isfinite(b)) and b.sum() == pytest.approx(1.0, abs=1e-12)
+    assert np.all((b == 0.0) | (b >= K.FLOOR))
+
+
+def test_a_million_events_of_one_sensor():
+    model = dbn.road_model()
+    f = model.filter()
+    n = 1_000_000
+    times = np.arange(n) * 0.01
+    out, logev, status = f.run(times, times * 20.0, np.zeros(n, np.int64), np.full(n, 3, np.int64))
+    assert np.all(status == K.OK)
+    assert np.all(np.isfinite(out)) and np.all(np.isfinite(logev))
+    np.testing.assert_allclose(out[:, model.compiled.out_slices["W"]].sum(axis=1), 1.0, rtol=0, atol=1e-12)
+    b = f.belief
+    assert np.all((b == 0.0) | (b >= K.FLOOR)), "subnormal numbers in the belief"
+
+
+def test_rejected_steps_leave_the_state_unchanged():
+    f = dbn.road_model(outlier=0.0, tempering=False).filter()
+    f.step(1.0, 10.0, "air_temperature", scores=[1.0, 0.0, 0.0, 0.0])
+    f.step(2.0, 20.0, "rcs_left", 2)
+    before = f.state.copy()
+    assert f.step(1.5, 30.0, "camera", 0) == K.REJECT_TIME
+    np.testing.assert_array_equal(f.state, before)
+    assert f.step(3.0, 15.0, "camera", 0) == K.REJECT_DISTANCE
+    np.testing.assert_array_equal(f.state, before)
+    # the air temperature class cannot be above 5 degC and at most -21 degC at one instant
+    assert f.step(2.5, 25.0, "air_temperature", scores=[0.0, 0.0, 0.0, 1.0]) == K.OK
+    before = f.state.copy()
+    assert f.step(2.5, 25.0, "air_temperature", scores=[1.0, 0.0, 0.0, 0.0]) == K.REJECT_ZERO
+    np.testing.assert_array_equal(f.state, before)
+    # ... nor at a later instant when the evidence of the step makes it impossible, before its predict
+    assert f.step(2.6, 26.0, "camera", 1) == K.OK
+    assert not np.array_equal(f.state, before)
+
+
+def test_bad_readings_raise():
+    f = dbn.road_model().filter()
+    with pytest.raises(ValueError, match="unknown channel 'lidar'"):
+        f.step(0.0, 0.0, "lidar", 1)
+    with pytest.raises(ValueError, match="state index 7 is out of range for S_C"):
+        f.step(0.0, 0.0, "camera", 7)
+    with pytest.raises(ValueError, match="a likelihood needs 7 finite non-negative entries"):
+        f.step(0.0, 0.0, "camera", scores=[0.5, 0.5])
+    assert not f.started
+
+
+def test_kernels_are_cached_on_disk():
+    for fn in (K.step, K.run, K.marginals):
+        assert type(fn._cache).__name__ != "NullCache"
