@@ -16,17 +16,24 @@ import numpy as np
 from ._numba import jit
 
 # model header slots (mi)
-I_N, I_NOPS, I_NCH, I_NTR, I_NAX, I_OPS, I_CH, I_TR, I_AX, I_NOUT, I_BELIEF, I_LCUR = range(12)
-HEADER = 12
+(I_N, I_NOPS, I_NCH, I_NTR, I_NAX, I_OPS, I_CH, I_TR, I_AX, I_NOUT, I_BELIEF, I_LCUR, I_BLOCK,
+ I_BCFG) = range(14)
+HEADER = 14
 # transition rows
 OP_W = 10
 OP_RELAX, OP_CHAIN = 0, 1
 # channel rows: k_obs, n_rows, code_off, tab_off, via, f_off (outlier, decorrelation), n_codes, spare
 CH_W = 8
-# transient rows: k, n_cfg, code_off, c_off, lcur_off (into state), out_off
-TR_W = 6
-# axis rows: k, outer, inner, out_off
-AX_W = 4
+# transient rows: k, n_cfg, code_off, c_off, lcur_off (into state), out_off,
+# then how its parents' marginal is found: from the block sums of one leading
+# axis (lead >= 0) or of the trailing block (lead = -1) through block_code_off,
+# or (lead = -2) by a pass over the state through code_off
+TR_W = 8
+# axis rows: k, outer, inner, out_off, leading (1: inner >= BLOCK_MIN), sums_off (into work)
+AX_W = 6
+#: Axes with a shorter inner run than this are "trailing": their marginals come
+#: from the summed trailing block (of I_BLOCK entries) instead of their own pass.
+BLOCK_MIN = 8
 # state slots
 S_T, S_S, S_STARTED, S_LOGEV = range(4)
 S_CH = 4
@@ -120,16 +127,21 @@ def relax(p, outer, k, inner, stay, move, mf, tab, ncfg, mi, pco, m):
     Inner loops run over contiguous slices so that they vectorise; a short
     ``inner`` takes a scalar path instead.
     """
-    if inner <= 4:
-        for o in range(outer):
-            for i in range(inner):
-                tot = 0.0
-                for x in range(k):
-                    tot += p[(o * k + x) * inner + i]
-                cfg = mi[pco + o * inner + i] if ncfg > 1 else 0
-                for x in range(k):
-                    j = (o * k + x) * inner + i
-                    p[j] = stay * p[j] + move * mf[tab + cfg * k + x] * tot
+    if inner < 8:
+        if k == 2:
+            relax_short2(p, outer, inner, stay, move, mf, tab, ncfg, mi, pco)
+        elif k == 3:
+            relax_short3(p, outer, inner, stay, move, mf, tab, ncfg, mi, pco)
+        else:
+            for o in range(outer):
+                for i in range(inner):
+                    tot = 0.0
+                    for x in range(k):
+                        tot += p[(o * k + x) * inner + i]
+                    cfg = mi[pco + o * inner + i] if ncfg > 1 else 0
+                    for x in range(k):
+                        j = (o * k + x) * inner + i
+                        p[j] = stay * p[j] + move * mf[tab + cfg * k + x] * tot
         return
     mv = m[:inner]
     for o in range(outer):
@@ -150,6 +162,53 @@ def relax(p, outer, k, inner, stay, move, mf, tab, ncfg, mi, pco, m):
                 row = p[(o * k + x) * inner:(o * k + x + 1) * inner]
                 for i in range(inner):
                     row[i] = stay * row[i] + move * mf[tab + codes[i] * k + x] * mv[i]
+
+
+@jit
+def relax_short2(p, outer, inner, stay, move, mf, tab, ncfg, mi, pco):
+    """``relax`` for two states and a short inner run, the states held in registers."""
+    c0 = move * mf[tab]
+    c1 = move * mf[tab + 1]
+    for o in range(outer):
+        base = o * 2 * inner
+        for i in range(inner):
+            if ncfg > 1:
+                cfg = mi[pco + o * inner + i]
+                c0 = move * mf[tab + cfg * 2]
+                c1 = move * mf[tab + cfg * 2 + 1]
+            j0 = base + i
+            j1 = j0 + inner
+            a0 = p[j0]
+            a1 = p[j1]
+            tot = a0 + a1
+            p[j0] = stay * a0 + c0 * tot
+            p[j1] = stay * a1 + c1 * tot
+
+
+@jit
+def relax_short3(p, outer, inner, stay, move, mf, tab, ncfg, mi, pco):
+    """``relax`` for three states and a short inner run, the states held in registers."""
+    c0 = move * mf[tab]
+    c1 = move * mf[tab + 1]
+    c2 = move * mf[tab + 2]
+    for o in range(outer):
+        base = o * 3 * inner
+        for i in range(inner):
+            if ncfg > 1:
+                cfg = mi[pco + o * inner + i]
+                c0 = move * mf[tab + cfg * 3]
+                c1 = move * mf[tab + cfg * 3 + 1]
+                c2 = move * mf[tab + cfg * 3 + 2]
+            j0 = base + i
+            j1 = j0 + inner
+            j2 = j1 + inner
+            a0 = p[j0]
+            a1 = p[j1]
+            a2 = p[j2]
+            tot = a0 + a1 + a2
+            p[j0] = stay * a0 + c0 * tot
+            p[j1] = stay * a1 + c1 * tot
+            p[j2] = stay * a2 + c2 * tot
 
 
 @jit
@@ -273,14 +332,15 @@ def update(mi, mf, state, c, obs, soft, t, work):
     else:
         code = mi[r + 2]
         factors = lik
+    codes = mi[code:code + n]
     z = 0.0
     for j in range(n):
-        z += p[j] * factors[mi[code + j]]
+        z += p[j] * factors[codes[j]]
     if not z > 0.0:
         return -np.inf
     inv = 1.0 / z
     for j in range(n):
-        v = p[j] * factors[mi[code + j]] * inv
+        v = p[j] * factors[codes[j]] * inv
         p[j] = v if v >= FLOOR else 0.0
     if via >= 0:
         tr = mi[I_TR] + via * TR_W
@@ -297,35 +357,88 @@ def update(mi, mf, state, c, obs, soft, t, work):
 
 @jit
 def marginals(mi, mf, state, out, work):
-    """Every state axis's marginal, then every transient's, into ``out``."""
+    """Every state axis's marginal, then every transient's, into ``out``.
+
+    The state is read once per leading axis a: its block sums
+    S_a[x, j] = sum of p over every entry with x_a = x at position j of the
+    trailing block. Their row sums are a's marginal; summed over x they give
+    the trailing block's own sums, from which the trailing axes' marginals
+    follow; a transient whose parents are one leading axis and trailing axes
+    gets its parents' marginal from them too.
+    """
     n = mi[I_N]
     p = state[mi[I_BELIEF]:mi[I_BELIEF] + n]
+    blk = mi[I_BLOCK]
+    tb = work[:blk]
+    tb[:] = 0.0
+    have_tb = False
     for a in range(mi[I_NAX]):
         r = mi[I_AX] + a * AX_W
+        if mi[r + 4] == 0:
+            continue
         k = mi[r]
         outer = mi[r + 1]
         inner = mi[r + 2]
         off = mi[r + 3]
+        sums = work[mi[r + 5]:mi[r + 5] + k * blk]
+        sums[:] = 0.0
+        runs = inner // blk
+        for o in range(outer):
+            for x in range(k):
+                acc = sums[x * blk:(x + 1) * blk]
+                base = (o * k + x) * inner
+                for q in range(runs):
+                    src = p[base + q * blk:base + (q + 1) * blk]
+                    for j in range(blk):
+                        acc[j] += src[j]
         for x in range(k):
-            acc = 0.0
-            for o in range(outer):
-                base = o * k * inner + x * inner
-                for i in range(inner):
-                    acc += p[base + i]
-            out[off + x] = acc
+            tot = 0.0
+            for j in range(blk):
+                tot += sums[x * blk + j]
+            out[off + x] = tot
+        if not have_tb:
+            for x in range(k):
+                for j in range(blk):
+                    tb[j] += sums[x * blk + j]
+            have_tb = True
+    if not have_tb:  # every axis is trailing: the block is the whole state
+        for j in range(blk):
+            tb[j] = p[j]
+    for a in range(mi[I_NAX]):
+        r = mi[I_AX] + a * AX_W
+        if mi[r + 4] == 1:
+            continue
+        k = mi[r]
+        inner = mi[r + 2]
+        off = mi[r + 3]
+        for x in range(k):
+            out[off + x] = 0.0
+        for j in range(blk):
+            out[off + (j // inner) % k] += tb[j]
     for v_ in range(mi[I_NTR]):
         tr = mi[I_TR] + v_ * TR_W
         kv = mi[tr]
         ncfg = mi[tr + 1]
-        code = mi[tr + 2]
         cv = mi[tr + 3]
         lc = mi[tr + 4]
         off = mi[tr + 5]
-        bcfg = work[:ncfg]
-        for cfg in range(ncfg):
-            bcfg[cfg] = 0.0
-        for j in range(n):
-            bcfg[mi[code + j]] += p[j]
+        lead = mi[tr + 6]
+        bcode = mi[tr + 7]
+        bcfg = work[mi[I_BCFG]:mi[I_BCFG] + ncfg]  # past every block sum
+        bcfg[:] = 0.0
+        if lead == -2:
+            codes = mi[mi[tr + 2]:mi[tr + 2] + n]
+            for j in range(n):
+                bcfg[codes[j]] += p[j]
+        elif lead == -1:
+            for j in range(blk):
+                bcfg[mi[bcode + j]] += tb[j]
+        else:
+            ra = mi[I_AX] + lead * AX_W
+            ka = mi[ra]
+            sums = work[mi[ra + 5]:mi[ra + 5] + ka * blk]
+            for j in range(ka * blk):
+                bcfg[mi[bcode + j]] += sums[j]
         for v in range(kv):
             out[off + v] = 0.0
         total = 0.0

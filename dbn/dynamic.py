@@ -310,15 +310,39 @@ class Compiled:
                 row[8] = 0 if tr.clock == "time" else 1
             ops.append(row)
 
+        # marginals: the leading axes (long inner runs) are summed blockwise,
+        # the trailing ones come from the summed trailing block
+        leading = [math.prod(shape[a + 1:]) >= K.BLOCK_MIN for a in range(len(shape))]
+        n_lead = sum(leading)
+        block = math.prod(shape[n_lead:])
+        sums_off = {}
+        work_off = block
+        for a in range(n_lead):
+            sums_off[a] = work_off
+            work_off += shape[a] * block
+        trailing_grid = np.indices(shape[n_lead:]).reshape(len(shape) - n_lead, block)
+
         transients = []
-        lcur_off = {}
         state_off = K.S_CH + len(model.channels)
         for v in model.transient:
             cpt = model.slice.cpts[v]
             table = cpt.table.reshape(-1, cpt.variable.card)
-            lcur_off[v] = state_off
-            transients.append([cpt.variable.card, table.shape[0], put_i(codes([p.name for p in cpt.parents])),
-                               put_f(table), state_off, self.out_slices[v].start])
+            parents = [p.name for p in cpt.parents]
+            pax = [model.axis[q] for q in parents]
+            lead_parents = [a for a in pax if leading[a]]
+            row = [cpt.variable.card, table.shape[0], put_i(codes(parents)), put_f(table), state_off,
+                   self.out_slices[v].start, -2, 0]
+            if len(lead_parents) <= 1:
+                lead = lead_parents[0] if lead_parents else None
+                k_lead = shape[lead] if lead is not None else 1
+                cfg = np.zeros((k_lead, block), np.int64)
+                for x in range(k_lead):
+                    states = [x if a == lead else trailing_grid[a - n_lead] for a in pax]
+                    cfg[x] = np.ravel_multi_index([np.broadcast_to(st, block) for st in states],
+                                                  [shape[a] for a in pax])
+                row[6] = lead if lead is not None else -1
+                row[7] = put_i(cfg)
+            transients.append(row)
             state_off += cpt.variable.card
 
         chans = []
@@ -339,7 +363,8 @@ class Compiled:
         axes = []
         for v in model.persistent:
             a = model.axis[v]
-            axes.append([shape[a], math.prod(shape[:a]), math.prod(shape[a + 1:]), self.out_slices[v].start])
+            axes.append([shape[a], math.prod(shape[:a]), math.prod(shape[a + 1:]), self.out_slices[v].start,
+                         int(leading[a]), sums_off.get(a, 0)])
 
         ints[K.I_N] = n
         ints[K.I_NOPS] = len(ops)
@@ -353,14 +378,17 @@ class Compiled:
         ints[K.I_NOUT] = n_out
         ints[K.I_LCUR] = K.S_CH + len(model.channels)
         ints[K.I_BELIEF] = state_off
+        ints[K.I_BLOCK] = block
+        ints[K.I_BCFG] = work_off
         self.mi = np.array(ints, dtype=np.int64)
         self.mf = np.array(floats or [0.0], dtype=np.float64)
         self.n_out = n_out
         self.state_size = state_off + n
         self.belief = slice(state_off, state_off + n)
         kmax = max([model.slice.variables[v].card for v in model.persistent] + [1])
-        widths = [r[1] * r[3] for r in ops] + [n] + [t[1] for t in transients] + [r[1] for r in chans]
-        self.work_size = max(widths) + max([t[1] for t in transients] + [0]) + 8
+        widths = [r[1] * r[3] for r in ops] + [n] + [r[1] for r in chans]
+        n_cfg = max([t[1] for t in transients] + [0])
+        self.work_size = max(max(widths) + n_cfg, work_off + n_cfg) + 8
         self.kmat_shape = (4 * kmax + 1, kmax)
         self.kmax_obs = max([r[0] for r in chans] + [1])
 
