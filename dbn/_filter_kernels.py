@@ -121,7 +121,7 @@ def normalise_rows(m, k):
 
 
 @jit
-def relax(p, outer, k, inner, stay, move, mf, tab, ncfg, mi, pco, m):
+def relax(p, outer, k, inner, stay, move, mf, tab, ncfg, mi, pco, full, m):
     """p[o, x, i] <- stay p[o, x, i] + move C[cfg(o, i), x] sum_x' p[o, x', i].
 
     Inner loops run over contiguous slices so that they vectorise; a short
@@ -157,58 +157,88 @@ def relax(p, outer, k, inner, stay, move, mf, tab, ncfg, mi, pco, m):
                 for i in range(inner):
                     row[i] = stay * row[i] + c * mv[i]
         else:
-            codes = mi[pco + o * inner:pco + (o + 1) * inner]
+            # the target C[cfg(o, i), x], laid out like the state (``full``)
             for x in range(k):
-                row = p[(o * k + x) * inner:(o * k + x + 1) * inner]
+                j = (o * k + x) * inner
+                row = p[j:j + inner]
+                target = mf[full + j:full + j + inner]
                 for i in range(inner):
-                    row[i] = stay * row[i] + move * mf[tab + codes[i] * k + x] * mv[i]
+                    row[i] = stay * row[i] + move * target[i] * mv[i]
 
 
 @jit
 def relax_short2(p, outer, inner, stay, move, mf, tab, ncfg, mi, pco):
-    """``relax`` for two states and a short inner run, the states held in registers."""
-    c0 = move * mf[tab]
-    c1 = move * mf[tab + 1]
+    """``relax`` for two states and a short inner run, without branches in the loops."""
+    if ncfg == 1:
+        c0 = move * mf[tab]
+        c1 = move * mf[tab + 1]
+        if inner == 1:
+            for o in range(outer):
+                a0 = p[2 * o]
+                a1 = p[2 * o + 1]
+                tot = a0 + a1
+                p[2 * o] = stay * a0 + c0 * tot
+                p[2 * o + 1] = stay * a1 + c1 * tot
+            return
+        for o in range(outer):
+            base = o * 2 * inner
+            for i in range(inner):
+                a0 = p[base + i]
+                a1 = p[base + inner + i]
+                tot = a0 + a1
+                p[base + i] = stay * a0 + c0 * tot
+                p[base + inner + i] = stay * a1 + c1 * tot
+        return
     for o in range(outer):
         base = o * 2 * inner
         for i in range(inner):
-            if ncfg > 1:
-                cfg = mi[pco + o * inner + i]
-                c0 = move * mf[tab + cfg * 2]
-                c1 = move * mf[tab + cfg * 2 + 1]
-            j0 = base + i
-            j1 = j0 + inner
-            a0 = p[j0]
-            a1 = p[j1]
-            tot = a0 + a1
-            p[j0] = stay * a0 + c0 * tot
-            p[j1] = stay * a1 + c1 * tot
+            t = tab + mi[pco + o * inner + i] * 2
+            a0 = p[base + i]
+            a1 = p[base + inner + i]
+            tot = move * (a0 + a1)
+            p[base + i] = stay * a0 + mf[t] * tot
+            p[base + inner + i] = stay * a1 + mf[t + 1] * tot
 
 
 @jit
 def relax_short3(p, outer, inner, stay, move, mf, tab, ncfg, mi, pco):
-    """``relax`` for three states and a short inner run, the states held in registers."""
-    c0 = move * mf[tab]
-    c1 = move * mf[tab + 1]
-    c2 = move * mf[tab + 2]
+    """``relax`` for three states and a short inner run, without branches in the loops."""
+    if ncfg == 1:
+        c0 = move * mf[tab]
+        c1 = move * mf[tab + 1]
+        c2 = move * mf[tab + 2]
+        if inner == 1:
+            for o in range(outer):
+                a0 = p[3 * o]
+                a1 = p[3 * o + 1]
+                a2 = p[3 * o + 2]
+                tot = a0 + a1 + a2
+                p[3 * o] = stay * a0 + c0 * tot
+                p[3 * o + 1] = stay * a1 + c1 * tot
+                p[3 * o + 2] = stay * a2 + c2 * tot
+            return
+        for o in range(outer):
+            base = o * 3 * inner
+            for i in range(inner):
+                a0 = p[base + i]
+                a1 = p[base + inner + i]
+                a2 = p[base + 2 * inner + i]
+                tot = a0 + a1 + a2
+                p[base + i] = stay * a0 + c0 * tot
+                p[base + inner + i] = stay * a1 + c1 * tot
+                p[base + 2 * inner + i] = stay * a2 + c2 * tot
+        return
     for o in range(outer):
         base = o * 3 * inner
         for i in range(inner):
-            if ncfg > 1:
-                cfg = mi[pco + o * inner + i]
-                c0 = move * mf[tab + cfg * 3]
-                c1 = move * mf[tab + cfg * 3 + 1]
-                c2 = move * mf[tab + cfg * 3 + 2]
-            j0 = base + i
-            j1 = j0 + inner
-            j2 = j1 + inner
-            a0 = p[j0]
-            a1 = p[j1]
-            a2 = p[j2]
-            tot = a0 + a1 + a2
-            p[j0] = stay * a0 + c0 * tot
-            p[j1] = stay * a1 + c1 * tot
-            p[j2] = stay * a2 + c2 * tot
+            t = tab + mi[pco + o * inner + i] * 3
+            a0 = p[base + i]
+            a1 = p[base + inner + i]
+            a2 = p[base + 2 * inner + i]
+            tot = move * (a0 + a1 + a2)
+            p[base + i] = stay * a0 + mf[t] * tot
+            p[base + inner + i] = stay * a1 + mf[t + 1] * tot
+            p[base + 2 * inner + i] = stay * a2 + mf[t + 2] * tot
 
 
 @jit
@@ -247,7 +277,7 @@ def predict(mi, mf, p, dt, ds, work, kmat):
             if h == 0.0:
                 continue
             relax(p, outer, k, inner, math.exp(-h), -math.expm1(-h), mf, mi[r + 6], mi[r + 4], mi, mi[r + 5],
-                  work)
+                  mi[r + 7], work)
             continue
         tt = dt if mi[r + 8] == 0 else ds
         if tt <= 0.0:

@@ -295,9 +295,11 @@ class Compiled:
                          math.inf if tr.length == 0 else 1.0 / tr.length]
                 row[9] = put_f(rates)
                 if table.shape[0] > 1:
-                    # parent configuration at each (outer, inner) position
-                    pc = codes([p.name for p in cpt.parents]).reshape(outer, k, inner)[:, 0, :]
-                    row[5] = put_i(pc)
+                    # parent configuration at each (outer, inner) position, and
+                    # the target C laid out like the state
+                    cfg = codes([p.name for p in cpt.parents])
+                    row[5] = put_i(cfg.reshape(outer, k, inner)[:, 0, :])
+                    row[7] = put_f(table[cfg, grids[a]])
             elif tr._relaxation is not None:
                 rate, pi = tr._relaxation
                 row[0] = K.OP_RELAX
