@@ -47,7 +47,7 @@ OK, REJECT_TIME, REJECT_DISTANCE, REJECT_ZERO = 0, 1, 2, 3
 
 @jit
 def expm_small(q, k, t, out, tmp, term):
-    """expm(Q t) of a k x k generator by uniformisation with scaling and squaring.
+    """expm(Q t) of a k x k generator by uniformisation with scaling and squaring (overwrites q).
 
     With A = Q t / 2^s = r (P - I), r <= 0.5 and P >= 0 entrywise, expm(A) =
     e^-r sum_n r^n / n! P^n: every term is non-negative, so even the smallest
@@ -69,19 +69,20 @@ def expm_small(q, k, t, out, tmp, term):
             for j in range(k):
                 out[i, j] = 1.0 if i == j else 0.0
         return
-    # P = I + Q / rate (non-negative); term_0 = I
+    # P = I + Q / rate (non-negative), in place of Q; term_0 = I
     for i in range(k):
         for j in range(k):
+            q[i, j] = q[i, j] / rate + (1.0 if i == j else 0.0)
             term[i, j] = 1.0 if i == j else 0.0
             out[i, j] = term[i, j]
     for n in range(1, 60):
+        f = r / n
         for i in range(k):
             for j in range(k):
                 acc = 0.0
                 for l in range(k):
-                    pl = q[l, j] / rate + (1.0 if l == j else 0.0)
-                    acc += term[i, l] * pl
-                tmp[i, j] = acc * r / n
+                    acc += term[i, l] * q[l, j]
+                tmp[i, j] = acc * f
         biggest = 0.0
         smallest = np.inf
         for i in range(k):
@@ -330,8 +331,9 @@ def channel_likelihood(mi, mf, state, c, obs, soft, t, lik):
 def update(mi, mf, state, c, obs, soft, t, work):
     """Multiply a channel's evidence into the belief; returns the step's log-evidence.
 
-    Returns -inf, leaving the state unchanged, when the evidence has
-    probability zero (possible only with a zero outlier probability).
+    Returns -inf when the evidence has probability zero (possible only with
+    a zero outlier probability); the belief is then zero and ``step``, which
+    saved the state for just that case, restores it.
     """
     n = mi[I_N]
     p = state[mi[I_BELIEF]:mi[I_BELIEF] + n]
@@ -365,12 +367,14 @@ def update(mi, mf, state, c, obs, soft, t, work):
     codes = mi[code:code + n]
     z = 0.0
     for j in range(n):
-        z += p[j] * factors[codes[j]]
-    if not z > 0.0:
+        v = p[j] * factors[codes[j]]
+        p[j] = v
+        z += v
+    if not z > 0.0:  # p is all zero now; step() restores the state it saved
         return -np.inf
     inv = 1.0 / z
     for j in range(n):
-        v = p[j] * factors[codes[j]] * inv
+        v = p[j] * inv
         p[j] = v if v >= FLOOR else 0.0
     if via >= 0:
         tr = mi[I_TR] + via * TR_W
@@ -389,51 +393,72 @@ def update(mi, mf, state, c, obs, soft, t, work):
 def marginals(mi, mf, state, out, work):
     """Every state axis's marginal, then every transient's, into ``out``.
 
-    The state is read once per leading axis a: its block sums
-    S_a[x, j] = sum of p over every entry with x_a = x at position j of the
-    trailing block. Their row sums are a's marginal; summed over x they give
-    the trailing block's own sums, from which the trailing axes' marginals
-    follow; a transient whose parents are one leading axis and trailing axes
-    gets its parents' marginal from them too.
+    For every leading axis a it forms the block sums S_a[x, j], the sum of p
+    over every entry with x_a = x at position j of the trailing block, in one
+    pass over the state. Their row sums are a's marginal; the trailing
+    block's own sums give the trailing axes' marginals; a transient whose
+    parents are one leading axis and trailing axes gets its parents'
+    marginal from them too.
     """
     n = mi[I_N]
     p = state[mi[I_BELIEF]:mi[I_BELIEF] + n]
     blk = mi[I_BLOCK]
     tb = work[:blk]
     tb[:] = 0.0
-    have_tb = False
+    n_lead = 0
     for a in range(mi[I_NAX]):
         r = mi[I_AX] + a * AX_W
-        if mi[r + 4] == 0:
-            continue
-        k = mi[r]
-        outer = mi[r + 1]
-        inner = mi[r + 2]
-        off = mi[r + 3]
-        sums = work[mi[r + 5]:mi[r + 5] + k * blk]
-        sums[:] = 0.0
-        runs = inner // blk
-        for o in range(outer):
-            for x in range(k):
-                acc = sums[x * blk:(x + 1) * blk]
-                base = (o * k + x) * inner
-                for q in range(runs):
-                    src = p[base + q * blk:base + (q + 1) * blk]
-                    for j in range(blk):
-                        acc[j] += src[j]
-        for x in range(k):
-            tot = 0.0
-            for j in range(blk):
-                tot += sums[x * blk + j]
-            out[off + x] = tot
-        if not have_tb:
-            for x in range(k):
-                for j in range(blk):
-                    tb[j] += sums[x * blk + j]
-            have_tb = True
-    if not have_tb:  # every axis is trailing: the block is the whole state
+        if mi[r + 4] == 1:
+            n_lead += 1
+            k = mi[r]
+            work[mi[r + 5]:mi[r + 5] + k * blk] = 0.0
+    if n_lead == 0:  # every axis is trailing: the block is the whole state
         for j in range(blk):
             tb[j] = p[j]
+    else:
+        # one pass in blocks of the deepest leading axis d times the trailing
+        # block; the states of the shallower leading axes are counted along
+        rd = mi[I_AX] + (n_lead - 1) * AX_W
+        kd = mi[rd]
+        sums_d = work[mi[rd + 5]:mi[rd + 5] + kd * blk]
+        digits = np.zeros(n_lead, np.int64)
+        vsum = work[mi[I_BCFG] - blk:mi[I_BCFG]]
+        for o in range(mi[rd + 1]):
+            base = o * kd * blk
+            for x in range(kd):
+                src = p[base + x * blk:base + (x + 1) * blk]
+                acc = sums_d[x * blk:(x + 1) * blk]
+                for j in range(blk):
+                    acc[j] += src[j]
+                    tb[j] += src[j]
+            if n_lead > 1:
+                # the trailing block summed over axis d, added for each shallower axis
+                vsum[:] = 0.0
+                for x in range(kd):
+                    src = p[base + x * blk:base + (x + 1) * blk]
+                    for j in range(blk):
+                        vsum[j] += src[j]
+                for a in range(n_lead - 1):
+                    ra = mi[I_AX] + a * AX_W
+                    acc = work[mi[ra + 5] + digits[a] * blk:mi[ra + 5] + (digits[a] + 1) * blk]
+                    for j in range(blk):
+                        acc[j] += vsum[j]
+                a = n_lead - 2
+                while a >= 0:  # the next outer index, as digits
+                    digits[a] += 1
+                    if digits[a] < mi[mi[I_AX] + a * AX_W]:
+                        break
+                    digits[a] = 0
+                    a -= 1
+        for a in range(n_lead):
+            ra = mi[I_AX] + a * AX_W
+            k = mi[ra]
+            sums = work[mi[ra + 5]:mi[ra + 5] + k * blk]
+            for x in range(k):
+                tot = 0.0
+                for j in range(blk):
+                    tot += sums[x * blk + j]
+                out[mi[ra + 3] + x] = tot
     for a in range(mi[I_NAX]):
         r = mi[I_AX] + a * AX_W
         if mi[r + 4] == 1:
@@ -510,11 +535,9 @@ def step(mi, mf, state, t, s, c, obs, soft, work, kmat, scratch):
     if not ds >= 0.0:
         return REJECT_DISTANCE
     # With an outlier floor every likelihood is positive and no evidence can be
-    # impossible; without one the state is saved, to be restored on rejection.
-    guarded = False
-    if c >= 0:
-        guarded = mf[mi[mi[I_CH] + c * CH_W + 5]] == 0.0
-    if guarded:
+    # impossible (the belief sums to 1, each factor is >= (outlier / k)^power);
+    # without one the state is saved, to be restored on rejection.
+    if c >= 0 and mf[mi[mi[I_CH] + c * CH_W + 5]] == 0.0:
         for j in range(state.shape[0]):
             scratch[j] = state[j]
     if dt > 0.0 or ds > 0.0:
@@ -526,10 +549,9 @@ def step(mi, mf, state, t, s, c, obs, soft, work, kmat, scratch):
     state[S_LOGEV] = 0.0
     if c >= 0:
         le = update(mi, mf, state, c, obs, soft, t, work)
-        if le == -np.inf:  # (update leaves the belief as it was; undo the predict too)
-            if guarded:
-                for j in range(state.shape[0]):
-                    state[j] = scratch[j]
+        if le == -np.inf:
+            for j in range(state.shape[0]):
+                state[j] = scratch[j]
             return REJECT_ZERO
         state[S_LOGEV] = le
     return OK

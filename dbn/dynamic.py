@@ -49,8 +49,9 @@ class Channel:
     decorrelation: float = 0.0
 
     def __post_init__(self):
-        if not (0.0 <= self.outlier < 1.0):
-            raise ValueError(f"channel {self.name}: outlier probability must be in [0, 1), got {self.outlier!r}")
+        if not (self.outlier == 0.0 or 1e-9 <= self.outlier < 1.0):
+            raise ValueError(f"channel {self.name}: outlier probability must be 0 or in [1e-9, 1), "
+                             f"got {self.outlier!r}")
         if not (self.decorrelation >= 0.0 and math.isfinite(self.decorrelation)):
             raise ValueError(f"channel {self.name}: decorrelation time must be >= 0 seconds, got {self.decorrelation!r}")
 
@@ -381,7 +382,7 @@ class Compiled:
         ints[K.I_LCUR] = K.S_CH + len(model.channels)
         ints[K.I_BELIEF] = state_off
         ints[K.I_BLOCK] = block
-        ints[K.I_BCFG] = work_off
+        ints[K.I_BCFG] = work_off + block  # after a scratch row of one block
         self.mi = np.array(ints, dtype=np.int64)
         self.mf = np.array(floats or [0.0], dtype=np.float64)
         self.n_out = n_out
@@ -390,7 +391,7 @@ class Compiled:
         kmax = max([model.slice.variables[v].card for v in model.persistent] + [1])
         widths = [r[1] * r[3] for r in ops] + [n] + [r[1] for r in chans]
         n_cfg = max([t[1] for t in transients] + [0])
-        self.work_size = max(max(widths) + n_cfg, work_off + n_cfg) + 8
+        self.work_size = max(max(widths) + n_cfg, work_off + block + n_cfg) + 8
         self.kmat_shape = (4 * kmax + 1, kmax)
         self.kmax_obs = max([r[0] for r in chans] + [1])
 

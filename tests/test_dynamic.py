@@ -318,8 +318,10 @@ def test_bad_generators(generator, message):
 def test_bad_relaxation_and_channel():
     with pytest.raises(ValueError, match="tau must be a number >= 0"):
         Relaxation(tau=-1.0)
-    with pytest.raises(ValueError, match="outlier probability must be in"):
+    with pytest.raises(ValueError, match="outlier probability must be 0 or in"):
         Channel("c", "S_C", outlier=1.0)
+    with pytest.raises(ValueError, match="outlier probability must be 0 or in"):
+        Channel("c", "S_C", outlier=1e-300)
     with pytest.raises(ValueError, match="unknown road-model parameters"):
         dbn.road_model(segment_lenght=100.0)
     with pytest.raises(ValueError, match="must be > 0"):
