@@ -245,6 +245,9 @@ def relax_short3(p, outer, inner, stay, move, mf, tab, ncfg, mi, pco):
 @jit
 def apply_matrix(p, outer, k, inner, kmat, tmp):
     """p[o, :, i] <- p[o, :, i] @ K for every (o, i)."""
+    if k == 4:
+        apply_matrix4(p, outer, inner, kmat)
+        return
     buf = tmp[:k * inner]
     for o in range(outer):
         buf[:] = 0.0
@@ -257,6 +260,27 @@ def apply_matrix(p, outer, k, inner, kmat, tmp):
                     dst[i] += kx * src[i]
         block = p[o * k * inner:(o + 1) * k * inner]
         block[:] = buf
+
+
+@jit
+def apply_matrix4(p, outer, inner, kmat):
+    """``apply_matrix`` for four states: each column read and written once, K in registers."""
+    k00, k01, k02, k03 = kmat[0, 0], kmat[0, 1], kmat[0, 2], kmat[0, 3]
+    k10, k11, k12, k13 = kmat[1, 0], kmat[1, 1], kmat[1, 2], kmat[1, 3]
+    k20, k21, k22, k23 = kmat[2, 0], kmat[2, 1], kmat[2, 2], kmat[2, 3]
+    k30, k31, k32, k33 = kmat[3, 0], kmat[3, 1], kmat[3, 2], kmat[3, 3]
+    for o in range(outer):
+        base = o * 4 * inner
+        for i in range(inner):
+            j = base + i
+            a0 = p[j]
+            a1 = p[j + inner]
+            a2 = p[j + 2 * inner]
+            a3 = p[j + 3 * inner]
+            p[j] = a0 * k00 + a1 * k10 + a2 * k20 + a3 * k30
+            p[j + inner] = a0 * k01 + a1 * k11 + a2 * k21 + a3 * k31
+            p[j + 2 * inner] = a0 * k02 + a1 * k12 + a2 * k22 + a3 * k32
+            p[j + 3 * inner] = a0 * k03 + a1 * k13 + a2 * k23 + a3 * k33
 
 
 @jit
@@ -424,25 +448,23 @@ def marginals(mi, mf, state, out, work):
         digits = np.zeros(n_lead, np.int64)
         vsum = work[mi[I_BCFG] - blk:mi[I_BCFG]]
         for o in range(mi[rd + 1]):
-            base = o * kd * blk
+            # the trailing block summed over axis d ...
+            for j in range(blk):
+                vsum[j] = 0.0
             for x in range(kd):
-                src = p[base + x * blk:base + (x + 1) * blk]
-                acc = sums_d[x * blk:(x + 1) * blk]
+                row = (o * kd + x) * blk
                 for j in range(blk):
-                    acc[j] += src[j]
-                    tb[j] += src[j]
+                    v = p[row + j]
+                    sums_d[x * blk + j] += v
+                    vsum[j] += v
+            for j in range(blk):
+                tb[j] += vsum[j]
             if n_lead > 1:
-                # the trailing block summed over axis d, added for each shallower axis
-                vsum[:] = 0.0
-                for x in range(kd):
-                    src = p[base + x * blk:base + (x + 1) * blk]
-                    for j in range(blk):
-                        vsum[j] += src[j]
+                # ... added for each shallower leading axis at its current state
                 for a in range(n_lead - 1):
-                    ra = mi[I_AX] + a * AX_W
-                    acc = work[mi[ra + 5] + digits[a] * blk:mi[ra + 5] + (digits[a] + 1) * blk]
+                    at = mi[mi[I_AX] + a * AX_W + 5] + digits[a] * blk
                     for j in range(blk):
-                        acc[j] += vsum[j]
+                        work[at + j] += vsum[j]
                 a = n_lead - 2
                 while a >= 0:  # the next outer index, as digits
                     digits[a] += 1

@@ -11,3 +11,4 @@ JIT_OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
 def jit(fn):
     """Compile ``fn`` in nopython mode with the project's options."""
     return numba.njit(**JIT_OPTIONS)(fn)
+
