@@ -7,14 +7,15 @@ import json
 import sys
 from pathlib import Path
 
-from . import static
+from . import dynamic, static
 from .common import machine
 
 HERE = Path(__file__).parent
-SUITES = {"static": static.run}
+SUITES = {"static": static.run, "dynamic": dynamic.run}
 #: Largest disagreement with an exact peer that ``--check`` accepts.
 CHECK_TOL = 1e-9
-EXACT_PEERS = {"static": ("pyAgrum LazyPropagation", "numpy einsum")}
+EXACT_PEERS = {"static": ("pyAgrum LazyPropagation", "numpy einsum"),
+               "dynamic": ("numpy dense forward filter",)}
 
 
 def render_readme(doc: dict) -> str:
@@ -44,6 +45,28 @@ def render_readme(doc: dict) -> str:
         for name, why in s["missing"].items():
             lines.append(f"| {name} | {why} | | | |")
         lines.append("")
+    if "dynamic" in doc["suites"]:
+        d = doc["suites"]["dynamic"]
+        a = d["arithmetic"]
+        lines += [
+            "## Dynamic filtering per event, default road model",
+            "",
+            f"Model: {d['model']}. Stream: {d['stream']} (camera 15 Hz, both acoustic sensors 10 Hz, "
+            "air temperature 1 Hz, friction observer 50 Hz a fifth of the time, speed 50 Hz).",
+            f"Per event: state size N = {a['state_size']}, about {a['per_event']:,} multiply-adds "
+            f"(transitions {a['predict']:,}, update {a['update']:,}, marginals {a['marginals']:,}).",
+            "",
+            "| filter | median µs/event | p99 µs | ratio to roadbn | max abs diff to roadbn |",
+            "|---|---:|---:|---:|---:|",
+        ]
+        for name, r in d["results"].items():
+            lines.append(f"| {name} | {r['median_us']:.2f} | {r['p99_us']:.2f} | {r['ratio_to_roadbn']:.0f} | "
+                         f"{r['max_abs_diff_to_roadbn']:.1e} |")
+        k = d["results"]["roadbn batch kernel"]["median_us"]
+        lines += ["", f"Target: {d['target_us']:.0f} µs per event; measured {k:.2f} µs "
+                  f"({k / d['target_us']:.1f}x the target). The kernel's time is the median over chunks "
+                  f"of events after {d['results']['roadbn batch kernel']['events_before_timing']:,} "
+                  "events of the same stream; the dense filter's is per event.", ""]
     return "\n".join(lines)
 
 

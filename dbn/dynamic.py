@@ -229,6 +229,72 @@ class DynamicNetwork:
             return np.tensordot(pa, cpt.table, axes=len(axes))
         raise ValueError(f"{var!r} is not a state or transient variable of the model; those are {list(self.variables)}")
 
+    # -- sampling ---------------------------------------------------------------
+    def sample(self, times, odometer, channels, rng: np.random.Generator):
+        """Draw a state path and one reading per event from the model itself.
+
+        ``channels`` holds a channel name per event (None to draw no reading).
+        Returns (readings: state index per event, -1 where none; states: the
+        true state axes per event, shape (events, axes), in ``persistent``
+        order). Slices sit at the events, as in the filter.
+        """
+        net = self.slice
+        n = len(times)
+        state = np.empty(len(self.persistent), dtype=np.int64)
+        flat = rng.choice(self.size, p=self.prior())
+        state[:] = np.unravel_index(flat, self.shape)
+        transient = {}
+        readings = np.full(n, -1, dtype=np.int64)
+        states = np.empty((n, len(self.persistent)), dtype=np.int64)
+        last_t, last_s = times[0], odometer[0]
+
+        def draw(probs):
+            return int(np.searchsorted(np.cumsum(probs), rng.random() * probs.sum(), side="right"))
+
+        for e in range(n):
+            dt, ds = times[e] - last_t, odometer[e] - last_s
+            if dt > 0 or ds > 0 or e == 0:
+                if e > 0:
+                    for v in self.order:
+                        a = self.axis[v]
+                        tr = self.transitions[v]
+                        if isinstance(tr, CTMC):  # the chain's own jumps over the elapsed clock
+                            q = tr.generator
+                            left = dt if tr.clock == "time" else ds
+                            x = state[a]
+                            while -q[x, x] > 0:
+                                left -= rng.exponential(-1.0 / q[x, x])
+                                if left < 0:
+                                    break
+                                rates = np.where(np.arange(len(q)) == x, 0.0, q[x])
+                                x = draw(rates)
+                            state[a] = x
+                        elif rng.random() >= math.exp(-tr.hazard(dt, ds)):  # redrawn from the slice CPT
+                            target = net.cpts[v].table[tuple(state[self.axis[p.name]] for p in net.cpts[v].parents)]
+                            state[a] = min(draw(target), len(target) - 1)
+                transient = {}
+                last_t, last_s = times[e], odometer[e]
+            states[e] = state
+            name = channels[e]
+            if name is None:
+                continue
+            ch = self.channel(name)
+            table, rows = self._obs_table(ch)
+            via = self._via(ch)
+            if via is not None:
+                if via not in transient:
+                    cpt = net.cpts[via]
+                    transient[via] = draw(cpt.table[tuple(state[self.axis[p.name]] for p in cpt.parents)])
+                row = table[transient[via]]
+            else:
+                row = table[np.ravel_multi_index([state[self.axis[r]] for r in rows],
+                                                 [self.shape[self.axis[r]] for r in rows])] if rows else table[0]
+            if rng.random() < ch.outlier:
+                readings[e] = int(rng.integers(table.shape[1]))
+            else:
+                readings[e] = min(draw(row), table.shape[1] - 1)
+        return readings, states
+
     # -- the compiled form --------------------------------------------------
     @property
     def compiled(self) -> "Compiled":

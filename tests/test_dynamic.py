@@ -8,10 +8,10 @@ import scipy.linalg
 
 import dbn
 from dbn import _filter_kernels as K
+from dbn.dense import DenseFilter
 from dbn.dynamic import Channel, DynamicNetwork
 from dbn.network import CPT, BayesNet, Variable
 from dbn.transitions import CTMC, Relaxation
-from naive import DenseFilter
 
 SEED = 31337
 ROAD_CHANNELS = {"camera": 7, "rcs_left": 3, "rcs_right": 3, "air_temperature": 4, "friction_observer": 8}
@@ -460,3 +460,34 @@ def test_bad_readings_raise():
 def test_kernels_are_cached_on_disk():
     for fn in (K.step, K.run, K.marginals):
         assert type(fn._cache).__name__ != "NullCache"
+
+
+# -- sampling from the model ------------------------------------------------------
+
+def test_sampled_chain_steps_follow_expm():
+    """The sampler's jumps of a chain over one gap have the law of expm(Q dt)."""
+    q = np.array([[-1.0, 0.9, 0.1], [0.1, -1.0, 0.9], [0.9, 0.1, -1.0]])
+    var = Variable("Z", ["a", "b", "c"])
+    model = DynamicNetwork(BayesNet([CPT(var, (), [1.0, 0.0, 0.0])]), {"Z": CTMC(q)}, [])
+    rng = np.random.default_rng(SEED)
+    ends = [model.sample([0.0, 0.7], [0.0, 0.0], [None, None], rng)[1][1, 0] for _ in range(20000)]
+    freq = np.bincount(ends, minlength=3) / len(ends)
+    np.testing.assert_allclose(freq, scipy.linalg.expm(q * 0.7)[0], rtol=0, atol=0.015)
+
+
+def test_filter_tracks_a_drive_sampled_from_the_model():
+    model = dbn.road_model()
+    rng = np.random.default_rng(SEED)
+    n = 3000
+    times = np.cumsum(rng.exponential(0.05, n))
+    odometer = 15.0 * times
+    names = [str(x) for x in rng.choice(list(model.channels), size=n, p=[0.4, 0.2, 0.2, 0.05, 0.15])]
+    readings, truth = model.sample(times, odometer, names, rng)
+    f = model.filter()
+    index = model.compiled.channel_index
+    out, _, status = f.run(times, odometer, [index[x] for x in names], readings)
+    assert np.all(status == K.OK)
+    for var in ("R", "W"):
+        guess = out[:, model.compiled.out_slices[var]].argmax(axis=1)
+        accuracy = np.mean(guess[200:] == truth[200:, model.axis[var]])
+        assert accuracy > 0.9, f"{var}: {accuracy:.3f} (seed {SEED})"

@@ -1,0 +1,90 @@
+"""Dynamic filtering per event on a realistic stream: the compiled batch kernel
+next to a plain numpy dense forward filter on the same model, in one run.
+
+The arithmetic of one event is counted from the compiled model: each
+transition of a k-state axis reads the whole state (a relaxation costs 3
+multiply-adds per entry, a general chain k), an update 2, the marginals 1.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+import dbn
+from dbn import _filter_kernels as K
+from dbn.dense import DenseFilter
+
+from .common import summarise
+from .streams_mix import event_arrays
+
+
+def multiply_adds(model) -> dict:
+    c = model.compiled
+    n = model.size
+    ops = {}
+    for op in range(c.mi[K.I_NOPS]):
+        r = c.mi[K.I_OPS] + op * K.OP_W
+        ops[model.order[op]] = 3 * n if c.mi[r] == K.OP_RELAX else int(c.mi[r + 1]) * n
+    predict = sum(ops.values())
+    return {"state_size": n, "predict": predict, "per_transition": ops, "update": 2 * n, "marginals": n,
+            "per_event": predict + 3 * n}
+
+
+def run(quick: bool) -> dict:
+    model = dbn.road_model()
+    duration = 200.0 if quick else 1000.0
+    t, s, c, v = event_arrays(model, duration)
+    span_t, span_s = t[-1] + 0.01, s[-1] + 0.15
+    warm_repeats = 1 if quick else max(1, int(np.ceil(1e6 / len(t))))
+    f = model.filter()
+    f.run(t[:10], s[:10], c[:10], v[:10])  # compile / load from the cache
+    f = model.filter()
+    offset = 0
+    for _ in range(warm_repeats):  # steady state: the stream goes on, shifted in time and distance
+        f.run(t + offset * span_t, s + offset * span_s, c, v)
+        offset += 1
+    chunk = 20_000 if quick else 100_000
+    samples = []
+    for _ in range(5 if quick else 15):
+        lo = int(np.random.default_rng(offset).integers(0, max(1, len(t) - chunk)))
+        sl = slice(lo, lo + chunk)
+        tt, ss = t[sl] + offset * span_t, s[sl] + offset * span_s
+        t0 = time.perf_counter_ns()
+        f.run(tt, ss, c[sl], v[sl])
+        samples.append((time.perf_counter_ns() - t0) / (sl.stop - sl.start))
+        offset += 1
+    kernel = summarise(samples)
+    kernel["events_before_timing"] = int(warm_repeats * len(t))
+
+    # the dense numpy filter, on the first events of the same stream
+    n_dense = 8 if quick else 30
+    names = {i: name for name, i in model.compiled.channel_index.items()}
+    dense = DenseFilter(model)
+    fast = model.filter()
+    dense_ns = []
+    worst = 0.0
+    for e in range(n_dense):
+        ch = names.get(int(c[e]))
+        value = int(v[e]) if ch is not None else None
+        t0 = time.perf_counter_ns()
+        dense.step(float(t[e]), float(s[e]), ch, value)
+        dense.marginals()
+        dense_ns.append(time.perf_counter_ns() - t0)
+        fast.step(float(t[e]), float(s[e]), ch, value)
+        got, want = fast.marginals(), dense.marginals()
+        worst = max(worst, max(float(np.abs(got[k] - want[k]).max()) for k in want))
+    dense_stats = summarise(dense_ns)
+    arithmetic = multiply_adds(model)
+    return {
+        "model": repr(model),
+        "stream": f"{len(t)} events over {duration:.0f} s, reused with shifted times",
+        "arithmetic": arithmetic,
+        "results": {
+            "roadbn batch kernel": {**kernel, "ratio_to_roadbn": 1.0, "max_abs_diff_to_roadbn": 0.0},
+            "numpy dense forward filter": {**dense_stats,
+                                           "ratio_to_roadbn": dense_stats["median_us"] / kernel["median_us"],
+                                           "max_abs_diff_to_roadbn": worst},
+        },
+        "target_us": 3.0,
+    }
