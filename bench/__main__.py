@@ -66,7 +66,14 @@ def render_readme(doc: dict) -> str:
         lines += ["", f"Target: {d['target_us']:.0f} µs per event; measured {k:.2f} µs "
                   f"({k / d['target_us']:.1f}x the target). The kernel's time is the median over chunks "
                   f"of events after {d['results']['roadbn batch kernel']['events_before_timing']:,} "
-                  "events of the same stream; the dense filter's is per event.", ""]
+                  "events of the same stream; the dense filter's is per event.",
+                  "",
+                  f"Why: every event applies {len(a['per_transition'])} transitions, each a pass over the "
+                  f"whole state, then the update and the marginals; that is the {a['per_event']:,} "
+                  f"multiply-adds above, done at {a['per_event'] / (k * 1e3):.1f} multiply-adds per ns. "
+                  "The passes over axes with short contiguous runs (the last axes of the layout) "
+                  "vectorise poorly, and each pass is bound by loads and stores rather than arithmetic.",
+                  ""]
     return "\n".join(lines)
 
 
