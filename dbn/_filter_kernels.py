@@ -19,11 +19,14 @@ from ._numba import jit
 (I_N, I_NOPS, I_NCH, I_NTR, I_NAX, I_OPS, I_CH, I_TR, I_AX, I_NOUT, I_BELIEF, I_LCUR, I_BLOCK,
  I_BCFG) = range(14)
 HEADER = 14
-# transition rows
+# transition rows: kind, k, outer, inner, n_cfg, cfg_off (parent configuration at each
+# (outer, inner) position), tab_off (C, n_cfg x k), full_off (relaxation: C laid out like
+# the state; chain: its generator), clock (chain: 0 time, 1 distance), rate_off (1/tau, 1/L)
 OP_W = 10
 OP_RELAX, OP_CHAIN = 0, 1
-# channel rows: k_obs, n_rows, code_off, tab_off, via, f_off (outlier, decorrelation), n_codes, spare
-CH_W = 8
+# channel rows: k_obs, n_rows (of its table), code_off (its rows' code at each state entry),
+# tab_off, via (the transient it hangs on, or -1), f_off (outlier, decorrelation)
+CH_W = 6
 # transient rows: k, n_cfg, code_off, c_off, lcur_off (into state), out_off,
 # then how its parents' marginal is found: from the block sums of one leading
 # axis (lead >= 0) or of the trailing block (lead = -1) through block_code_off,
@@ -318,7 +321,7 @@ def predict(mi, mf, p, dt, ds, work, kmat):
 
 @jit
 def channel_likelihood(mi, mf, state, c, obs, soft, t, lik):
-    """The channel's likelihood over its table rows, with outlier and tempering; returns the row count."""
+    """The channel's likelihood over its table rows, with outlier and tempering, into ``lik``."""
     r = mi[I_CH] + c * CH_W
     kobs = mi[r]
     nrows = mi[r + 1]
@@ -348,7 +351,6 @@ def channel_likelihood(mi, mf, state, c, obs, soft, t, lik):
         if alpha != 1.0:
             v = v ** alpha
         lik[row] = v
-    return nrows
 
 
 @jit

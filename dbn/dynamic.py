@@ -71,7 +71,6 @@ class DynamicNetwork:
             slice_net.variable(v)
         self.persistent = tuple(n for n in names if n in self.transitions)
         self.transient = tuple(n for n in names if n not in self.transitions and slice_net.children(n))
-        evidence_nodes = {c.node for c in channels}
         for n in names:
             if n in self.transitions:
                 bad = [p for p in slice_net.parents(n) if p not in self.transitions]
@@ -106,7 +105,6 @@ class DynamicNetwork:
         self.size = math.prod(self.shape)
         self.axis = {v: i for i, v in enumerate(self.persistent)}
         self._compiled = None
-        del evidence_nodes
 
     def _layout_rank(self, var: str):
         """Outer axes first: general chains, then relaxations with parents (most
@@ -421,10 +419,9 @@ class Compiled:
             table, rows = model._obs_table(ch)
             via = model._via(ch)
             row = [table.shape[1], table.shape[0], 0, put_f(table), -1,
-                   put_f([ch.outlier, ch.decorrelation]), 0, 0]
+                   put_f([ch.outlier, ch.decorrelation])]
             if via is None:
                 row[2] = put_i(codes(rows))
-                row[6] = table.shape[0]
             else:
                 row[4] = model.transient.index(via)
             chans.append(row)
