@@ -63,16 +63,9 @@ class PyAgrum:
     def __init__(self, net):
         import pyagrum as gum
 
-        bn = gum.BayesNet("paper")
-        for n, v in net.variables.items():
-            bn.add(gum.LabelizedVariable(n, n, list(v.states)))
-        for n, cpt in net.cpts.items():
-            for p in cpt.parents:
-                bn.addArc(p.name, n)
-        for n, cpt in net.cpts.items():
-            ours = [p.name for p in cpt.parents] + [n]
-            theirs = list(reversed(bn.cpt(n).names))
-            bn.cpt(n).fillWith(cpt.table.transpose([ours.index(v) for v in theirs]).ravel().tolist())
+        from dbn.interop import to_pyagrum
+
+        bn = to_pyagrum(net)
         self.ie = gum.LazyPropagation(bn)
         self.ie.setEvidence({s: 0 for s in SENSORS})
 

@@ -1,17 +1,17 @@
-"""roadbn's probability core: discrete Bayesian networks and exact inference.
+"""roadbn's probability core: discrete Bayesian networks, exact inference, and
+the two-slice dynamic network with its compiled forward filter.
 
-``dbn`` knows probability and nothing of files of sensor data, sensors or time
-ordering: those live in ``sensors`` and ``streams``.
+``dbn`` knows probability and nothing of files, sensors or time ordering:
+those live in ``sensors`` and ``streams``.
 """
+from .dynamic import Channel, DynamicNetwork, ForwardFilter
 from .network import CPT, BayesNet, Variable
 from .paper import CAMERA_CLASSES, load_confusion_matrix, load_network, paper_network
+from .road import road_model
+from .transitions import CTMC, Relaxation
 
 __all__ = [
     "BayesNet", "CPT", "Variable", "CAMERA_CLASSES",
     "load_confusion_matrix", "load_network", "paper_network",
+    "Channel", "DynamicNetwork", "ForwardFilter", "road_model", "CTMC", "Relaxation",
 ]
-from .dynamic import Channel, DynamicNetwork, ForwardFilter  # noqa: E402
-from .road import road_model  # noqa: E402
-from .transitions import CTMC, Relaxation  # noqa: E402
-
-__all__ += ["Channel", "DynamicNetwork", "ForwardFilter", "road_model", "CTMC", "Relaxation"]

@@ -4,35 +4,14 @@ import pytest
 
 gum = pytest.importorskip("pyagrum")
 
+from dbn.interop import to_pyagrum  # noqa: E402
+
 SEED = 424242
-
-
-def to_agrum(net):
-    bn = gum.BayesNet("roadbn")
-    for name, var in net.variables.items():
-        bn.add(gum.LabelizedVariable(name, name, list(var.states)))
-    for name, cpt in net.cpts.items():
-        for p in cpt.parents:
-            bn.addArc(p.name, name)
-    for name, cpt in net.cpts.items():
-        bn.cpt(name).fillWith(agrum_order(bn, cpt).ravel().tolist())
-    return bn
-
-
-def agrum_order(bn, cpt):
-    """Our table (parents..., child) with its axes in the order of pyAgrum's ``toarray``.
-
-    pyAgrum's first variable (the child) varies fastest in a flat fill, so
-    its array has the variables in reverse.
-    """
-    ours = [p.name for p in cpt.parents] + [cpt.variable.name]
-    theirs = list(reversed(bn.cpt(cpt.variable.name).names))
-    return cpt.table.transpose([ours.index(v) for v in theirs])
 
 
 @pytest.fixture(scope="module")
 def agrum_net(paper_net):
-    return to_agrum(paper_net)
+    return to_pyagrum(paper_net)
 
 
 def agrum_posterior(bn, query, evidence):
@@ -45,10 +24,15 @@ def agrum_posterior(bn, query, evidence):
     return np.array(ie.posterior(query).toarray())
 
 
-def test_paper_cpts_survive_the_bridge(paper_net, agrum_net):
+def test_paper_cpts_survive_the_export(paper_net, agrum_net):
+    """Every row of every table, looked up in pyAgrum by the parents' state names."""
+    import itertools
+
     for name, cpt in paper_net.cpts.items():
-        table = np.array(agrum_net.cpt(name).toarray())
-        np.testing.assert_array_equal(table, agrum_order(agrum_net, cpt))
+        for config in itertools.product(*(range(p.card) for p in cpt.parents)):
+            where = {p.name: p.states[i] for p, i in zip(cpt.parents, config)}
+            row = np.array(agrum_net.cpt(name)[where]).ravel()
+            np.testing.assert_array_equal(row, cpt.table[config], err_msg=f"{name} {where}")
 
 
 def test_posteriors_equal_pyagrum(paper_net, agrum_net):
