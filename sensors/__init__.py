@@ -1,4 +1,7 @@
-"""roadbn's sensor models: from raw readings to likelihoods over network nodes.
+"""roadbn's sensor models: from raw readings to evidence on network nodes, and back.
 
 ``sensors`` knows no time ordering and no files; ``streams`` calls it.
 """
+from .readings import AcousticSensor, AirTemperature, Camera, Evidence, FrictionClass
+
+__all__ = ["AcousticSensor", "AirTemperature", "Camera", "Evidence", "FrictionClass"]
