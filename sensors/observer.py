@@ -1,0 +1,206 @@
+"""The model-based friction observer: an unscented Kalman filter on the two-track model.
+
+State (r, beta, omega_1..4, v, mu_max), as in the paper; inputs each 10 ms
+from the bus: the steering angle at the wheels and the four wheel torques;
+measurements: the four wheel speeds, the yaw rate and the longitudinal and
+lateral accelerations (units and signs in :mod:`sensors.vehicle`). After each
+step it computes the sensitivities S_mu,x,i and S_mu,y,i of paper eq. 2 at
+its estimate and emits (mu_max, standard deviation) only while one of them
+exceeds ``threshold``; otherwise it emits nothing.
+
+filterpy's UKF is used through :class:`GuardedUKF`, which propagates every
+sigma point in one compiled call and keeps the covariance symmetric positive
+definite (filterpy's own UKF can lose it and then fails in a Cholesky).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+from dbn._numba import jit
+
+from .vehicle import AUX_AX, AUX_AY, AUX_SX, AUX_SY, N_AUX, VehicleParams, dynamics, step
+
+MU_RANGE = (0.05, 1.5)
+
+
+def nearest_pd(p: np.ndarray, floor: float = 1e-12) -> np.ndarray:
+    """The symmetric matrix nearest to ``p`` with eigenvalues >= ``floor`` (relative to its scale)."""
+    sym = 0.5 * (p + p.T)
+    w, v = np.linalg.eigh(sym)
+    scale = max(float(np.max(np.abs(w))), 1e-300)
+    return (v * np.maximum(w, floor * scale)) @ v.T
+
+
+class GuardedUKF(UnscentedKalmanFilter):
+    """filterpy's UKF with batched sigma-point functions and a covariance kept positive definite.
+
+    ``fx_batch(sigmas, dt, **fx_args)`` and ``hx_batch(sigmas, **hx_args)``
+    map every sigma point at once; without them the per-point ``fx``/``hx``
+    of filterpy are used. No ``LinAlgError`` escapes: a covariance that is not
+    positive definite is replaced by its nearest positive definite matrix.
+    """
+
+    def __init__(self, *args, fx_batch=None, hx_batch=None, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.fx_batch = fx_batch
+        self.hx_batch = hx_batch
+        self.repairs = 0
+
+    def _guard(self):
+        self.P = 0.5 * (self.P + self.P.T)
+        try:
+            np.linalg.cholesky(self.P)
+        except np.linalg.LinAlgError:
+            self.P = nearest_pd(self.P)
+            self.repairs += 1
+
+    def compute_process_sigmas(self, dt, fx=None, **fx_args):
+        self._guard()
+        sigmas = self.points_fn.sigma_points(self.x, self.P)
+        if self.fx_batch is not None and fx is None:
+            self.sigmas_f = self.fx_batch(sigmas, dt, **fx_args)
+            return
+        fx = fx or self.fx
+        for i, s in enumerate(sigmas):
+            self.sigmas_f[i] = fx(s, dt, **fx_args)
+
+    def predict(self, dt=None, UT=None, fx=None, **fx_args):
+        super().predict(dt, UT, fx, **fx_args)
+        self._guard()
+
+    def update(self, z, R=None, UT=None, hx=None, **hx_args):
+        if self.hx_batch is None or hx is not None or z is None:
+            super().update(z, R, UT, hx, **hx_args)
+        else:
+            # filterpy's update with the measurement sigmas computed in one batch
+            hx_batch = self.hx_batch
+            self.hx = lambda s, **kw: hx_batch(s[None, :], **kw)[0]
+            super().update(z, R, UT, None, **hx_args)
+        self._guard()
+
+
+@jit
+def propagate(sigmas, u, p, dt, out):
+    """The process model for every sigma point: the vehicle step with the point's own mu."""
+    aux = np.zeros(N_AUX)
+    dx = np.zeros(7)
+    new = np.zeros(7)
+    mu = np.empty(4)
+    for k in range(sigmas.shape[0]):
+        mu[:] = min(max(sigmas[k, 7], MU_RANGE[0]), MU_RANGE[1])
+        aux[:] = 0.0
+        step(sigmas[k, :7], u, mu, p, dt, new, aux, dx)
+        out[k, :7] = new
+        out[k, 7] = sigmas[k, 7]
+
+
+@jit
+def measure(sigmas, u, p, out, sens):
+    """The measurement model for every sigma point: wheel speeds, yaw rate, a_x, a_y.
+
+    ``sens`` gets, per point, the largest |S_mu| over the four wheels and both directions.
+    """
+    aux = np.zeros(N_AUX)
+    dx = np.zeros(7)
+    mu = np.empty(4)
+    for k in range(sigmas.shape[0]):
+        mu[:] = min(max(sigmas[k, 7], MU_RANGE[0]), MU_RANGE[1])
+        aux[:] = 0.0
+        dynamics(sigmas[k, :7], u, mu, p, dx, aux)
+        for i in range(4):
+            out[k, i] = sigmas[k, 2 + i]
+        out[k, 4] = sigmas[k, 0]
+        out[k, 5] = aux[AUX_AX]
+        out[k, 6] = aux[AUX_AY]
+        best = 0.0
+        for i in range(4):
+            best = max(best, abs(aux[AUX_SX + i]), abs(aux[AUX_SY + i]))
+        sens[k] = best
+
+
+@dataclass(frozen=True)
+class ObserverSettings:
+    """Tuning of the friction observer (standard deviations per 10 ms step unless said otherwise)."""
+
+    mu0: float = 0.7            # initial estimate: the middle of the range of dry and wet roads
+    mu0_std: float = 0.3
+    mu_walk: float = 0.004      # random walk of mu_max per step (0.04 per second)
+    threshold: float = 0.05     # sensitivity |S_mu| above which an estimate is emitted
+    q_yaw: float = 0.005        # rad/s
+    q_beta: float = 0.001       # rad
+    q_omega: float = 0.1        # rad/s: the torques are known to about 2 %
+    q_speed: float = 0.01       # m/s
+    r_omega: float = 0.03       # rad/s, wheel-speed sensors
+    r_yaw: float = 0.002        # rad/s
+    r_accel: float = 0.15       # m/s^2: the sensors' 0.05 plus the model's load-transfer error
+    min_speed: float = 3.0      # m/s: below it the observer only follows and emits nothing
+
+
+@dataclass(frozen=True)
+class Estimate:
+    mu: float
+    std: float
+    sensitivity: float
+
+
+class FrictionObserver:
+    """The friction observer, fed one 100 Hz bus sample at a time by :meth:`step`."""
+
+    def __init__(self, params: VehicleParams | None = None, settings: ObserverSettings | None = None,
+                 dt: float = 0.01):
+        self.params = params or VehicleParams()
+        self.settings = s = settings or ObserverSettings()
+        self.dt = dt
+        self._p = self.params.array()
+        points = MerweScaledSigmaPoints(8, alpha=0.5, beta=2.0, kappa=0.0)
+        self.ukf = GuardedUKF(dim_x=8, dim_z=7, dt=dt, fx=None, hx=None, points=points,
+                              fx_batch=self._fx_batch, hx_batch=self._hx_batch)
+        self.ukf.Q = np.diag(np.array([s.q_yaw, s.q_beta] + [s.q_omega] * 4 + [s.q_speed, s.mu_walk]) ** 2)
+        self.ukf.R = np.diag(np.array([s.r_omega] * 4 + [s.r_yaw, s.r_accel, s.r_accel]) ** 2)
+        self.started = False
+        self._u = np.zeros(5)
+        self._sens = np.zeros(17)
+
+    def _fx_batch(self, sigmas, dt, u):
+        out = np.empty_like(sigmas)
+        propagate(np.ascontiguousarray(sigmas), u, self._p, dt, out)
+        return out
+
+    def _hx_batch(self, sigmas, u):
+        out = np.empty((sigmas.shape[0], 7))
+        sens = np.empty(sigmas.shape[0])
+        measure(np.ascontiguousarray(sigmas), u, self._p, out, sens)
+        return out
+
+    def _start(self, omegas, yaw_rate):
+        s = self.settings
+        v0 = float(np.mean(omegas[2:])) * self.params.wheel_radius
+        self.ukf.x = np.array([yaw_rate, 0.0, *omegas, v0, s.mu0])
+        self.ukf.P = np.diag(np.array([0.02, 0.01, 0.1, 0.1, 0.1, 0.1, 0.3, s.mu0_std]) ** 2)
+        self.started = True
+
+    def step(self, steering, torques, omegas, yaw_rate, ax, ay) -> Estimate | None:
+        """One bus sample (steering [rad at the wheels], 4 torques [N m], 4 wheel speeds [rad/s],
+        yaw rate [rad/s], a_x and a_y [m/s^2]); returns an estimate or None."""
+        values = np.array([steering, *torques, *omegas, yaw_rate, ax, ay], dtype=np.float64)
+        if values.shape != (12,) or not np.all(np.isfinite(values)):
+            raise ValueError(f"friction observer: bus sample must be 12 finite numbers, got {values.tolist()}")
+        omegas = values[5:9]
+        if not self.started:
+            self._start(omegas, yaw_rate)
+        self._u[0] = values[0]
+        self._u[1:] = values[1:5]
+        self.ukf.predict(u=self._u)
+        self.ukf.update(values[5:12][[0, 1, 2, 3, 4, 5, 6]], u=self._u)
+        x = self.ukf.x
+        x[7] = min(max(x[7], MU_RANGE[0]), MU_RANGE[1])
+        sens = np.empty(1)
+        out = np.empty((1, 7))
+        measure(x[None, :].copy(), self._u, self._p, out, sens)
+        if x[6] < self.settings.min_speed or sens[0] < self.settings.threshold:
+            return None
+        return Estimate(float(x[7]), float(math.sqrt(max(self.ukf.P[7, 7], 0.0))), float(sens[0]))

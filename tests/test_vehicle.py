@@ -1,0 +1,146 @@
+"""The two-track model, the simulator and the friction observer."""
+import math
+
+import numpy as np
+import pytest
+from filterpy.kalman import KalmanFilter, MerweScaledSigmaPoints
+
+from sensors.observer import FrictionObserver, GuardedUKF
+from sensors.simulator import SIGNALS, Manoeuvre, simulate
+from sensors.vehicle import VehicleParams, tire
+
+COL = {n: i for i, n in enumerate(SIGNALS)}
+
+
+@pytest.mark.parametrize("mu", [0.3, 0.6, 1.0])
+def test_magic_formula_peak_and_slope(mu):
+    p = VehicleParams()
+    fz = 4000.0
+    kappas = np.linspace(0, 1, 20001)
+    fx = np.array([tire(p.slip_stiffness * k, 0.0, mu, p.shape, p.curvature)[0] for k in kappas]) * fz
+    assert fx.max() == pytest.approx(mu * fz, rel=1e-6)
+    h = 1e-7
+    slope = tire(p.slip_stiffness * h, 0.0, mu, p.shape, p.curvature)[0] * fz / h
+    assert slope == pytest.approx(p.slip_stiffness * fz, rel=1e-6)
+    alpha = 1e-7
+    lateral = tire(0.0, p.cornering_stiffness * math.tan(alpha), mu, p.shape, p.curvature)[1] * fz / alpha
+    assert lateral == pytest.approx(p.cornering_stiffness * fz, rel=1e-6)
+
+
+def test_sensitivity_is_the_derivative_in_mu():
+    p = VehicleParams()
+    for sx, sy, mu in ((0.3, 0.1, 0.8), (2.0, -1.0, 0.5), (0.05, 0.0, 1.0)):
+        _, _, dx, dy = tire(sx, sy, mu, p.shape, p.curvature)
+        h = 1e-6
+        up = tire(sx, sy, mu + h, p.shape, p.curvature)
+        down = tire(sx, sy, mu - h, p.shape, p.curvature)
+        assert dx == pytest.approx((up[0] - down[0]) / (2 * h), rel=1e-5, abs=1e-9)
+        assert dy == pytest.approx((up[1] - down[1]) / (2 * h), rel=1e-5, abs=1e-9)
+
+
+def test_coasting_loses_speed_only_to_the_resistances():
+    p = VehicleParams()
+    drive = simulate(20.0, 30.0, [(0, 1.0)], [Manoeuvre("coast", 0.0, 20.0, 0.0)], noise=False)
+    # the same resistances on a point mass carrying the wheels' rotational inertia
+    m_eff = p.mass + 4 * p.wheel_inertia / p.wheel_radius ** 2
+    v = 30.0
+    dt = 1e-4
+    expected = [v]
+    for k in range(1, len(drive.speed)):
+        for _ in range(100):
+            v -= dt * (0.5 * p.air_density * p.drag_area * v * v + p.rolling_resistance * p.mass * 9.81) / m_eff
+        expected.append(v)
+    np.testing.assert_allclose(drive.speed, expected, rtol=2e-3)
+    assert drive.speed[-1] < 30.0 - 5.0
+
+
+def test_guarded_ukf_equals_the_linear_kalman_filter():
+    """On a linear model the unscented transform is exact: same x and P at every step."""
+    rng = np.random.default_rng(7)
+    dt = 0.1
+    F = np.array([[1, dt, 0, 0], [0, 1, 0, 0], [0, 0, 1, dt], [0, 0, 0, 1.0]])
+    H = np.array([[1.0, 0, 0, 0], [0, 0, 1.0, 0]])
+    Q = np.diag([1e-3, 1e-2, 1e-3, 1e-2])
+    R = np.diag([0.5, 0.3])
+    kf = KalmanFilter(dim_x=4, dim_z=2)
+    ukf = GuardedUKF(dim_x=4, dim_z=2, dt=dt, fx=lambda x, dt: F @ x, hx=lambda x: H @ x,
+                     points=MerweScaledSigmaPoints(4, alpha=0.3, beta=2.0, kappa=0.0),
+                     fx_batch=lambda s, dt: s @ F.T, hx_batch=lambda s: s @ H.T)
+    for f in (kf, ukf):
+        f.x = np.array([0.0, 1.0, 0.0, -0.5])
+        f.P = np.eye(4)
+        f.Q, f.R = Q, R
+    kf.F, kf.H = F, H
+    truth = np.array([0.0, 1.0, 0.0, -0.5])
+    for _ in range(100):
+        truth = F @ truth + rng.normal(0, 0.05, 4)
+        z = H @ truth + rng.normal(0, 0.5, 2)
+        kf.predict()
+        kf.update(z)
+        ukf.predict()
+        ukf.update(z)
+        np.testing.assert_allclose(ukf.x, kf.x.ravel(), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(ukf.P, kf.P, rtol=0, atol=1e-9)
+
+
+def test_guarded_ukf_repairs_a_broken_covariance():
+    ukf = GuardedUKF(dim_x=2, dim_z=1, dt=0.1, fx=lambda x, dt: x, hx=lambda x: x[:1],
+                     points=MerweScaledSigmaPoints(2, alpha=0.5, beta=2.0, kappa=0.0))
+    ukf.x = np.zeros(2)
+    ukf.P = np.array([[1.0, 2.0], [2.0, 1.0]])  # indefinite
+    ukf.predict()
+    ukf.update(np.array([0.3]))
+    assert ukf.repairs >= 1
+    np.linalg.cholesky(ukf.P)
+
+
+def observe(drive):
+    obs = FrictionObserver()
+    out = []
+    for k, s in enumerate(drive.signals):
+        e = obs.step(s[COL["steering"]], s[2:6], s[6:10], s[COL["yaw_rate"]], s[COL["ax"]], s[COL["ay"]])
+        out.append((k * 0.01, e))
+    return out
+
+
+@pytest.mark.parametrize("mu", [0.3, 0.6, 1.0])
+def test_step_steer_estimate_within_0_1_in_2_s(mu):
+    start = 3.0
+    drive = simulate(6.0, 20.0, [(0, mu)], [Manoeuvre("step_steer", start, 3.0, 0.04)], seed=3)
+    estimates = [(t, e) for t, e in observe(drive) if e is not None and start <= t <= start + 2.0]
+    assert estimates, "no estimate during the step steer"
+    t_last, e_last = estimates[-1]
+    assert abs(e_last.mu - mu) < 0.1, (mu, t_last, e_last)
+
+
+@pytest.mark.xfail(strict=True, reason="straight braking: with every wheel braked and no speed "
+                   "measurement the absolute slip, and so mu, is not observable yet (issue 4 note)")
+@pytest.mark.parametrize("mu", [0.6, 1.0])
+def test_braking_estimate_within_0_1_in_2_s(mu):
+    start = 3.0
+    drive = simulate(6.0, 20.0, [(0, mu)], [Manoeuvre("brake", start, 3.0, 0.3 * 9.81)], seed=3)
+    estimates = [e for t, e in observe(drive) if e is not None and start <= t <= start + 2.0]
+    assert estimates and abs(estimates[-1].mu - mu) < 0.1
+
+
+def test_constant_speed_emits_nothing():
+    for mu in (0.3, 1.0):
+        drive = simulate(8.0, 25.0, [(0, mu)], [], seed=4)
+        assert all(e is None for _, e in observe(drive))
+
+
+def test_bad_bus_samples():
+    obs = FrictionObserver()
+    with pytest.raises(ValueError, match="friction observer: bus sample must be 12 finite numbers"):
+        obs.step(0.0, [0.0] * 4, [60.0, 60.0, float("nan"), 60.0], 0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="friction observer"):
+        obs.step(0.0, [0.0] * 3, [60.0] * 4, 0.0, 0.0, 0.0)
+    assert not obs.started
+
+
+def test_road_mu_changes_with_distance_under_each_wheel():
+    drive = simulate(4.0, 20.0, [(0, 1.0), (40.0, 0.3)], [], noise=False)
+    assert drive.mu[0] == 1.0 and drive.mu[-1] == 0.3
+    assert np.all(np.diff(drive.distance) > 0)
+    with pytest.raises(ValueError, match="unknown manoeuvre"):
+        Manoeuvre("drift", 0.0, 1.0, 1.0)
