@@ -7,11 +7,11 @@ import json
 import sys
 from pathlib import Path
 
-from . import dynamic, static
+from . import dynamic, observer, static
 from .common import machine
 
 HERE = Path(__file__).parent
-SUITES = {"static": static.run, "dynamic": dynamic.run}
+SUITES = {"static": static.run, "dynamic": dynamic.run, "observer": observer.run}
 #: Largest disagreement with an exact peer that ``--check`` accepts.
 CHECK_TOL = 1e-9
 EXACT_PEERS = {"static": ("pyAgrum LazyPropagation", "numpy einsum"),
@@ -74,6 +74,12 @@ def render_readme(doc: dict) -> str:
                   "The passes over axes with short contiguous runs (the last axes of the layout) "
                   "vectorise poorly, and each pass is bound by loads and stores rather than arithmetic.",
                   ""]
+    if "observer" in doc["suites"]:
+        o = doc["suites"]["observer"]
+        r = o["results"]["roadbn FrictionObserver.step"]
+        lines += ["## Friction observer, one step (predict and update)", "",
+                  f"Drive: {o['drive']}. Median {r['median_us']:.1f} µs, p99 {r['p99_us']:.1f} µs per step; "
+                  f"target {o['target_us']:.0f} µs ({r['median_us'] / o['target_us']:.1f}x the target).", ""]
     return "\n".join(lines)
 
 

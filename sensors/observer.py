@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter, unscented_transform
 
 from dbn._numba import jit
 
@@ -69,18 +69,47 @@ class GuardedUKF(UnscentedKalmanFilter):
             self.sigmas_f[i] = fx(s, dt, **fx_args)
 
     def predict(self, dt=None, UT=None, fx=None, **fx_args):
-        super().predict(dt, UT, fx, **fx_args)
+        if self.fx_batch is None or UT is not None or fx is not None:
+            super().predict(dt, UT, fx, **fx_args)
+            self._guard()
+            return
+        # filterpy's predict, with the process sigmas computed in one batch
+        self.compute_process_sigmas(self._dt if dt is None else dt, **fx_args)
+        self.x, self.P = unscented_transform(self.sigmas_f, self.Wm, self.Wc, self.Q, self.x_mean,
+                                             self.residual_x)
         self._guard()
+        self.sigmas_f = self.points_fn.sigma_points(self.x, self.P)
+        self.x_prior = self.x.copy()
+        self.P_prior = self.P.copy()
+
+    def cross_variance(self, x, z, sigmas_f, sigmas_h):
+        """sum_i Wc_i (f_i - x)(h_i - z)^T, in one product (filterpy loops over the points)."""
+        if self.residual_x is not np.subtract or self.residual_z is not np.subtract:
+            return super().cross_variance(x, z, sigmas_f, sigmas_h)
+        dx = sigmas_f - x
+        dz = sigmas_h - z
+        return (dx * self.Wc[:, None]).T @ dz
 
     def update(self, z, R=None, UT=None, hx=None, **hx_args):
-        if self.hx_batch is None or hx is not None or z is None:
+        if self.hx_batch is None or hx is not None or z is None or UT is not None:
             super().update(z, R, UT, hx, **hx_args)
-        else:
-            # filterpy's update with the measurement sigmas computed in one batch
-            hx_batch = self.hx_batch
-            self.hx = lambda s, **kw: hx_batch(s[None, :], **kw)[0]
-            super().update(z, R, UT, None, **hx_args)
+            self._guard()
+            return
+        # filterpy's update, with the measurement sigmas computed in one batch
+        R = self.R if R is None else (np.eye(self._dim_z) * R if np.isscalar(R) else R)
+        self.sigmas_h = np.atleast_2d(self.hx_batch(self.sigmas_f, **hx_args))
+        zp, self.S = unscented_transform(self.sigmas_h, self.Wm, self.Wc, R, self.z_mean, self.residual_z)
+        self.SI = self.inv(self.S)
+        pxz = self.cross_variance(self.x, zp, self.sigmas_f, self.sigmas_h)
+        self.K = pxz @ self.SI
+        self.y = self.residual_z(z, zp)
+        self.x = self.state_add(self.x, self.K @ self.y)
+        self.P = self.P - self.K @ self.S @ self.K.T
+        self.z = np.array(z, copy=True)
         self._guard()
+        self.x_post = self.x.copy()
+        self.P_post = self.P.copy()
+        self._log_likelihood = self._likelihood = self._mahalanobis = None
 
 
 @jit
