@@ -28,7 +28,8 @@ def render_readme(doc: dict) -> str:
         "",
         f"Machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, "
         + ", ".join(f"{k} {v}" for k, v in m["versions"].items() if v) + ".",
-        f"Run: {doc['date']}{' (quick)' if doc['quick'] else ''}.",
+        f"Run: {doc['date']}{' (quick)' if doc['quick'] else ''}; each suite below ran its peers side by side "
+        "in one process.",
         "",
     ]
     if "static" in doc["suites"]:
@@ -79,7 +80,9 @@ def render_readme(doc: dict) -> str:
         r = o["results"]["roadbn FrictionObserver.step"]
         lines += ["## Friction observer, one step (predict and update)", "",
                   f"Drive: {o['drive']}. Median {r['median_us']:.1f} µs, p99 {r['p99_us']:.1f} µs per step; "
-                  f"target {o['target_us']:.0f} µs ({r['median_us'] / o['target_us']:.1f}x the target).", ""]
+                  f"target {o['target_us']:.0f} µs ({r['median_us'] / o['target_us']:.1f}x the target).",
+                  "", f"Simulator: a 10-minute drive (60,000 bus samples, 600,000 plant steps) in "
+                  f"{o['simulate_10_min_s']:.1f} s.", ""]
     return "\n".join(lines)
 
 
@@ -101,14 +104,18 @@ def main(argv=None) -> int:
                         help="fail if roadbn disagrees with an exact peer beyond 1e-9")
     parser.add_argument("--suite", choices=sorted(SUITES), action="append", help="run only these suites")
     args = parser.parse_args(argv)
-    doc = {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-           "quick": args.quick, "machine": machine(), "suites": {}}
-    for name in args.suite or SUITES:
-        print(f"running {name} ...", flush=True)
-        doc["suites"][name] = SUITES[name](args.quick)
+    now = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
     out_dir = HERE / "results"
     out_dir.mkdir(exist_ok=True)
     target = out_dir / ("quick.json" if args.quick else "latest.json")
+    doc = {"date": now, "quick": args.quick, "machine": machine(), "suites": {}}
+    if args.suite and target.exists():
+        # a partial run replaces only its suites; each suite's peers still ran side by side
+        kept = json.loads(target.read_text())
+        doc["suites"] = kept.get("suites", {})
+    for name in args.suite or SUITES:
+        print(f"running {name} ...", flush=True)
+        doc["suites"][name] = {**SUITES[name](args.quick), "date": now}
     target.write_text(json.dumps(doc, indent=2) + "\n")
     print(f"wrote {target}")
     if not args.quick:

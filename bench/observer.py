@@ -1,7 +1,8 @@
-"""The friction observer: time per 100 Hz step (predict and update), median, on one core."""
+"""The friction observer: time per 100 Hz step (predict and update), median, on one core;
+and the simulator: the time of a 10-minute drive."""
 from __future__ import annotations
 
-import numpy as np
+import time
 
 from sensors.observer import FrictionObserver
 from sensors.simulator import SIGNALS, Manoeuvre, simulate
@@ -18,5 +19,9 @@ def run(quick: bool) -> dict:
             for s in drive.signals]
     obs = FrictionObserver()
     timing = time_calls(obs.step, rows, repeats=300 if quick else 3000, warmup=100)
+    t0 = time.perf_counter()
+    simulate(600.0, 20.0, [(0, 1.0), (3000, 0.5), (6000, 0.9)],
+             [Manoeuvre("sine_steer", 100.0, 60.0, 0.02), Manoeuvre("brake", 300.0, 3.0, 3.0)], seed=6)
+    sim_s = time.perf_counter() - t0
     return {"results": {"roadbn FrictionObserver.step": timing}, "target_us": 100.0,
-            "drive": "step steer and braking at 20 m/s, mu_max 0.8"}
+            "drive": "step steer and braking at 20 m/s, mu_max 0.8", "simulate_10_min_s": sim_s}
