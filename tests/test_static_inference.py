@@ -51,10 +51,12 @@ def test_paper_network_full_sensor_evidence(paper_net, paper_joint):
     names, joint = paper_joint
     sensors = ["S_C", "S_T", "S_RCS1", "S_RCS2", "S_FO"]
     rng = np.random.default_rng(SEED + 1)
+    checked = 0
     for _ in range(200):
         evidence = {s: int(rng.integers(paper_net.variables[s].card)) for s in sensors}
         for query in ("R", "W", "mu_max", "T", "P"):
-            check_query(paper_net, names, joint, query, evidence)
+            checked += check_query(paper_net, names, joint, query, evidence)
+    assert checked > 500, f"only {checked} full-evidence queries had probability > 0"
 
 
 def test_observed_node_posterior(paper_net, paper_joint):
@@ -66,11 +68,13 @@ def test_observed_node_posterior(paper_net, paper_joint):
 def test_joint_queries_match_enumeration(paper_net, paper_joint):
     names, joint = paper_joint
     rng = np.random.default_rng(SEED + 2)
+    checked = 0
     for _ in range(60):
         k = int(rng.integers(2, 4))
         query = [str(q) for q in rng.choice(names, size=k, replace=False)]
         evidence = random_evidence(rng, paper_net, max_items=4)
-        check_query(paper_net, names, joint, query, evidence)
+        checked += check_query(paper_net, names, joint, query, evidence)
+    assert checked > 40
 
 
 @pytest.mark.parametrize("seed", range(SEED, SEED + 25))
@@ -78,13 +82,15 @@ def test_random_networks_match_enumeration(seed):
     rng = np.random.default_rng(seed)
     net = random_network(rng, n_nodes=int(rng.integers(3, 8)))
     names, joint = enumerate_joint(net)
+    checked = 0
     for _ in range(30):
         query = str(rng.choice(names))
         evidence = random_evidence(rng, net, exclude=(query,))
-        check_query(net, names, joint, query, evidence)
+        checked += check_query(net, names, joint, query, evidence)
     for _ in range(10):
         query = [str(q) for q in rng.choice(names, size=min(3, len(names)), replace=False)]
-        check_query(net, names, joint, query, random_evidence(rng, net))
+        checked += check_query(net, names, joint, query, random_evidence(rng, net))
+    assert checked > 10, f"seed {seed}: only {checked} evidence sets had probability > 0"
 
 
 def test_evidence_probability(paper_net, paper_joint):
