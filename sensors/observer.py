@@ -113,17 +113,22 @@ class GuardedUKF(UnscentedKalmanFilter):
 
 
 @jit
-def propagate(sigmas, u, p, dt, out):
-    """The process model for every sigma point: the vehicle step with the point's own mu."""
+def propagate(sigmas, u, p, dt, substeps, out):
+    """The process model for every sigma point: ``substeps`` vehicle steps with the point's own mu."""
     aux = np.zeros(N_AUX)
     dx = np.zeros(7)
+    cur = np.zeros(7)
     new = np.zeros(7)
     mu = np.empty(4)
+    h = dt / substeps
     for k in range(sigmas.shape[0]):
         mu[:] = min(max(sigmas[k, 7], MU_RANGE[0]), MU_RANGE[1])
         aux[:] = 0.0
-        step(sigmas[k, :7], u, mu, p, dt, new, aux, dx)
-        out[k, :7] = new
+        cur[:] = sigmas[k, :7]
+        for _ in range(substeps):
+            step(cur, u, mu, p, h, new, aux, dx)
+            cur[:] = new
+        out[k, :7] = cur
         out[k, 7] = sigmas[k, 7]
 
 
@@ -165,8 +170,9 @@ class ObserverSettings:
     q_speed: float = 0.01       # m/s
     r_omega: float = 0.03       # rad/s, wheel-speed sensors
     r_yaw: float = 0.002        # rad/s
-    r_accel: float = 0.15       # m/s^2: the sensors' 0.05 plus the model's load-transfer error
+    r_accel: float = 0.15       # m/s^2: the sensors' 0.05 plus the model's remaining error
     min_speed: float = 3.0      # m/s: below it the observer only follows and emits nothing
+    substeps: int = 5          # model steps per 10 ms: the wheels' backward-Euler lag is one substep
 
 
 @dataclass(frozen=True)
@@ -196,7 +202,7 @@ class FrictionObserver:
 
     def _fx_batch(self, sigmas, dt, u):
         out = np.empty_like(sigmas)
-        propagate(np.ascontiguousarray(sigmas), u, self._p, dt, out)
+        propagate(np.ascontiguousarray(sigmas), u, self._p, dt, self.settings.substeps, out)
         return out
 
     def _hx_batch(self, sigmas, u):

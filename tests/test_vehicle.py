@@ -113,13 +113,22 @@ def test_step_steer_estimate_within_0_1_in_2_s(mu):
     assert abs(e_last.mu - mu) < 0.1, (mu, t_last, e_last)
 
 
-@pytest.mark.xfail(strict=True, reason="straight braking: with every wheel braked and no speed "
-                   "measurement the absolute slip, and so mu, is not observable yet (issue 4 note)")
-@pytest.mark.parametrize("mu", [0.6, 1.0])
-def test_braking_estimate_within_0_1_in_2_s(mu):
+def braking_estimates(mu):
     start = 3.0
     drive = simulate(6.0, 20.0, [(0, mu)], [Manoeuvre("brake", start, 3.0, 0.3 * 9.81)], seed=3)
-    estimates = [e for t, e in observe(drive) if e is not None and start <= t <= start + 2.0]
+    return [e for t, e in observe(drive) if e is not None and start <= t <= start + 2.0]
+
+
+def test_braking_on_a_low_friction_road():
+    estimates = braking_estimates(0.3)
+    assert estimates and abs(estimates[-1].mu - 0.3) < 0.1
+
+
+@pytest.mark.xfail(strict=True, reason="straight braking at 0.3 g uses only 30-50 % of mu 1.0 or 0.6: "
+                   "the estimate stays below the sensitivity threshold (1.0) or wanders with the noise (0.6)")
+@pytest.mark.parametrize("mu", [0.6, 1.0])
+def test_braking_estimate_within_0_1_in_2_s(mu):
+    estimates = braking_estimates(mu)
     assert estimates and abs(estimates[-1].mu - mu) < 0.1
 
 
