@@ -52,15 +52,19 @@ class GuardedUKF(UnscentedKalmanFilter):
 
     def _guard(self):
         self.P = 0.5 * (self.P + self.P.T)
+
+    def _sigma_points(self):
+        """filterpy's sigma points, repairing P first when its Cholesky factor does not exist."""
         try:
-            np.linalg.cholesky(self.P)
+            return self.points_fn.sigma_points(self.x, self.P)
         except np.linalg.LinAlgError:
             self.P = nearest_pd(self.P)
             self.repairs += 1
+            return self.points_fn.sigma_points(self.x, self.P)
 
     def compute_process_sigmas(self, dt, fx=None, **fx_args):
         self._guard()
-        sigmas = self.points_fn.sigma_points(self.x, self.P)
+        sigmas = self._sigma_points()
         if self.fx_batch is not None and fx is None:
             self.sigmas_f = self.fx_batch(sigmas, dt, **fx_args)
             return
@@ -70,7 +74,13 @@ class GuardedUKF(UnscentedKalmanFilter):
 
     def predict(self, dt=None, UT=None, fx=None, **fx_args):
         if self.fx_batch is None or UT is not None or fx is not None:
-            super().predict(dt, UT, fx, **fx_args)
+            self._guard()
+            try:
+                super().predict(dt, UT, fx, **fx_args)
+            except np.linalg.LinAlgError:
+                self.P = nearest_pd(self.P)
+                self.repairs += 1
+                super().predict(dt, UT, fx, **fx_args)
             self._guard()
             return
         # filterpy's predict, with the process sigmas computed in one batch
@@ -78,7 +88,7 @@ class GuardedUKF(UnscentedKalmanFilter):
         self.x, self.P = unscented_transform(self.sigmas_f, self.Wm, self.Wc, self.Q, self.x_mean,
                                              self.residual_x)
         self._guard()
-        self.sigmas_f = self.points_fn.sigma_points(self.x, self.P)
+        self.sigmas_f = self._sigma_points()
         self.x_prior = self.x.copy()
         self.P_prior = self.P.copy()
 
@@ -113,8 +123,13 @@ class GuardedUKF(UnscentedKalmanFilter):
 
 
 @jit
-def propagate(sigmas, u, p, dt, substeps, out):
-    """The process model for every sigma point: ``substeps`` vehicle steps with the point's own mu."""
+def propagate(sigmas, u, p, dt, substeps, acc, out):
+    """The process model for every sigma point: ``substeps`` vehicle steps with the point's own mu.
+
+    The load transfer of each substep comes from the accelerations of the one
+    before (the first from ``acc``, the filter's latest a_x, a_y), one sweep
+    per substep.
+    """
     aux = np.zeros(N_AUX)
     dx = np.zeros(7)
     cur = np.zeros(7)
@@ -123,10 +138,11 @@ def propagate(sigmas, u, p, dt, substeps, out):
     h = dt / substeps
     for k in range(sigmas.shape[0]):
         mu[:] = min(max(sigmas[k, 7], MU_RANGE[0]), MU_RANGE[1])
-        aux[:] = 0.0
+        aux[AUX_AX] = acc[0]
+        aux[AUX_AY] = acc[1]
         cur[:] = sigmas[k, :7]
         for _ in range(substeps):
-            step(cur, u, mu, p, h, new, aux, dx)
+            step(cur, u, mu, p, h, new, aux, dx, 1)
             cur[:] = new
         out[k, :7] = cur
         out[k, 7] = sigmas[k, 7]
@@ -191,18 +207,20 @@ class FrictionObserver:
         self.settings = s = settings or ObserverSettings()
         self.dt = dt
         self._p = self.params.array()
-        points = MerweScaledSigmaPoints(8, alpha=0.5, beta=2.0, kappa=0.0)
+        # numpy's Cholesky (transposed to the upper factor filterpy expects) is cheaper than scipy's here
+        points = MerweScaledSigmaPoints(8, alpha=0.5, beta=2.0, kappa=0.0,
+                                        sqrt_method=lambda a: np.linalg.cholesky(a).T)
         self.ukf = GuardedUKF(dim_x=8, dim_z=7, dt=dt, fx=None, hx=None, points=points,
                               fx_batch=self._fx_batch, hx_batch=self._hx_batch)
         self.ukf.Q = np.diag(np.array([s.q_yaw, s.q_beta] + [s.q_omega] * 4 + [s.q_speed, s.mu_walk]) ** 2)
         self.ukf.R = np.diag(np.array([s.r_omega] * 4 + [s.r_yaw, s.r_accel, s.r_accel]) ** 2)
         self.started = False
         self._u = np.zeros(5)
-        self._sens = np.zeros(17)
+        self._acc = np.zeros(2)  # the latest measured a_x, a_y: the load transfer of the next predict
 
     def _fx_batch(self, sigmas, dt, u):
         out = np.empty_like(sigmas)
-        propagate(np.ascontiguousarray(sigmas), u, self._p, dt, self.settings.substeps, out)
+        propagate(np.ascontiguousarray(sigmas), u, self._p, dt, self.settings.substeps, self._acc, out)
         return out
 
     def _hx_batch(self, sigmas, u):
@@ -229,6 +247,7 @@ class FrictionObserver:
             self._start(omegas, yaw_rate)
         self._u[0] = values[0]
         self._u[1:] = values[1:5]
+        self._acc[:] = values[10:12]
         self.ukf.predict(u=self._u)
         self.ukf.update(values[5:12][[0, 1, 2, 3, 4, 5, 6]], u=self._u)
         x = self.ukf.x

@@ -100,8 +100,13 @@ def tire(sx, sy, mu, c, e):
 
 
 @jit
-def dynamics(x, u, mu, p, dx, aux):
-    """dx/dt of the state and the aux outputs, for friction ``mu`` (one value per wheel)."""
+def dynamics(x, u, mu, p, dx, aux, sweeps=2):
+    """dx/dt of the state and the aux outputs, for friction ``mu`` (one value per wheel).
+
+    The wheel loads follow from the accelerations, which follow from the
+    loads: ``sweeps`` rounds of that, the first from the accelerations
+    already in ``aux`` (from the previous step, when stepping along).
+    """
     r = x[0]
     beta = x[1]
     v = x[6]
@@ -116,7 +121,7 @@ def dynamics(x, u, mu, p, dx, aux):
     vy = v * math.sin(beta)
     ax = aux[AUX_AX]
     ay = aux[AUX_AY]
-    for sweep in range(2):  # loads from the accelerations of the previous sweep
+    for sweep in range(sweeps):  # loads from the accelerations of the previous sweep
         fx_tot = 0.0
         fy_tot = 0.0
         mz = 0.0
@@ -149,7 +154,7 @@ def dynamics(x, u, mu, p, dx, aux):
             fx_tot += fxb
             fy_tot += fyb
             mz += xi * fyb - yi * fxb
-            if sweep == 1:
+            if sweep == sweeps - 1:
                 aux[AUX_SX + i] = sxn
                 aux[AUX_SY + i] = syn
                 aux[AUX_FZ + i] = fz
@@ -169,9 +174,9 @@ def dynamics(x, u, mu, p, dx, aux):
 
 
 @jit
-def step(x, u, mu, p, dt, out, aux, dx):
+def step(x, u, mu, p, dt, out, aux, dx, sweeps=2):
     """One semi-implicit Euler step of ``dt``: ``out`` gets the new state, ``aux`` the outputs at x."""
-    dynamics(x, u, mu, p, dx, aux)
+    dynamics(x, u, mu, p, dx, aux, sweeps)
     rad = p[P_R]
     for i in range(4):
         # each wheel implicitly in its own slip stiffness (linear tire, the stiffest case)
