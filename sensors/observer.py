@@ -35,6 +35,60 @@ def nearest_pd(p: np.ndarray, floor: float = 1e-12) -> np.ndarray:
     return (v * np.maximum(w, floor * scale)) @ v.T
 
 
+@jit
+def _sigma_points(x, p, scale, out):
+    """Van der Merwe's 2n+1 points about x with spread sqrt(scale * P) (rows of the upper factor)."""
+    n = x.shape[0]
+    upper = np.linalg.cholesky(scale * p).T
+    out[0] = x
+    for k in range(n):
+        out[k + 1] = x + upper[k]
+        out[n + k + 1] = x - upper[k]
+
+
+@jit
+def _unscented(sigmas, wm, wc, noise, mean, cov):
+    """Weighted mean and covariance (plus ``noise``) of sigma points."""
+    m, n = sigmas.shape
+    for j in range(n):
+        acc = 0.0
+        for i in range(m):
+            acc += wm[i] * sigmas[i, j]
+        mean[j] = acc
+    for a in range(n):
+        for b in range(a, n):
+            acc = 0.0
+            for i in range(m):
+                acc += wc[i] * (sigmas[i, a] - mean[a]) * (sigmas[i, b] - mean[b])
+            cov[a, b] = acc + noise[a, b]
+            cov[b, a] = cov[a, b]
+
+
+class CompiledSigmaPoints(MerweScaledSigmaPoints):
+    """filterpy's scaled sigma points and weights, the points computed in one compiled call."""
+
+    def sigma_points(self, x, P):
+        x = np.asarray(x, dtype=np.float64).ravel()
+        if x.shape[0] != self.n:
+            raise ValueError(f"expected size(x) {self.n}, but size is {x.shape[0]}")
+        out = np.empty((2 * self.n + 1, self.n))
+        scale = self.alpha ** 2 * (self.n + self.kappa)  # lambda + n, as filterpy
+        _sigma_points(x, np.ascontiguousarray(P, dtype=np.float64), scale, out)
+        return out
+
+
+def compiled_unscented_transform(sigmas, Wm, Wc, noise_cov=None, mean_fn=None, residual_fn=None):
+    """filterpy's ``unscented_transform`` for plain means and residuals, compiled."""
+    if mean_fn is not None or (residual_fn is not None and residual_fn is not np.subtract):
+        return unscented_transform(sigmas, Wm, Wc, noise_cov, mean_fn, residual_fn)
+    n = sigmas.shape[1]
+    mean = np.empty(n)
+    cov = np.empty((n, n))
+    noise = np.zeros((n, n)) if noise_cov is None else np.asarray(noise_cov, dtype=np.float64)
+    _unscented(np.ascontiguousarray(sigmas, dtype=np.float64), Wm, Wc, noise, mean, cov)
+    return mean, cov
+
+
 class GuardedUKF(UnscentedKalmanFilter):
     """filterpy's UKF with batched sigma-point functions and a covariance kept positive definite.
 
@@ -85,8 +139,8 @@ class GuardedUKF(UnscentedKalmanFilter):
             return
         # filterpy's predict, with the process sigmas computed in one batch
         self.compute_process_sigmas(self._dt if dt is None else dt, **fx_args)
-        self.x, self.P = unscented_transform(self.sigmas_f, self.Wm, self.Wc, self.Q, self.x_mean,
-                                             self.residual_x)
+        self.x, self.P = compiled_unscented_transform(self.sigmas_f, self.Wm, self.Wc, self.Q, self.x_mean,
+                                                      self.residual_x)
         self._guard()
         self.sigmas_f = self._sigma_points()
         self.x_prior = self.x.copy()
@@ -108,7 +162,8 @@ class GuardedUKF(UnscentedKalmanFilter):
         # filterpy's update, with the measurement sigmas computed in one batch
         R = self.R if R is None else (np.eye(self._dim_z) * R if np.isscalar(R) else R)
         self.sigmas_h = np.atleast_2d(self.hx_batch(self.sigmas_f, **hx_args))
-        zp, self.S = unscented_transform(self.sigmas_h, self.Wm, self.Wc, R, self.z_mean, self.residual_z)
+        zp, self.S = compiled_unscented_transform(self.sigmas_h, self.Wm, self.Wc, R, self.z_mean,
+                                                  self.residual_z)
         self.SI = self.inv(self.S)
         pxz = self.cross_variance(self.x, zp, self.sigmas_f, self.sigmas_h)
         self.K = pxz @ self.SI
@@ -207,9 +262,7 @@ class FrictionObserver:
         self.settings = s = settings or ObserverSettings()
         self.dt = dt
         self._p = self.params.array()
-        # numpy's Cholesky (transposed to the upper factor filterpy expects) is cheaper than scipy's here
-        points = MerweScaledSigmaPoints(8, alpha=0.5, beta=2.0, kappa=0.0,
-                                        sqrt_method=lambda a: np.linalg.cholesky(a).T)
+        points = CompiledSigmaPoints(8, alpha=0.5, beta=2.0, kappa=0.0)
         self.ukf = GuardedUKF(dim_x=8, dim_z=7, dt=dt, fx=None, hx=None, points=points,
                               fx_batch=self._fx_batch, hx_batch=self._hx_batch)
         self.ukf.Q = np.diag(np.array([s.q_yaw, s.q_beta] + [s.q_omega] * 4 + [s.q_speed, s.mu_walk]) ** 2)

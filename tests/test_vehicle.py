@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from filterpy.kalman import KalmanFilter, MerweScaledSigmaPoints
 
-from sensors.observer import FrictionObserver, GuardedUKF
+from sensors.observer import CompiledSigmaPoints, FrictionObserver, GuardedUKF, compiled_unscented_transform
 from sensors.simulator import SIGNALS, Manoeuvre, simulate
 from sensors.vehicle import VehicleParams, tire
 
@@ -54,7 +54,8 @@ def test_coasting_loses_speed_only_to_the_resistances():
     assert drive.speed[-1] < 30.0 - 5.0
 
 
-def test_guarded_ukf_equals_the_linear_kalman_filter():
+@pytest.mark.parametrize("points", [MerweScaledSigmaPoints, CompiledSigmaPoints])
+def test_guarded_ukf_equals_the_linear_kalman_filter(points):
     """On a linear model the unscented transform is exact: same x and P at every step."""
     rng = np.random.default_rng(7)
     dt = 0.1
@@ -64,7 +65,7 @@ def test_guarded_ukf_equals_the_linear_kalman_filter():
     R = np.diag([0.5, 0.3])
     kf = KalmanFilter(dim_x=4, dim_z=2)
     ukf = GuardedUKF(dim_x=4, dim_z=2, dt=dt, fx=lambda x, dt: F @ x, hx=lambda x: H @ x,
-                     points=MerweScaledSigmaPoints(4, alpha=0.3, beta=2.0, kappa=0.0),
+                     points=points(4, alpha=0.3, beta=2.0, kappa=0.0),
                      fx_batch=lambda s, dt: s @ F.T, hx_batch=lambda s: s @ H.T)
     for f in (kf, ukf):
         f.x = np.array([0.0, 1.0, 0.0, -0.5])
@@ -83,9 +84,26 @@ def test_guarded_ukf_equals_the_linear_kalman_filter():
         np.testing.assert_allclose(ukf.P, kf.P, rtol=0, atol=1e-9)
 
 
-def test_guarded_ukf_repairs_a_broken_covariance():
+def test_compiled_sigma_points_and_transform_equal_filterpy():
+    from filterpy.kalman import unscented_transform
+
+    rng = np.random.default_rng(11)
+    a = rng.normal(size=(5, 5))
+    P = a @ a.T + np.eye(5)
+    x = rng.normal(size=5)
+    ours, theirs = CompiledSigmaPoints(5, 0.5, 2.0, 0.0), MerweScaledSigmaPoints(5, 0.5, 2.0, 0.0)
+    np.testing.assert_allclose(ours.sigma_points(x, P), theirs.sigma_points(x, P), rtol=0, atol=1e-12)
+    sig = theirs.sigma_points(x, P) ** 2
+    for got, want in zip(compiled_unscented_transform(sig, theirs.Wm, theirs.Wc, np.eye(5)),
+                         unscented_transform(sig, theirs.Wm, theirs.Wc, np.eye(5))):
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-11)
+
+
+@pytest.mark.parametrize("points", [MerweScaledSigmaPoints, CompiledSigmaPoints])
+def test_guarded_ukf_repairs_a_broken_covariance(points):
     ukf = GuardedUKF(dim_x=2, dim_z=1, dt=0.1, fx=lambda x, dt: x, hx=lambda x: x[:1],
-                     points=MerweScaledSigmaPoints(2, alpha=0.5, beta=2.0, kappa=0.0))
+                     points=points(2, alpha=0.5, beta=2.0, kappa=0.0),
+                     fx_batch=lambda s, dt: s, hx_batch=lambda s: s[:, :1])
     ukf.x = np.zeros(2)
     ukf.P = np.array([[1.0, 2.0], [2.0, 1.0]])  # indefinite
     ukf.predict()
