@@ -6,7 +6,8 @@ measurements: the four wheel speeds, the yaw rate and the longitudinal and
 lateral accelerations (units and signs in :mod:`sensors.vehicle`). After each
 step it computes the sensitivities S_mu,x,i and S_mu,y,i of paper eq. 2 at
 its estimate and emits (mu_max, standard deviation) only while one of them
-exceeds ``threshold``; otherwise it emits nothing.
+exceeds ``threshold`` and the estimate's standard deviation is below
+``max_std``; otherwise it emits nothing.
 
 filterpy's UKF is used through :class:`GuardedUKF`, which propagates every
 sigma point in one compiled call and keeps the covariance symmetric positive
@@ -234,7 +235,8 @@ class ObserverSettings:
     mu0: float = 0.7            # initial estimate: the middle of the range of dry and wet roads
     mu0_std: float = 0.3
     mu_walk: float = 0.004      # random walk of mu_max per step (0.04 per second)
-    threshold: float = 0.05     # sensitivity |S_mu| above which an estimate is emitted
+    threshold: float = 0.02     # sensitivity |S_mu| above which an estimate is emitted ...
+    max_std: float = 0.1        # ... once its standard deviation is below this
     q_yaw: float = 0.005        # rad/s
     q_beta: float = 0.001       # rad
     q_omega: float = 0.1        # rad/s: the torques are known to about 2 %
@@ -308,6 +310,8 @@ class FrictionObserver:
         sens = np.empty(1)
         out = np.empty((1, 7))
         measure(x[None, :].copy(), self._u, self._p, out, sens)
-        if x[6] < self.settings.min_speed or sens[0] < self.settings.threshold:
+        std = math.sqrt(max(self.ukf.P[7, 7], 0.0))
+        s = self.settings
+        if x[6] < s.min_speed or sens[0] < s.threshold or std > s.max_std:
             return None
-        return Estimate(float(x[7]), float(math.sqrt(max(self.ukf.P[7, 7], 0.0))), float(sens[0]))
+        return Estimate(float(x[7]), std, float(sens[0]))

@@ -143,7 +143,8 @@ def test_braking_on_a_low_friction_road():
 
 
 @pytest.mark.xfail(strict=True, reason="straight braking at 0.3 g uses only 30-50 % of mu 1.0 or 0.6: "
-                   "the estimate stays below the sensitivity threshold (1.0) or wanders with the noise (0.6)")
+                   "the estimate never gets confident enough to be emitted (1.0) or comes out 0.1-0.2 "
+                   "high under the bus noise (0.6)")
 @pytest.mark.parametrize("mu", [0.6, 1.0])
 def test_braking_estimate_within_0_1_in_2_s(mu):
     estimates = braking_estimates(mu)
