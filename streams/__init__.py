@@ -2,3 +2,6 @@
 
 It calls ``dbn`` (probability) and ``sensors`` (readings to likelihoods).
 """
+from .filter import Posterior, RoadFilter
+
+__all__ = ["Posterior", "RoadFilter"]

@@ -1,0 +1,160 @@
+"""RoadFilter: ordering, look-ahead, snapshots, bad input."""
+import pickle
+
+import numpy as np
+import pytest
+
+import dbn
+from sensors import AcousticSensor, AirTemperature, Camera
+from streams import Posterior, RoadFilter
+
+SEED = 2718
+
+
+def drive_events(rng, n=300):
+    """A stream of mixed events with increasing times: (t, sensor, value, scores)."""
+    events = []
+    t = 0.0
+    for _ in range(n):
+        t += float(rng.exponential(0.03))
+        sensor = str(rng.choice(["camera", "rcs_left", "rcs_right", "air_temperature", "friction_observer",
+                                 "speed"], p=[0.25, 0.15, 0.15, 0.05, 0.1, 0.3]))
+        value, scores = {
+            "camera": lambda: (int(rng.integers(7)), None),
+            "rcs_left": lambda: (int(rng.integers(0, 65536)), None),
+            "rcs_right": lambda: (int(rng.integers(0, 65536)), None),
+            "air_temperature": lambda: (float(rng.normal(6, 3)), None),
+            "friction_observer": lambda: (float(rng.uniform(0.1, 1.1)), None),
+            "speed": lambda: (float(rng.uniform(8, 20)), None),
+        }[sensor]()
+        if sensor == "camera" and rng.random() < 0.3:
+            scores, value = rng.dirichlet(np.ones(7)), None
+        events.append((t, sensor, value, scores))
+    return events
+
+
+def final(f: RoadFilter, t: float) -> Posterior:
+    return f.predict(t)
+
+
+def assert_same_posterior(a: Posterior, b: Posterior):
+    for name in ("R", "W", "T", "P", "mu"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+def test_reordering_within_the_window_equals_sorted_input():
+    rng = np.random.default_rng(SEED)
+    for trial in range(5):
+        events = drive_events(rng)
+        sorted_f = RoadFilter()
+        for e in events:
+            sorted_f.update(*e)
+        # each event delayed by up to 0.4 s, within the 0.5 s window
+        arrival = np.array([e[0] for e in events]) + rng.uniform(0, 0.4, len(events))
+        late_f = RoadFilter(reorder_window=0.5)
+        for i in np.argsort(arrival, kind="stable"):
+            late_f.update(*events[i])
+        assert late_f.status.rejected == 0
+        assert late_f.status.reordered > 0
+        end = events[-1][0] + 1.0
+        assert_same_posterior(final(late_f, end), final(sorted_f, end))
+        np.testing.assert_array_equal(late_f._filter.state, sorted_f._filter.state)
+
+
+def test_events_older_than_the_window_are_rejected_and_change_nothing():
+    f = RoadFilter(reorder_window=0.2)
+    f.update(0.0, "speed", 10.0)
+    f.update(1.0, "camera", 3)
+    before = f.snapshot()["state"]
+    p = f.update(0.5, "rcs_left", 30000)
+    assert p.status.startswith("rejected: 0.500 s older than the latest event")
+    np.testing.assert_array_equal(f._filter.state, before)
+    assert f.status.rejected == 1 and f.status.last == p.status
+
+
+def test_camera_look_ahead_timing():
+    """Speed 10 m/s from t = 0; a frame at t = 1 s covers road 6.3 m ahead: due at 1.63 s."""
+    f = RoadFilter()
+    f.update(0.0, "speed", 10.0)
+    p = f.update(1.0, "camera", "CW")
+    assert p.status == "deferred by the look-ahead to odometer 16.30 m"
+    # by hand: the dbn filter with the frame applied at 1.63 s and 16.3 m
+    ref = dbn.road_model().filter()
+    ref.step(0.0, 0.0)
+    ref.step(1.0, 10.0)
+    ref.step(1.62, 16.2)
+    early = f.predict(1.62)
+    np.testing.assert_allclose(early.W, ref.marginals()["W"], rtol=0, atol=1e-12)  # not yet applied
+    ref.step(1.63, 16.3, "camera", 3)
+    ref.step(1.64, 16.4)
+    late = f.predict(1.64)
+    np.testing.assert_allclose(late.W, ref.marginals()["W"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(late.R, ref.marginals()["R"], rtol=0, atol=1e-12)
+
+
+def test_camera_without_speed_is_applied_at_once():
+    f = RoadFilter()
+    p = f.update(0.0, "camera", 1)
+    assert p.status == "applied at once: no speed known for the look-ahead"
+    assert f.status.without_look_ahead == 1
+    ref = dbn.road_model().filter()
+    ref.step(0.0, 0.0, "camera", 1)
+    np.testing.assert_array_equal(p.W, ref.marginals()["W"])
+
+
+def test_snapshot_and_restore_resume_exactly():
+    rng = np.random.default_rng(SEED + 1)
+    events = drive_events(rng, 200)
+    whole = RoadFilter()
+    for e in events:
+        whole.update(*e)
+    first = RoadFilter()
+    for e in events[:120]:
+        first.update(*e)
+    resumed = RoadFilter.restore(pickle.loads(pickle.dumps(first.snapshot())))
+    for e in events[120:]:
+        resumed.update(*e)
+    end = events[-1][0] + 0.5
+    assert_same_posterior(final(resumed, end), final(whole, end))
+    with pytest.raises(ValueError, match="not a RoadFilter snapshot"):
+        RoadFilter.restore({"version": 0})
+
+
+@pytest.mark.parametrize("sensor, value, scores, message", [
+    ("lidar", 1.0, None, "unknown sensor 'lidar'"),
+    ("camera", 9, None, "camera: class index 9"),
+    ("camera", None, [0.5, 0.5], "need 7 entries"),
+    ("rcs_left", 70000, None, "rcs_left: level 70000"),
+    ("air_temperature", float("nan"), None, "not finite"),
+    ("speed", -1.0, None, "speed: -1.0 m/s must be finite and >= 0"),
+    ("speed", "fast", None, "speed: 'fast' is not a number"),
+    ("friction_observer", 3.0, None, "outside"),
+])
+def test_bad_readings_raise_and_change_nothing(sensor, value, scores, message):
+    f = RoadFilter()
+    f.update(0.0, "speed", 10.0)
+    before = f.snapshot()
+    with pytest.raises(ValueError, match=message):
+        f.update(0.5, sensor, value, scores)
+    np.testing.assert_array_equal(f._filter.state, before["state"])
+    assert f._dyn.last_t == before["dynamic"].last_t
+    with pytest.raises(ValueError, match="not finite"):
+        f.update(float("nan"), "speed", 1.0)
+
+
+def test_posterior_summaries():
+    one_hot = np.eye(8)[4]  # mu5 = [0.6, 0.75)
+    p = Posterior(0.0, np.ones(3) / 3, np.ones(3) / 3, np.ones(4) / 4, np.ones(2) / 2, one_hot, 0.0)
+    assert p.mu_mean == pytest.approx(0.675)
+    lo, hi = p.mu_interval(0.9)
+    assert lo == pytest.approx(0.6075) and hi == pytest.approx(0.7425)
+    with pytest.raises(ValueError, match="mass must be in"):
+        p.mu_interval(1.0)
+
+
+def test_custom_sensor_models_are_used():
+    f = RoadFilter(rcs=(AcousticSensor("rcs_left", thresholds=(100, 200)),
+                        AcousticSensor("rcs_right", thresholds=(100, 200))),
+                   air=AirTemperature(noise=2.0), camera=Camera())
+    f.update(0.0, "rcs_left", 300)  # wet under these thresholds
+    assert f.predict(0.0).W[1] > 0.5
