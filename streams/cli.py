@@ -97,6 +97,17 @@ def format_domain_table(results) -> str:
     return "\n".join(lines)
 
 
+def cmd_replay(args) -> int:
+    from .replay import LogError, replay
+
+    try:
+        n = replay(args.log, args.out, every=args.every, progress=not args.quiet)
+    except LogError as err:
+        raise UsageError(str(err)) from None
+    print(f"wrote {n:,} rows to {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="roadbn",
@@ -111,6 +122,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera", metavar="MATRIX", help="a camera confusion matrix file (JSON or CSV) "
                                                        "instead of the illustrative one")
     p.set_defaults(func=cmd_domain)
+
+    p = sub.add_parser("replay", help="filter a logged drive: event log in, estimate table out",
+                       description="Replay an event log (Parquet or Arrow IPC) through the dynamic filter, "
+                                   "each drive on its own, and write the estimate table (one row per event).")
+    p.add_argument("log", help="the event log (.parquet or Arrow IPC)")
+    p.add_argument("-o", "--out", required=True, help="the estimate table to write (.parquet or .arrow)")
+    p.add_argument("--every", type=float, metavar="SECONDS",
+                   help="one row per drive every SECONDS instead of one per event")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_replay)
     return parser
 
 

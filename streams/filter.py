@@ -259,6 +259,15 @@ class RoadFilter:
         self._forget()
         return self._posterior(self._dyn.last_t, status)
 
+    @property
+    def latest(self) -> float:
+        """The time of the latest event applied (-inf before the first)."""
+        return self._dyn.last_t
+
+    def current(self, status: str = "ok") -> Posterior:
+        """The latest belief, without advancing the filter (at the latest event's time)."""
+        return self._posterior(self._dyn.last_t, status)
+
     def _remember(self, ev: _Event):
         self._history.append((ev, self._filter.state.copy(), self._dyn.copy()))
 
