@@ -108,6 +108,40 @@ def cmd_replay(args) -> int:
     return 0
 
 
+def _write_table_atomic(table, path: Path) -> None:
+    import pyarrow.parquet as pq
+
+    tmp = _atomic_path(path)
+    try:
+        pq.write_table(table, tmp)
+        tmp.replace(path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def cmd_simulate(args) -> int:
+    from .scenarios import describe, simulate_scenario
+
+    if args.list:
+        print(describe())
+        return 0
+    if not args.scenario or not args.out:
+        raise UsageError("give --scenario NAME and -o LOG (or --list)")
+    out = _check_output(args.out, ".parquet")
+    truth = _check_output(args.truth, ".parquet")
+    try:
+        log, table = simulate_scenario(args.scenario, seed=args.seed)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    _write_table_atomic(log, out)
+    print(f"wrote {log.num_rows:,} events to {out}")
+    if truth:
+        _write_table_atomic(table, truth)
+        print(f"wrote {table.num_rows:,} truth rows to {truth}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="roadbn",
@@ -132,6 +166,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="one row per drive every SECONDS instead of one per event")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("simulate", help="simulate a scenario into an event log and a truth table",
+                       description="Simulate a drive (the vehicle, its sensors and the friction observer) "
+                                   "and write its event log and truth table as Parquet.")
+    p.add_argument("--scenario", metavar="NAME", help="test-track, winter, rain or dropouts (see --list)")
+    p.add_argument("-o", "--out", metavar="LOG.parquet", help="the event log to write")
+    p.add_argument("--truth", metavar="TRUTH.parquet", help="also write the truth table")
+    p.add_argument("--seed", type=int, default=0, help="the random seed (default 0)")
+    p.add_argument("--list", action="store_true", help="name and describe the scenarios")
+    p.set_defaults(func=cmd_simulate)
     return parser
 
 
