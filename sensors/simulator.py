@@ -5,8 +5,8 @@ driver and the bus run at 100 Hz. A road is a list of (distance from which it
 holds [m], mu_max); each wheel sees the road under it. Manoeuvres are data:
 ``Manoeuvre(kind, start, duration, amount)`` with kind
 
-* ``"constant"``: hold ``amount`` m/s (the default driver between manoeuvres
-  holds the initial speed);
+* ``"constant"``: hold ``amount`` m/s from then on (the driver holds the
+  initial speed until told otherwise, and returns to it after each manoeuvre);
 * ``"coast"``: no torque at all (``amount`` is ignored);
 * ``"brake"``: straight braking at ``amount`` m/s^2, brake balance 70/30;
 * ``"accelerate"``: ``amount`` m/s^2 of front-wheel drive;
@@ -124,16 +124,13 @@ def simulate(duration: float, speed: float, road, manoeuvres=(), params: Vehicle
         resist = 0.5 * params.air_density * params.drag_area * x[6] ** 2 + params.rolling_resistance * m * 9.81
         torques = np.zeros(4)
         if coast:
-            target = x[6]
             integral = 0.0
         elif brake is not None:
             total = m * brake * rad - resist * rad
             torques[:] = -max(total, 0.0) * np.array([0.35, 0.35, 0.15, 0.15])
-            target = x[6]
             integral = 0.0
         elif drive is not None:
             torques[:2] = (m * drive + resist) * rad / 2
-            target = x[6]
             integral = 0.0
         else:
             err = target - x[6]

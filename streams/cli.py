@@ -142,6 +142,18 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def cmd_demo(args) -> int:
+    from .demo import format_table, run_demo
+
+    result = run_demo(args.out, seed=args.seed, plot=not args.no_plot, progress=False)
+    print(f"The paper's test-track drive, simulated (seed {args.seed}), replayed three ways; "
+          "the camera matrix is the illustrative one")
+    print(format_table(result["metrics"]))
+    for f in result["files"]:
+        print(f"wrote {f}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="roadbn",
@@ -176,6 +188,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="the random seed (default 0)")
     p.add_argument("--list", action="store_true", help="name and describe the scenarios")
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("demo", help="the paper's experiment: simulate the test track, replay it three ways",
+                       description="Simulate the paper's test-track drive, replay it with the camera alone, "
+                                   "the paper's static network and the dynamic filter, print the paper's "
+                                   "Table 7 for all three, and write the tables and a picture of the drive.")
+    p.add_argument("--out", default="roadbn-demo", help="the folder to write into (default roadbn-demo)")
+    p.add_argument("--seed", type=int, default=0, help="the random seed (default 0)")
+    p.add_argument("--no-plot", action="store_true", help="skip the picture (no matplotlib needed)")
+    p.set_defaults(func=cmd_demo)
     return parser
 
 

@@ -39,3 +39,45 @@ def plot_domain(results, path: Path, title: str = "") -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def plot_drive(truth, estimates: dict, path: Path, labels: dict) -> None:
+    """The drive over distance: pavement and weather probabilities and the mu_max band of each
+    method, with the truth beneath."""
+    import numpy as np
+
+    plt = _pyplot()
+    t_truth = truth.column("t").to_numpy()
+    dist = truth.column("distance").to_numpy()
+    methods = list(estimates)
+    fig, axes = plt.subplots(3, len(methods), figsize=(5 * len(methods), 8), sharex=True, squeeze=False)
+    colours = {"asphalt": "0.3", "concrete": "tab:orange", "cobblestone": "tab:brown",
+               "dry": "gold", "wet": "tab:blue", "snow": "lightsteelblue"}
+    for j, method in enumerate(methods):
+        table = estimates[method]
+        s = np.interp(table.column("t").to_numpy(), t_truth, dist)
+        for row, (var, states) in enumerate((("R", ("asphalt", "concrete", "cobblestone")),
+                                             ("W", ("dry", "wet", "snow")))):
+            ax = axes[row, j]
+            probs = [table.column(f"p_{var}_{st}").to_numpy() for st in states]
+            ax.stackplot(s, probs, labels=states, colors=[colours[st] for st in states], alpha=0.85)
+            truth_idx = np.array([states.index(x) for x in truth.column(var).to_pylist()])
+            ax.plot(dist, -0.08 - 0.04 * truth_idx, "k.", ms=1)
+            ax.set_ylim(-0.2, 1.0)
+            ax.set_ylabel(f"P({var})" if j == 0 else "")
+            if j == 0:
+                ax.legend(loc="upper right", fontsize=7)
+        ax = axes[2, j]
+        ax.fill_between(s, table.column("mu_lo90").to_numpy(), table.column("mu_hi90").to_numpy(),
+                        color="tab:green", alpha=0.35, label="90 % interval")
+        ax.plot(s, table.column("mu_mean").to_numpy(), color="tab:green", lw=0.8, label="mean")
+        ax.plot(dist, truth.column("mu_max").to_numpy(), "k", lw=0.8, label="true mu_max")
+        ax.set_ylim(0, 1.25)
+        ax.set_xlabel("distance [m]")
+        ax.set_ylabel("mu_max" if j == 0 else "")
+        if j == 0:
+            ax.legend(loc="lower right", fontsize=7)
+        axes[0, j].set_title(labels.get(method, method))
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -363,14 +363,15 @@ def posterior_after_frames(model, rate, duration, scores):
 
 
 def test_tempering_makes_the_camera_rate_matter_little():
-    """k frames at 2f against k/2 frames at f: the evidence for concrete, as log-odds."""
+    """k frames at 2f against k/2 frames at f (15 and 30 Hz, camera rates): the evidence for
+    concrete, as log-odds."""
     weak_cw = [0.12, 0.12, 0.12, 0.28, 0.12, 0.12, 0.12]
     gaps = {}
     # without the camera mode and the outlier floor, which cap a camera's weight by themselves
     for name, model in (("tempered", dbn.road_model(camera_mode=False, outlier=0.0)),
                         ("plain", dbn.road_model(camera_mode=False, outlier=0.0, tempering=False))):
         odds = []
-        for rate in (10.0, 20.0):
+        for rate in (15.0, 30.0):
             r = posterior_after_frames(model, rate, 2.0, weak_cw)["R"]
             odds.append(np.log(r[1] / r[0]))
         gaps[name] = (odds[1] - odds[0]) / odds[0]  # relative gain from doubling the frame rate

@@ -3,7 +3,9 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from streams.baseline import CameraOnly, StaticBaseline
 from streams.cli import main
+from streams.demo import evaluate
 from streams.replay import replay
 from streams.scenarios import SCENARIOS, scenario, simulate_scenario
 
@@ -50,20 +52,21 @@ def test_the_camera_reads_wet_concrete_as_snow(test_track):
     assert 0.1 < snow < 0.4  # the wet-concrete stretch, a fifth of the lap
 
 
-def test_dynamic_filter_on_the_test_track(test_track):
-    _, truth, est = test_track
-    k = np.clip(np.round(est.column("t").to_numpy() * 100).astype(int), 0, truth.num_rows - 1)
-    w_true = np.array(truth.column("W").to_pylist())[k]
-    r_true = np.array(truth.column("R").to_pylist())[k]
-    pw = np.stack([est.column(f"p_W_{s}").to_numpy() for s in ("dry", "wet", "snow")], axis=1)
-    pr = np.stack([est.column(f"p_R_{s}").to_numpy() for s in ("asphalt", "concrete", "cobblestone")], axis=1)
-    acc_w = np.mean(np.array(["dry", "wet", "snow"])[pw.argmax(1)] == w_true)
-    acc_r = np.mean(np.array(["asphalt", "concrete", "cobblestone"])[pr.argmax(1)] == r_true)
-    mu = truth.column("mu_max").to_numpy()[k]
-    covered = np.mean((mu >= est.column("mu_lo90").to_numpy()) & (mu <= est.column("mu_hi90").to_numpy()))
-    assert acc_w > 0.95, acc_w   # the paper's static network: 71.25 %
-    assert acc_r > 0.93, acc_r   # the paper's camera: 98.34 %, its static network 90.79 %
-    assert covered > 0.9, covered
+def test_dynamic_filter_on_the_test_track(test_track, tmp_path):
+    """The issue's targets on a seed the defaults were not tuned on (they were tuned on 0 and 1)."""
+    log, truth, est = test_track
+    pq.write_table(log, tmp_path / "log.parquet")
+    tables = {"dynamic": est}
+    for name, factory in (("camera", CameraOnly), ("static", StaticBaseline)):
+        replay(tmp_path / "log.parquet", tmp_path / f"{name}.parquet", make_filter=factory, progress=False)
+        tables[name] = pq.read_table(tmp_path / f"{name}.parquet")
+    m = evaluate(truth, {k: tables[k] for k in ("camera", "static", "dynamic")})
+    dyn, static, camera = m["dynamic"], m["static"], m["camera"]
+    assert dyn["acc_W"] >= 0.95, m            # the paper's static network: 71.25 %
+    assert dyn["acc_R"] >= camera["acc_R"], m  # the paper's camera: 98.34 %, its network 90.79 %
+    assert dyn["acc_W"] > static["acc_W"] and dyn["acc_R"] > static["acc_R"], m
+    assert dyn["hellinger_W"] < static["hellinger_W"] < camera["hellinger_W"], m
+    assert dyn["coverage_mu90"] >= 0.9, m
 
 
 def test_scenarios_are_data():

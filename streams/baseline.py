@@ -1,0 +1,153 @@
+"""The paper's static method and the camera alone, in the same replay machinery as the dynamic filter.
+
+Both follow the interface of :class:`~streams.filter.RoadFilter` (``update``,
+``predict``, ``current``), so that :func:`streams.replay.replay` runs them.
+
+* :class:`StaticBaseline` (paper, section 6): at each sample the latest value
+  of every sensor is evidence in the static network; the camera is
+  synchronised by the delay d_t = s / v_t (s = 6.3 m), and the friction
+  observer counts only while it is emitting (its latest estimate is at most
+  ``fo_hold`` seconds old).
+* :class:`CameraOnly`: the camera's latest (delayed) label split into pavement
+  and weather; a snow label says nothing of the pavement (uniform over the
+  three, as the paper spreads the snow score).
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+import dbn
+from dbn.paper import CAMERA_CLASSES
+
+from .filter import Posterior, RoadFilter
+
+_PAVEMENT_OF = {"AD": 0, "AW": 0, "CD": 1, "CW": 1, "CbD": 2, "CbW": 2}
+_WEATHER_OF = {"AD": 0, "AW": 1, "CD": 0, "CW": 1, "CbD": 0, "CbW": 1, "S": 2}
+
+
+class _Synchronised:
+    """The latest reading of every sensor, and the camera frame delayed by d_t = s / v_t."""
+
+    def __init__(self, look_ahead: float = 6.3):
+        self.look_ahead = look_ahead
+        self.readers = RoadFilter(model=dbn.road_model(rcs_lag=False, camera_mode=False)).readers
+        self.frames: deque = deque()  # (t, evidence)
+        self.latest: dict = {}
+        self.speed = math.nan
+        self.t = -math.inf
+
+    def take(self, t: float, sensor: str, value, scores):
+        t = float(t)
+        if not math.isfinite(t):
+            raise ValueError(f"event time {t!r} is not finite")
+        if sensor == "speed":
+            v = float(value)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"speed: {value!r} m/s must be finite and >= 0")
+            self.speed = v
+        elif sensor == "camera":
+            self.frames.append((t, self.readers["camera"].evidence(value, scores=scores)))
+        elif sensor in self.readers:
+            self.latest[sensor] = (t, self.readers[sensor].evidence(value))
+        else:
+            raise ValueError(f"unknown sensor {sensor!r}")
+        self.t = max(self.t, t)
+
+    def camera(self):
+        """The frame that shows the road under the vehicle now: taken d_t = s / v_t ago."""
+        delay = self.look_ahead / self.speed if self.speed > 0 else 0.0
+        while len(self.frames) > 1 and self.frames[1][0] <= self.t - delay:
+            self.frames.popleft()
+        if self.frames and self.frames[0][0] <= self.t - delay:
+            return self.frames[0][1]
+        return None
+
+
+class StaticBaseline:
+    """The paper's static network, fed the latest value of every sensor at each sample."""
+
+    NODES = {"camera": "S_C", "rcs_left": "S_RCS1", "rcs_right": "S_RCS2", "air_temperature": "S_T",
+             "friction_observer": "S_FO"}
+
+    def __init__(self, camera=None, fo_hold: float = 0.1):
+        self.net = dbn.paper_network(camera=camera)
+        self.sync = _Synchronised()
+        self.fo_hold = fo_hold
+
+    @property
+    def latest(self) -> float:
+        return self.sync.t
+
+    def _evidence(self) -> dict:
+        ev = {}
+        cam = self.sync.camera()
+        if cam is not None:
+            ev["S_C"] = cam.state if cam.state is not None else cam.likelihood
+        for sensor, (t, e) in self.sync.latest.items():
+            if sensor == "friction_observer" and self.sync.t - t > self.fo_hold:
+                continue
+            ev[self.NODES[sensor]] = e.state if e.state is not None else e.likelihood
+        return ev
+
+    def _posterior(self, status="ok") -> Posterior:
+        ev = self._evidence()
+        z = self.net.evidence_probability(ev)
+        if z == 0.0:  # the latest readings contradict each other in the static network
+            ev, status = {}, "rejected: the latest readings have probability zero in the static network"
+        q = {v: self.net.query(v, ev) for v in ("R", "W", "T", "P", "mu_max")}
+        return Posterior(self.sync.t, q["R"], q["W"], q["T"], q["P"], q["mu_max"],
+                         math.log(z) if z > 0 else -math.inf, status)
+
+    def update(self, t, sensor, value=None, scores=None) -> Posterior:
+        self.sync.take(t, sensor, value, scores)
+        return self._posterior()
+
+    def predict(self, t) -> Posterior:
+        self.sync.t = max(self.sync.t, float(t))
+        return self._posterior()
+
+    def current(self, status="ok") -> Posterior:
+        return self._posterior(status)
+
+
+class CameraOnly:
+    """The camera alone: its delayed label as pavement and weather (mu_max from Table 4 given them)."""
+
+    def __init__(self):
+        self.sync = _Synchronised()
+        self.mu_table = dbn.paper_network().cpts["mu_max"].table
+
+    @property
+    def latest(self) -> float:
+        return self.sync.t
+
+    def _posterior(self, status="ok") -> Posterior:
+        cam = self.sync.camera()
+        r = np.full(3, 1.0 / 3)
+        w = np.full(3, 1.0 / 3)
+        if cam is not None:
+            scores = np.eye(7)[cam.state] if cam.state is not None else cam.likelihood / cam.likelihood.sum()
+            r = np.zeros(3)
+            w = np.zeros(3)
+            for k, name in enumerate(CAMERA_CLASSES):
+                w[_WEATHER_OF[name]] += scores[k]
+                if name == "S":
+                    r += scores[k] / 3.0
+                else:
+                    r[_PAVEMENT_OF[name]] += scores[k]
+        mu = np.einsum("r,w,rwm->m", r, w, self.mu_table)
+        return Posterior(self.sync.t, r, w, np.full(4, 0.25), np.full(2, 0.5), mu, math.nan, status)
+
+    def update(self, t, sensor, value=None, scores=None) -> Posterior:
+        self.sync.take(t, sensor, value, scores)
+        return self._posterior()
+
+    def predict(self, t) -> Posterior:
+        self.sync.t = max(self.sync.t, float(t))
+        return self._posterior()
+
+    def current(self, status="ok") -> Posterior:
+        return self._posterior(status)

@@ -1,0 +1,100 @@
+"""``roadbn demo``: the paper's experiment, reproduced on the simulated test-track drive.
+
+It simulates the test-track drive, replays it with the camera alone, the
+paper's static network and the dynamic filter, and prints the paper's Table 7
+for all three (accuracy and average Hellinger distance for pavement and
+weather) with, for mu_max, the average Wasserstein distance to the true class
+and the coverage and mean width of the 90 % credible interval. It writes the
+event log, the truth, the three estimate tables and a picture of the drive.
+As in the paper, samples where the camera reads snow (no pavement) are left
+out of the pavement accuracy, for every method.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from .baseline import CameraOnly, StaticBaseline
+from .filter import RoadFilter
+from .replay import replay
+from .scenarios import simulate_scenario
+
+METHODS = {"camera": CameraOnly, "static": StaticBaseline, "dynamic": RoadFilter}
+LABELS = {"camera": "Camera alone", "static": "Static BN (paper)", "dynamic": "Dynamic BN (roadbn)"}
+PAVEMENTS = ("asphalt", "concrete", "cobblestone")
+WEATHERS = ("dry", "wet", "snow")
+
+
+def _stack(table, names, prefix):
+    return np.stack([table.column(f"{prefix}{n}").to_numpy() for n in names], axis=1)
+
+
+def _hellinger(p, truth):
+    """H(onehot(truth), p) per row: sqrt(1 - sqrt(p_truth)) (paper eq. 10)."""
+    return np.sqrt(np.clip(1.0 - np.sqrt(p[np.arange(len(truth)), truth]), 0.0, None))
+
+
+def evaluate(truth, estimates: dict) -> dict:
+    """Table 7 and the mu_max metrics for each method's estimate table (one row per event)."""
+    t_truth = truth.column("t").to_numpy()
+    out = {}
+    cam = estimates["camera"]
+    k = np.clip(np.searchsorted(t_truth, cam.column("t").to_numpy()), 0, len(t_truth) - 1)
+    r_true = np.array([PAVEMENTS.index(x) for x in truth.column("R").to_pylist()])[k]
+    w_true = np.array([WEATHERS.index(x) for x in truth.column("W").to_pylist()])[k]
+    mu_true = truth.column("mu_max").to_numpy()[k]
+    mu_class = np.clip((mu_true / 0.15).astype(int), 0, 7)
+    camera_r = _stack(cam, PAVEMENTS, "p_R_")
+    no_pavement = np.isclose(camera_r.max(axis=1), 1.0 / 3)  # the camera read snow (or saw nothing yet)
+    for method, table in estimates.items():
+        pr = _stack(table, PAVEMENTS, "p_R_")
+        pw = _stack(table, WEATHERS, "p_W_")
+        pm = _stack(table, range(1, 9), "p_mu_")
+        keep = ~no_pavement
+        lo, hi = table.column("mu_lo90").to_numpy(), table.column("mu_hi90").to_numpy()
+        out[method] = {
+            "acc_R": float(np.mean(pr[keep].argmax(axis=1) == r_true[keep])),
+            "acc_W": float(np.mean(pw.argmax(axis=1) == w_true)),
+            "hellinger_R": float(np.mean(_hellinger(pr, r_true))),
+            "hellinger_W": float(np.mean(_hellinger(pw, w_true))),
+            # W1 to the one-hot true class, in class units: sum_j q_j |j - class|
+            "wasserstein_mu": float(np.mean((pm * np.abs(np.arange(8)[None, :] - mu_class[:, None])).sum(1))),
+            "coverage_mu90": float(np.mean((mu_true >= lo) & (mu_true <= hi))),
+            "width_mu90": float(np.mean(hi - lo)),
+            "samples": int(len(table)), "pavement_samples": int(keep.sum()),
+        }
+    return out
+
+
+def format_table(metrics: dict) -> str:
+    head = (f"{'method':22}{'Acc(R)':>9}{'Acc(W)':>9}{'H(R)':>8}{'H(W)':>8}"
+            f"{'W1(mu)':>9}{'cov90':>8}{'width90':>9}")
+    lines = [head]
+    for method, m in metrics.items():
+        lines.append(f"{LABELS[method]:22}{100 * m['acc_R']:8.2f}%{100 * m['acc_W']:8.2f}%"
+                     f"{m['hellinger_R']:8.3f}{m['hellinger_W']:8.3f}{m['wasserstein_mu']:9.3f}"
+                     f"{100 * m['coverage_mu90']:7.1f}%{m['width_mu90']:9.3f}")
+    return "\n".join(lines)
+
+
+def run_demo(out_dir, seed: int = 0, plot: bool = True, progress: bool = False) -> dict:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    log, truth = simulate_scenario("test-track", seed=seed)
+    log_path, truth_path = out / "test-track.parquet", out / "test-track-truth.parquet"
+    pq.write_table(log, log_path)
+    pq.write_table(truth, truth_path)
+    estimates = {}
+    for method, factory in METHODS.items():
+        path = out / f"estimates-{method}.parquet"
+        replay(log_path, path, make_filter=factory, progress=progress)
+        estimates[method] = pq.read_table(path)
+    metrics = evaluate(truth, estimates)
+    if plot:
+        from .plots import plot_drive
+
+        plot_drive(truth, estimates, out / "test-track.png", labels=LABELS)
+    return {"metrics": metrics, "files": sorted(str(p) for p in out.iterdir() if p.is_file())}
+
