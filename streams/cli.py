@@ -145,8 +145,12 @@ def cmd_simulate(args) -> int:
 def cmd_demo(args) -> int:
     from .demo import format_table, run_demo
 
-    result = run_demo(args.out, seed=args.seed, plot=not args.no_plot, progress=False)
-    print(f"The paper's test-track drive, simulated (seed {args.seed}), replayed three ways; "
+    try:
+        result = run_demo(args.out, seed=args.seed, plot=not args.no_plot, scenario=args.scenario)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    what = "The paper's test-track drive" if args.scenario == "test-track" else f"The {args.scenario} drive"
+    print(f"{what}, simulated (seed {args.seed}), replayed three ways; "
           "the camera matrix is the illustrative one")
     print(format_table(result["metrics"]))
     for f in result["files"]:
@@ -196,6 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="roadbn-demo", help="the folder to write into (default roadbn-demo)")
     p.add_argument("--seed", type=int, default=0, help="the random seed (default 0)")
     p.add_argument("--no-plot", action="store_true", help="skip the picture (no matplotlib needed)")
+    p.add_argument("--scenario", default="test-track", help="another scenario (see roadbn simulate --list)")
     p.set_defaults(func=cmd_demo)
     return parser
 

@@ -1,4 +1,5 @@
-"""``roadbn demo``: the paper's experiment, reproduced on the simulated test-track drive.
+"""``roadbn demo``: the paper's experiment, reproduced on the simulated test-track drive
+(or, with ``--scenario``, on another scenario).
 
 It simulates the test-track drive, replays it with the camera alone, the
 paper's static network and the dynamic filter, and prints the paper's Table 7
@@ -79,11 +80,12 @@ def format_table(metrics: dict) -> str:
     return "\n".join(lines)
 
 
-def run_demo(out_dir, seed: int = 0, plot: bool = True, progress: bool = False) -> dict:
+def run_demo(out_dir, seed: int = 0, plot: bool = True, progress: bool = False,
+             scenario: str = "test-track") -> dict:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    log, truth = simulate_scenario("test-track", seed=seed)
-    log_path, truth_path = out / "test-track.parquet", out / "test-track-truth.parquet"
+    log, truth = simulate_scenario(scenario, seed=seed)
+    log_path, truth_path = out / f"{scenario}.parquet", out / f"{scenario}-truth.parquet"
     pq.write_table(log, log_path)
     pq.write_table(truth, truth_path)
     estimates = {}
@@ -95,6 +97,6 @@ def run_demo(out_dir, seed: int = 0, plot: bool = True, progress: bool = False) 
     if plot:
         from .plots import plot_drive
 
-        plot_drive(truth, estimates, out / "test-track.png", labels=LABELS)
+        plot_drive(truth, estimates, out / f"{scenario}.png", labels=LABELS)
     return {"metrics": metrics, "files": sorted(str(p) for p in out.iterdir() if p.is_file())}
 

@@ -82,3 +82,19 @@ def test_dropouts_silence_their_sensors():
     assert not np.any((sensors == "camera") & (t >= 20.0) & (t < 35.0))
     assert not np.any((sensors == "speed") & (t >= 50.0) & (t < 54.0))
     assert np.any((sensors == "camera") & (t >= 35.0))
+
+
+def test_roadbn_demo(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path), "--seed", "3", "--no-plot"]) == 0
+    out = capsys.readouterr().out
+    rows = {line[:22].strip(): line[22:].split() for line in out.splitlines()
+            if line.startswith(("Camera alone", "Static BN", "Dynamic BN"))}
+    assert set(rows) == {"Camera alone", "Static BN (paper)", "Dynamic BN (roadbn)"}
+    acc_w = {k: float(v[1].rstrip("%")) for k, v in rows.items()}
+    # bands around the figures of this seed, so that a regression shows
+    assert 25.0 < acc_w["Camera alone"] < 85.0
+    assert 80.0 < acc_w["Static BN (paper)"] < 95.0
+    assert acc_w["Dynamic BN (roadbn)"] >= 95.0
+    for name in ("test-track.parquet", "test-track-truth.parquet", "estimates-camera.parquet",
+                 "estimates-static.parquet", "estimates-dynamic.parquet"):
+        assert (tmp_path / name).exists(), name
