@@ -25,6 +25,7 @@ raise ``ValueError`` and change nothing.
 from __future__ import annotations
 
 import bisect
+import copy
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -34,6 +35,7 @@ import numpy as np
 import dbn
 from dbn.dynamic import STATUS_TEXT
 from sensors import AcousticSensor, AirTemperature, Camera, FrictionClass
+from sensors.observer import FrictionObserver
 
 SENSORS = ("camera", "rcs_left", "rcs_right", "air_temperature", "friction_observer", "speed")
 MU_EDGES = np.linspace(0.0, 1.2, 9)
@@ -135,6 +137,8 @@ class RoadFilter:
         self._history: deque = deque()  # (event, filter state before it, dynamic state before it)
         self._seq = 0
         self.status = FilterStatus()
+        self.observer: FrictionObserver | None = None  # made by the first update_bus
+        self._bus_t = -math.inf
 
     # -- readings ------------------------------------------------------------
     def _reading(self, sensor: str, value, scores):
@@ -222,6 +226,31 @@ class RoadFilter:
             raise ValueError("unknown sensor 'predict'; use RoadFilter.predict(t)")
         return self._take(_Event(t, self._seq, sensor, value, scores))
 
+    def update_bus(self, t: float, steering: float, torques, omegas, yaw_rate: float, ax: float,
+                   ay: float) -> Posterior:
+        """A 100 Hz sample of the vehicle bus (units and signs in :mod:`sensors.vehicle`).
+
+        The friction observer of ``sensors`` runs inside on these samples; while
+        it emits, its estimate enters as a ``friction_observer`` event at ``t``.
+        The observer is itself a filter, so bus samples must come in order: a
+        late one is rejected.
+        """
+        t = float(t)
+        if not math.isfinite(t):
+            raise ValueError(f"event time {t!r} is not finite")
+        if self.observer is None:
+            self.observer = FrictionObserver()
+            self._bus_t = -math.inf
+        if t <= self._bus_t:
+            status = f"rejected: bus sample at {t} s is not after the previous one at {self._bus_t} s"
+            self._count(status)
+            return self.current(status)
+        estimate = self.observer.step(steering, torques, omegas, yaw_rate, ax, ay)
+        self._bus_t = t
+        if estimate is None:
+            return self.predict(t)
+        return self.update(t, "friction_observer", estimate.mu)
+
     def predict(self, t: float) -> Posterior:
         """The belief at ``t`` without new evidence (deferred frames due by then are applied)."""
         t = float(t)
@@ -285,6 +314,7 @@ class RoadFilter:
             "dynamic": self._dyn.copy(), "seq": self._seq,
             "history": [(e, s.copy(), d.copy()) for e, s, d in self._history],
             "status": FilterStatus(**{**self.status.__dict__, "reasons": dict(self.status.reasons)}),
+            "observer": copy.deepcopy(self.observer), "bus_t": self._bus_t,
         }
 
     @classmethod
@@ -302,4 +332,6 @@ class RoadFilter:
         f._history = deque((e, s.copy(), d.copy()) for e, s, d in snapshot["history"])
         f.status = FilterStatus(**{**snapshot["status"].__dict__,
                                    "reasons": dict(snapshot["status"].reasons)})
+        f.observer = copy.deepcopy(snapshot["observer"])
+        f._bus_t = snapshot["bus_t"]
         return f

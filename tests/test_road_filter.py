@@ -158,3 +158,24 @@ def test_custom_sensor_models_are_used():
                    air=AirTemperature(noise=2.0), camera=Camera())
     f.update(0.0, "rcs_left", 300)  # wet under these thresholds
     assert f.predict(0.0).W[1] > 0.5
+
+
+def test_bus_signals_run_the_friction_observer_inside():
+    from sensors.simulator import SIGNALS, Manoeuvre, simulate
+
+    col = {n: i for i, n in enumerate(SIGNALS)}
+    drive = simulate(6.0, 20.0, [(0, 0.3)], [Manoeuvre("step_steer", 2.0, 3.0, 0.04)], seed=9)
+    f = RoadFilter()
+    statuses = []
+    for s in drive.signals:
+        p = f.update_bus(s[0], s[col["steering"]], s[2:6], s[6:10], s[col["yaw_rate"]], s[col["ax"]],
+                         s[col["ay"]])
+        statuses.append(p.status)
+    assert f.observer is not None and f.status.applied > 0
+    mid = f.snapshot()
+    resumed = RoadFilter.restore(pickle.loads(pickle.dumps(mid)))
+    assert resumed.observer.ukf.x[7] == pytest.approx(f.observer.ukf.x[7])
+    # the estimates of mu_max 0.3 pull the friction posterior down
+    assert f.current().mu_mean < 0.5
+    late = f.update_bus(1.0, 0.0, [0.0] * 4, [60.0] * 4, 0.0, 0.0, 0.0)
+    assert late.status.startswith("rejected: bus sample at 1.0 s is not after")
