@@ -178,7 +178,7 @@ def brute_force(model, events):
     results = []
     for n_ev in range(1, len(events) + 1):
         # the slices touched by the first n_ev events, with their events
-        used, count, k = [], 0, 0
+        used, count = [], 0
         for dt, ds, evs in slices:
             if count >= n_ev:
                 break

@@ -4,7 +4,6 @@ import itertools
 import numpy as np
 import pytest
 
-import dbn
 from conftest import random_network
 from naive import enumerate_joint, posterior
 
