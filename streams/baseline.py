@@ -66,7 +66,31 @@ class _Synchronised:
         return None
 
 
-class StaticBaseline:
+class _PerSample:
+    """The filter interface of replay for a method that answers from the latest readings alone."""
+
+    sync: _Synchronised
+
+    @property
+    def latest(self) -> float:
+        return self.sync.t
+
+    def _posterior(self, status="ok") -> Posterior:
+        raise NotImplementedError
+
+    def update(self, t, sensor, value=None, scores=None) -> Posterior:
+        self.sync.take(t, sensor, value, scores)
+        return self._posterior()
+
+    def predict(self, t) -> Posterior:
+        self.sync.t = max(self.sync.t, float(t))
+        return self._posterior()
+
+    def current(self, status="ok") -> Posterior:
+        return self._posterior(status)
+
+
+class StaticBaseline(_PerSample):
     """The paper's static network, fed the latest value of every sensor at each sample."""
 
     NODES = {"camera": "S_C", "rcs_left": "S_RCS1", "rcs_right": "S_RCS2", "air_temperature": "S_T",
@@ -76,10 +100,6 @@ class StaticBaseline:
         self.net = dbn.paper_network(camera=camera)
         self.sync = _Synchronised()
         self.fo_hold = fo_hold
-
-    @property
-    def latest(self) -> float:
-        return self.sync.t
 
     def _evidence(self) -> dict:
         ev = {}
@@ -101,28 +121,13 @@ class StaticBaseline:
         return Posterior(self.sync.t, q["R"], q["W"], q["T"], q["P"], q["mu_max"],
                          math.log(z) if z > 0 else -math.inf, status)
 
-    def update(self, t, sensor, value=None, scores=None) -> Posterior:
-        self.sync.take(t, sensor, value, scores)
-        return self._posterior()
 
-    def predict(self, t) -> Posterior:
-        self.sync.t = max(self.sync.t, float(t))
-        return self._posterior()
-
-    def current(self, status="ok") -> Posterior:
-        return self._posterior(status)
-
-
-class CameraOnly:
+class CameraOnly(_PerSample):
     """The camera alone: its delayed label as pavement and weather (mu_max from Table 4 given them)."""
 
     def __init__(self):
         self.sync = _Synchronised()
         self.mu_table = dbn.paper_network().cpts["mu_max"].table
-
-    @property
-    def latest(self) -> float:
-        return self.sync.t
 
     def _posterior(self, status="ok") -> Posterior:
         cam = self.sync.camera()
@@ -140,14 +145,3 @@ class CameraOnly:
                     r[_PAVEMENT_OF[name]] += scores[k]
         mu = np.einsum("r,w,rwm->m", r, w, self.mu_table)
         return Posterior(self.sync.t, r, w, np.full(4, 0.25), np.full(2, 0.5), mu, math.nan, status)
-
-    def update(self, t, sensor, value=None, scores=None) -> Posterior:
-        self.sync.take(t, sensor, value, scores)
-        return self._posterior()
-
-    def predict(self, t) -> Posterior:
-        self.sync.t = max(self.sync.t, float(t))
-        return self._posterior()
-
-    def current(self, status="ok") -> Posterior:
-        return self._posterior(status)
