@@ -73,7 +73,6 @@ class Posterior:
 @dataclass(frozen=True)
 class _Event:
     t: float
-    seq: int
     sensor: str
     value: object
     scores: object
@@ -135,7 +134,6 @@ class RoadFilter:
         self._filter = self.model.filter()
         self._dyn = _Dynamic()
         self._history: deque = deque()  # (event, filter state before it, dynamic state before it)
-        self._seq = 0
         self.status = FilterStatus()
         self.observer: FrictionObserver | None = None  # made by the first update_bus
         self._bus_t = -math.inf
@@ -224,7 +222,7 @@ class RoadFilter:
             raise ValueError(f"event time {t!r} is not finite")
         if sensor == "predict":
             raise ValueError("unknown sensor 'predict'; use RoadFilter.predict(t)")
-        return self._take(_Event(t, self._seq, sensor, value, scores))
+        return self._take(_Event(t, sensor, value, scores))
 
     def update_bus(self, t: float, steering: float, torques, omegas, yaw_rate: float, ax: float,
                    ay: float) -> Posterior:
@@ -256,7 +254,7 @@ class RoadFilter:
         t = float(t)
         if not math.isfinite(t):
             raise ValueError(f"time {t!r} is not finite")
-        return self._take(_Event(t, self._seq, "predict", None, None))
+        return self._take(_Event(t, "predict", None, None))
 
     def _take(self, ev: _Event) -> Posterior:
         reading = self._reading(ev.sensor, ev.value, ev.scores)  # raises before anything changes
@@ -266,7 +264,6 @@ class RoadFilter:
                       f"beyond the reorder window of {self.reorder_window} s")
             self._count(status)
             return self._posterior(latest, status)
-        self._seq += 1
         if ev.t >= latest:
             self._remember(ev)
             status = self._apply(ev, reading)
@@ -311,7 +308,7 @@ class RoadFilter:
         return {
             "version": 1, "reorder_window": self.reorder_window, "look_ahead": self.look_ahead,
             "model": self.model, "readers": self.readers, "state": self._filter.state.copy(),
-            "dynamic": self._dyn.copy(), "seq": self._seq,
+            "dynamic": self._dyn.copy(),
             "history": [(e, s.copy(), d.copy()) for e, s, d in self._history],
             "status": FilterStatus(**{**self.status.__dict__, "reasons": dict(self.status.reasons)}),
             "observer": copy.deepcopy(self.observer), "bus_t": self._bus_t,
@@ -328,7 +325,6 @@ class RoadFilter:
         f.readers = snapshot["readers"]
         f._filter = dbn.ForwardFilter(f.model, snapshot["state"])
         f._dyn = snapshot["dynamic"].copy()
-        f._seq = snapshot["seq"]
         f._history = deque((e, s.copy(), d.copy()) for e, s, d in snapshot["history"])
         f.status = FilterStatus(**{**snapshot["status"].__dict__,
                                    "reasons": dict(snapshot["status"].reasons)})
