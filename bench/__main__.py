@@ -7,11 +7,12 @@ import json
 import sys
 from pathlib import Path
 
-from . import dynamic, observer, static
+from . import dynamic, observer, static, streaming
 from .common import machine
 
 HERE = Path(__file__).parent
-SUITES = {"static": static.run, "dynamic": dynamic.run, "observer": observer.run}
+SUITES = {"static": static.run, "dynamic": dynamic.run, "observer": observer.run,
+          "streaming": streaming.run}
 #: Largest disagreement with an exact peer that ``--check`` accepts.
 CHECK_TOL = 1e-9
 EXACT_PEERS = {"static": ("pyAgrum LazyPropagation", "numpy einsum"),
@@ -83,6 +84,15 @@ def render_readme(doc: dict) -> str:
                   f"target {o['target_us']:.0f} µs ({r['median_us'] / o['target_us']:.1f}x the target).",
                   "", f"Simulator: a 10-minute drive (60,000 bus samples, 600,000 plant steps) in "
                   f"{o['simulate_10_min_s']:.1f} s.", ""]
+    if "streaming" in doc["suites"]:
+        st = doc["suites"]["streaming"]
+        u, tg = st["update"], st["targets"]
+        lines += ["## Streaming API and replay (test-track drive, one core)", "",
+                  f"`RoadFilter.update` from Python: p50 {u['median_us']:.1f} µs, p99 {u['p99_us']:.1f} µs, "
+                  f"p99.9 {u['p999_us']:.1f} µs (targets {tg['update_p50_us']:.0f} and {tg['update_p99_us']:.0f} µs).",
+                  f"`roadbn replay`: {st['replay_events_per_s']:,.0f} events per second over {st['replay_events']:,} "
+                  f"events (target {tg['replay_events_per_s']:,}); replay still runs event by event through "
+                  "`RoadFilter`, not through the batch kernel.", ""]
     return "\n".join(lines)
 
 
