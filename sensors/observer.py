@@ -246,6 +246,8 @@ class ObserverSettings:
     r_accel: float = 0.15       # m/s^2: the sensors' 0.05 plus the model's remaining error
     min_speed: float = 3.0      # m/s: below it the observer only follows and emits nothing
     substeps: int = 5          # model steps per 10 ms: the wheels' backward-Euler lag is one substep
+    torque_smoothing: float = 0.005  # s: low-pass of the torque signals, whose noise (2 % + 5 N m)
+    # the filter would otherwise read as a stiff tire, and so as a higher mu_max
 
 
 @dataclass(frozen=True)
@@ -272,6 +274,7 @@ class FrictionObserver:
         self.started = False
         self._u = np.zeros(5)
         self._acc = np.zeros(2)  # the latest measured a_x, a_y: the load transfer of the next predict
+        self._torque = None      # the smoothed wheel torques
 
     def _fx_batch(self, sigmas, dt, u):
         out = np.empty_like(sigmas)
@@ -301,7 +304,12 @@ class FrictionObserver:
         if not self.started:
             self._start(omegas, yaw_rate)
         self._u[0] = values[0]
-        self._u[1:] = values[1:5]
+        if self._torque is None:
+            self._torque = values[1:5].copy()
+        else:
+            a = self.dt / (self.settings.torque_smoothing + self.dt)
+            self._torque += a * (values[1:5] - self._torque)
+        self._u[1:] = self._torque
         self._acc[:] = values[10:12]
         self.ukf.predict(u=self._u)
         self.ukf.update(values[5:12][[0, 1, 2, 3, 4, 5, 6]], u=self._u)

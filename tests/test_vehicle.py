@@ -137,18 +137,18 @@ def braking_estimates(mu):
     return [e for t, e in observe(drive) if e is not None and start <= t <= start + 2.0]
 
 
-def test_braking_on_a_low_friction_road():
-    estimates = braking_estimates(0.3)
-    assert estimates and abs(estimates[-1].mu - 0.3) < 0.1
-
-
-@pytest.mark.xfail(strict=True, reason="straight braking at 0.3 g uses only 30-50 % of mu 1.0 or 0.6: "
-                   "the estimate never gets confident enough to be emitted (1.0) or comes out 0.1-0.2 "
-                   "high under the bus noise (0.6)")
-@pytest.mark.parametrize("mu", [0.6, 1.0])
+@pytest.mark.parametrize("mu", [0.3, 0.6])
 def test_braking_estimate_within_0_1_in_2_s(mu):
     estimates = braking_estimates(mu)
     assert estimates and abs(estimates[-1].mu - mu) < 0.1
+
+
+@pytest.mark.xfail(strict=True, reason="straight braking at 0.3 g uses only 30 % of mu 1.0, where the tire "
+                   "curve hardly depends on mu: the estimate is not emitted on most drives and wrong on "
+                   "some (this one)")
+def test_braking_estimate_on_a_high_friction_road():
+    estimates = braking_estimates(1.0)
+    assert estimates and abs(estimates[-1].mu - 1.0) < 0.1
 
 
 def test_constant_speed_emits_nothing():
