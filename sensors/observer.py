@@ -246,8 +246,8 @@ class ObserverSettings:
     r_accel: float = 0.15       # m/s^2: the sensors' 0.05 plus the model's remaining error
     min_speed: float = 3.0      # m/s: below it the observer only follows and emits nothing
     substeps: int = 5          # model steps per 10 ms: the wheels' backward-Euler lag is one substep
-    torque_smoothing: float = 0.005  # s: low-pass of the torque signals, whose noise (2 % + 5 N m)
-    # the filter would otherwise read as a stiff tire, and so as a higher mu_max
+    torque_smoothing: float = 0.0   # s, low-pass of the torque signals; 0 = off. 5-10 ms removes the
+    # upward bias that their noise gives mu_max when braking, but feeds more estimates into the network
 
 
 @dataclass(frozen=True)

@@ -5,6 +5,7 @@ import pytest
 
 from streams.baseline import CameraOnly, StaticBaseline
 from streams.cli import main
+from streams import RoadFilter
 from streams.demo import evaluate
 from streams.replay import replay
 from streams.scenarios import SCENARIOS, scenario, simulate_scenario
@@ -98,3 +99,17 @@ def test_roadbn_demo(tmp_path, capsys):
     for name in ("test-track.parquet", "test-track-truth.parquet", "estimates-camera.parquet",
                  "estimates-static.parquet", "estimates-dynamic.parquet"):
         assert (tmp_path / name).exists(), name
+
+
+@pytest.mark.parametrize("name", ["winter", "rain", "dropouts"])
+def test_dynamic_beats_the_static_network_on_every_scenario(name, tmp_path):
+    log, truth = simulate_scenario(name, seed=5)
+    pq.write_table(log, tmp_path / "log.parquet")
+    tables = {}
+    for method, factory in (("camera", CameraOnly), ("static", StaticBaseline), ("dynamic", RoadFilter)):
+        replay(tmp_path / "log.parquet", tmp_path / f"{method}.parquet", make_filter=factory, progress=False)
+        tables[method] = pq.read_table(tmp_path / f"{method}.parquet")
+    m = evaluate(truth, tables)
+    assert m["dynamic"]["acc_R"] > m["static"]["acc_R"], m
+    assert m["dynamic"]["acc_W"] > m["static"]["acc_W"], m
+    assert m["dynamic"]["coverage_mu90"] >= 0.9, m
