@@ -22,7 +22,7 @@ import numpy as np
 import dbn
 from dbn.paper import CAMERA_CLASSES
 
-from .filter import Posterior, RoadFilter
+from .filter import Posterior, default_readers
 
 _PAVEMENT_OF = {"AD": 0, "AW": 0, "CD": 1, "CW": 1, "CbD": 2, "CbW": 2}
 _WEATHER_OF = {"AD": 0, "AW": 1, "CD": 0, "CW": 1, "CbD": 0, "CbW": 1, "S": 2}
@@ -33,7 +33,7 @@ class _Synchronised:
 
     def __init__(self, look_ahead: float = 6.3):
         self.look_ahead = look_ahead
-        self.readers = RoadFilter(model=dbn.road_model(rcs_lag=False, camera_mode=False)).readers
+        self.readers = default_readers()
         self.frames: deque = deque()  # (t, evidence)
         self.latest: dict = {}
         self.speed = math.nan

@@ -7,10 +7,10 @@ from __future__ import annotations
 
 import argparse
 import csv
-import os
 import sys
-import tempfile
 from pathlib import Path
+
+from .files import atomic_file
 
 EXIT_USAGE = 2
 
@@ -19,25 +19,12 @@ class UsageError(Exception):
     """A problem with the user's input: printed as one line, exit code 2."""
 
 
-def _atomic_path(path: Path):
-    """A temporary file beside ``path``; the caller renames it into place."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent or ".")
-    os.close(fd)
-    return Path(tmp)
-
-
 def write_csv_atomic(path: Path, header, rows) -> None:
     """Write a CSV file so that a failure leaves no partial file behind."""
-    tmp = _atomic_path(path)
-    try:
-        with tmp.open("w", newline="") as fh:
-            writer = csv.writer(fh)
-            writer.writerow(header)
-            writer.writerows(rows)
-        tmp.replace(path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with atomic_file(path) as tmp, tmp.open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(header)
+        writer.writerows(rows)
 
 
 def _check_output(path: str | None, suffix: str) -> Path | None:
@@ -111,13 +98,8 @@ def cmd_replay(args) -> int:
 def _write_table_atomic(table, path: Path) -> None:
     import pyarrow.parquet as pq
 
-    tmp = _atomic_path(path)
-    try:
+    with atomic_file(path) as tmp:
         pq.write_table(table, tmp)
-        tmp.replace(path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def cmd_simulate(args) -> int:

@@ -17,6 +17,9 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
+from dbn.domain import hellinger_to_truth
+from sensors.readings import PAVEMENTS, WEATHERS
+
 from .baseline import CameraOnly, StaticBaseline
 from .filter import RoadFilter
 from .replay import replay
@@ -24,8 +27,6 @@ from .scenarios import simulate_scenario
 
 METHODS = {"camera": CameraOnly, "static": StaticBaseline, "dynamic": RoadFilter}
 LABELS = {"camera": "Camera alone", "static": "Static BN (paper)", "dynamic": "Dynamic BN (roadbn)"}
-PAVEMENTS = ("asphalt", "concrete", "cobblestone")
-WEATHERS = ("dry", "wet", "snow")
 
 
 def _stack(table, names, prefix):
@@ -33,8 +34,8 @@ def _stack(table, names, prefix):
 
 
 def _hellinger(p, truth):
-    """H(onehot(truth), p) per row: sqrt(1 - sqrt(p_truth)) (paper eq. 10)."""
-    return np.sqrt(np.clip(1.0 - np.sqrt(p[np.arange(len(truth)), truth]), 0.0, None))
+    """H(onehot(truth), p) per row (paper eq. 10)."""
+    return hellinger_to_truth(p[np.arange(len(truth)), truth])
 
 
 def evaluate(truth, estimates: dict) -> dict:

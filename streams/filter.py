@@ -34,11 +34,18 @@ import numpy as np
 
 import dbn
 from dbn.dynamic import STATUS_TEXT
-from sensors import AcousticSensor, AirTemperature, Camera, FrictionClass
+from sensors import AcousticSensor, AirTemperature, Camera, FrictionClass, readings
 from sensors.observer import FrictionObserver
 
 SENSORS = ("camera", "rcs_left", "rcs_right", "air_temperature", "friction_observer", "speed")
-MU_EDGES = np.linspace(0.0, 1.2, 9)
+MU_EDGES = np.array(readings.MU_EDGES)
+
+
+def default_readers(camera: Camera | None = None, rcs=None, air: AirTemperature | None = None) -> dict:
+    """The reading model of every evidence sensor, the given ones or the defaults of ``sensors``."""
+    left, right = rcs or (AcousticSensor("rcs_left"), AcousticSensor("rcs_right"))
+    return {"camera": camera or Camera(), "rcs_left": left, "rcs_right": right,
+            "air_temperature": air or AirTemperature(), "friction_observer": FrictionClass()}
 
 
 @dataclass(frozen=True)
@@ -128,9 +135,7 @@ class RoadFilter:
         self.model = model or dbn.road_model()
         self.reorder_window = float(reorder_window)
         self.look_ahead = float(look_ahead)
-        left, right = rcs or (AcousticSensor("rcs_left"), AcousticSensor("rcs_right"))
-        self.readers = {"camera": camera or Camera(), "rcs_left": left, "rcs_right": right,
-                        "air_temperature": air or AirTemperature(), "friction_observer": FrictionClass()}
+        self.readers = default_readers(camera, rcs, air)
         self._filter = self.model.filter()
         self._dyn = _Dynamic()
         self._history: deque = deque()  # (event, filter state before it, dynamic state before it)

@@ -14,9 +14,7 @@ left behind.
 from __future__ import annotations
 
 import math
-import os
 import sys
-import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -26,6 +24,7 @@ import pyarrow as pa
 import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
+from .files import temp_beside
 from .filter import SENSORS, Posterior, RoadFilter
 
 STATES = {"R": ("asphalt", "concrete", "cobblestone"), "W": ("dry", "wet", "snow"),
@@ -157,9 +156,7 @@ class _Writer:
             raise LogError(f"{out}: the output must end in .parquet or .arrow")
         if not out.parent.exists():
             raise LogError(f"{out}: the folder {out.parent} does not exist")
-        fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent)
-        os.close(fd)
-        self.tmp = Path(tmp)
+        self.tmp = temp_beside(out)
         self.writer = (pq.ParquetWriter(self.tmp, ESTIMATE_SCHEMA) if suffix == ".parquet"
                        else ipc.new_file(self.tmp, ESTIMATE_SCHEMA))
         self.rows: list = []
