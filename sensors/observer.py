@@ -1,13 +1,17 @@
 """The model-based friction observer: an unscented Kalman filter on the two-track model.
 
-State (r, beta, omega_1..4, v, mu_max), as in the paper; inputs each 10 ms
-from the bus: the steering angle at the wheels and the four wheel torques;
-measurements: the four wheel speeds, the yaw rate and the longitudinal and
-lateral accelerations (units and signs in :mod:`sensors.vehicle`). After each
-step it computes the sensitivities S_mu,x,i and S_mu,y,i of paper eq. 2 at
-its estimate and emits (mu_max, standard deviation) only while one of them
-exceeds ``threshold`` and the estimate's standard deviation is below
-``max_std``; otherwise it emits nothing.
+State (r, beta, omega_1..4, v, mu_max), as in the paper, and the four wheel
+torques T_1..4; the steering angle at the wheels is the one input, each 10 ms
+from the bus. Measurements: the four torque signals, the four wheel speeds,
+the yaw rate and the longitudinal and lateral accelerations (units and signs
+in :mod:`sensors.vehicle`). The torques are states because their signals are
+noisy (2 % + 5 N m): taken as exact inputs, that noise drives the model's
+wheels where the real ones do not go, which reads as a stiff tire and so as a
+higher mu_max. After each step the observer computes the sensitivities
+S_mu,x,i and S_mu,y,i of paper eq. 2 at its estimate and emits (mu_max,
+standard deviation) only while one of them exceeds ``threshold`` and the
+estimate's standard deviation is below ``max_std``; otherwise it emits
+nothing.
 
 filterpy's UKF is used through :class:`GuardedUKF`, which propagates every
 sigma point in one compiled call and keeps the covariance symmetric positive
@@ -65,6 +69,50 @@ def _unscented(sigmas, wm, wc, noise, mean, cov):
             cov[b, a] = cov[a, b]
 
 
+@jit
+def _kalman_update(x, p, sigmas_f, sigmas_h, wm, wc, r, z, s_out, k_out, y_out):
+    """The UKF update in place on x and P: S, the cross covariance, K = Pxz S^-1 (by Cholesky), x, P."""
+    m, nz = sigmas_h.shape
+    n = x.shape[0]
+    zp = np.zeros(nz)
+    _unscented(sigmas_h, wm, wc, r, zp, s_out)
+    pxz = np.zeros((n, nz))
+    for i in range(m):
+        for a in range(n):
+            da = wc[i] * (sigmas_f[i, a] - x[a])
+            for b in range(nz):
+                pxz[a, b] += da * (sigmas_h[i, b] - zp[b])
+    low = np.linalg.cholesky(s_out)
+    # K = Pxz S^-1, row by row: S k = Pxz[a] with S = L L^T, by forward and back substitution
+    for a in range(n):
+        for b in range(nz):
+            acc = pxz[a, b]
+            for c in range(b):
+                acc -= low[b, c] * k_out[a, c]
+            k_out[a, b] = acc / low[b, b]
+        for b in range(nz - 1, -1, -1):
+            acc = k_out[a, b]
+            for c in range(b + 1, nz):
+                acc -= low[c, b] * k_out[a, c]
+            k_out[a, b] = acc / low[b, b]
+    for b in range(nz):
+        y_out[b] = z[b] - zp[b]
+    for a in range(n):
+        acc = 0.0
+        for b in range(nz):
+            acc += k_out[a, b] * y_out[b]
+        x[a] += acc
+    # P - K S K^T = P - K Pxz^T, kept symmetric
+    for a in range(n):
+        for c in range(a, n):
+            acc = 0.0
+            for b in range(nz):
+                acc += k_out[a, b] * pxz[c, b]
+            v = 0.5 * (p[a, c] + p[c, a]) - acc
+            p[a, c] = v
+            p[c, a] = v
+
+
 class CompiledSigmaPoints(MerweScaledSigmaPoints):
     """filterpy's scaled sigma points and weights, the points computed in one compiled call."""
 
@@ -96,7 +144,9 @@ class GuardedUKF(UnscentedKalmanFilter):
     ``fx_batch(sigmas, dt, **fx_args)`` and ``hx_batch(sigmas, **hx_args)``
     map every sigma point at once; without them the per-point ``fx``/``hx``
     of filterpy are used. No ``LinAlgError`` escapes: a covariance that is not
-    positive definite is replaced by its nearest positive definite matrix.
+    positive definite is replaced by its nearest positive definite matrix, and a
+    measurement whose innovation covariance has no Cholesky factor is skipped
+    (both counted in ``repairs``).
     """
 
     def __init__(self, *args, fx_batch=None, hx_batch=None, **kwargs):
@@ -141,38 +191,31 @@ class GuardedUKF(UnscentedKalmanFilter):
         # filterpy's predict, with the process sigmas computed in one batch
         self.compute_process_sigmas(self._dt if dt is None else dt, **fx_args)
         self.x, self.P = compiled_unscented_transform(self.sigmas_f, self.Wm, self.Wc, self.Q, self.x_mean,
-                                                      self.residual_x)
-        self._guard()
+                                                      self.residual_x)  # symmetric by construction
         self.sigmas_f = self._sigma_points()
         self.x_prior = self.x.copy()
         self.P_prior = self.P.copy()
-
-    def cross_variance(self, x, z, sigmas_f, sigmas_h):
-        """sum_i Wc_i (f_i - x)(h_i - z)^T, in one product (filterpy loops over the points)."""
-        if self.residual_x is not np.subtract or self.residual_z is not np.subtract:
-            return super().cross_variance(x, z, sigmas_f, sigmas_h)
-        dx = sigmas_f - x
-        dz = sigmas_h - z
-        return (dx * self.Wc[:, None]).T @ dz
 
     def update(self, z, R=None, UT=None, hx=None, **hx_args):
         if self.hx_batch is None or hx is not None or z is None or UT is not None:
             super().update(z, R, UT, hx, **hx_args)
             self._guard()
             return
-        # filterpy's update, with the measurement sigmas computed in one batch
+        # filterpy's update, with the measurement sigmas computed in one batch and the rest compiled
         R = self.R if R is None else (np.eye(self._dim_z) * R if np.isscalar(R) else R)
-        self.sigmas_h = np.atleast_2d(self.hx_batch(self.sigmas_f, **hx_args))
-        zp, self.S = compiled_unscented_transform(self.sigmas_h, self.Wm, self.Wc, R, self.z_mean,
-                                                  self.residual_z)
-        self.SI = self.inv(self.S)
-        pxz = self.cross_variance(self.x, zp, self.sigmas_f, self.sigmas_h)
-        self.K = pxz @ self.SI
-        self.y = self.residual_z(z, zp)
-        self.x = self.state_add(self.x, self.K @ self.y)
-        self.P = self.P - self.K @ self.S @ self.K.T
+        self.sigmas_h = np.ascontiguousarray(np.atleast_2d(self.hx_batch(self.sigmas_f, **hx_args)), dtype=float)
+        nz = self.sigmas_h.shape[1]
+        self.S, self.K, self.y = np.empty((nz, nz)), np.empty((self._dim_x, nz)), np.empty(nz)
+        x, P = self.x.astype(np.float64), np.ascontiguousarray(self.P, dtype=np.float64)
+        try:
+            _kalman_update(x, P, np.ascontiguousarray(self.sigmas_f, dtype=float), self.sigmas_h, self.Wm,
+                           self.Wc, np.ascontiguousarray(R, dtype=float), np.asarray(z, dtype=float).ravel(),
+                           self.S, self.K, self.y)
+        except np.linalg.LinAlgError:  # S not positive definite: keep the prediction, skip this measurement
+            self.repairs += 1
+            return
+        self.x, self.P = x, P
         self.z = np.array(z, copy=True)
-        self._guard()
         self.x_post = self.x.copy()
         self.P_post = self.P.copy()
         self._log_likelihood = self._likelihood = self._mahalanobis = None
@@ -191,37 +234,45 @@ def propagate(sigmas, u, p, dt, substeps, acc, out):
     cur = np.zeros(7)
     new = np.zeros(7)
     mu = np.empty(4)
+    uk = np.empty(5)
+    uk[0] = u[0]
     h = dt / substeps
     for k in range(sigmas.shape[0]):
         mu[:] = min(max(sigmas[k, 7], MU_RANGE[0]), MU_RANGE[1])
+        uk[1:] = sigmas[k, 8:12]
         aux[AUX_AX] = acc[0]
         aux[AUX_AY] = acc[1]
         cur[:] = sigmas[k, :7]
         for _ in range(substeps):
-            step(cur, u, mu, p, h, new, aux, dx, 1)
+            step(cur, uk, mu, p, h, new, aux, dx, 1)
             cur[:] = new
         out[k, :7] = cur
-        out[k, 7] = sigmas[k, 7]
+        out[k, 7:] = sigmas[k, 7:]
 
 
 @jit
 def measure(sigmas, u, p, out, sens):
-    """The measurement model for every sigma point: wheel speeds, yaw rate, a_x, a_y.
+    """The measurement model for every sigma point: the 4 wheel torques, the 4 wheel speeds, yaw rate,
+    a_x, a_y (the order of the bus sample after the steering angle).
 
     ``sens`` gets, per point, the largest |S_mu| over the four wheels and both directions.
     """
     aux = np.zeros(N_AUX)
     dx = np.zeros(7)
     mu = np.empty(4)
+    uk = np.empty(5)
+    uk[0] = u[0]
     for k in range(sigmas.shape[0]):
         mu[:] = min(max(sigmas[k, 7], MU_RANGE[0]), MU_RANGE[1])
+        uk[1:] = sigmas[k, 8:12]
         aux[:] = 0.0
-        dynamics(sigmas[k, :7], u, mu, p, dx, aux)
+        dynamics(sigmas[k, :7], uk, mu, p, dx, aux)
         for i in range(4):
-            out[k, i] = sigmas[k, 2 + i]
-        out[k, 4] = sigmas[k, 0]
-        out[k, 5] = aux[AUX_AX]
-        out[k, 6] = aux[AUX_AY]
+            out[k, i] = sigmas[k, 8 + i]
+            out[k, 4 + i] = sigmas[k, 2 + i]
+        out[k, 8] = sigmas[k, 0]
+        out[k, 9] = aux[AUX_AX]
+        out[k, 10] = aux[AUX_AY]
         best = 0.0
         for i in range(4):
             best = max(best, abs(aux[AUX_SX + i]), abs(aux[AUX_SY + i]))
@@ -239,15 +290,15 @@ class ObserverSettings:
     max_std: float = 0.1        # ... once its standard deviation is below this
     q_yaw: float = 0.005        # rad/s
     q_beta: float = 0.001       # rad
-    q_omega: float = 0.1        # rad/s: the torques are known to about 2 %
+    q_omega: float = 0.1        # rad/s
     q_speed: float = 0.01       # m/s
+    q_torque: float = 10.0      # N m: how far a wheel torque moves in one step (1,000 N m/s)
     r_omega: float = 0.03       # rad/s, wheel-speed sensors
     r_yaw: float = 0.002        # rad/s
-    r_accel: float = 0.15       # m/s^2: the sensors' 0.05 plus the model's remaining error
+    r_accel: float = 0.3        # m/s^2: the sensors' 0.05 plus the model's remaining error (load transfer, substeps)
+    r_torque: tuple = (0.02, 5.0)   # the torque signals' noise: 2 % of the value plus 5 N m
     min_speed: float = 3.0      # m/s: below it the observer only follows and emits nothing
     substeps: int = 5          # model steps per 10 ms: the wheels' backward-Euler lag is one substep
-    torque_smoothing: float = 0.0   # s, low-pass of the torque signals; 0 = off. 5-10 ms removes the
-    # upward bias that their noise gives mu_max when braking, but feeds more estimates into the network
 
 
 @dataclass(frozen=True)
@@ -266,15 +317,16 @@ class FrictionObserver:
         self.settings = s = settings or ObserverSettings()
         self.dt = dt
         self._p = self.params.array()
-        points = CompiledSigmaPoints(8, alpha=0.5, beta=2.0, kappa=0.0)
-        self.ukf = GuardedUKF(dim_x=8, dim_z=7, dt=dt, fx=None, hx=None, points=points,
+        points = CompiledSigmaPoints(12, alpha=0.5, beta=2.0, kappa=0.0)
+        self.ukf = GuardedUKF(dim_x=12, dim_z=11, dt=dt, fx=None, hx=None, points=points,
                               fx_batch=self._fx_batch, hx_batch=self._hx_batch)
-        self.ukf.Q = np.diag(np.array([s.q_yaw, s.q_beta] + [s.q_omega] * 4 + [s.q_speed, s.mu_walk]) ** 2)
-        self.ukf.R = np.diag(np.array([s.r_omega] * 4 + [s.r_yaw, s.r_accel, s.r_accel]) ** 2)
+        self.ukf.Q = np.diag(np.array([s.q_yaw, s.q_beta] + [s.q_omega] * 4 + [s.q_speed, s.mu_walk]
+                                      + [s.q_torque] * 4) ** 2)
+        # measurement noise in the order of measure(); the torques' part follows their values
+        self.ukf.R = np.diag(np.array([0.0] * 4 + [s.r_omega] * 4 + [s.r_yaw, s.r_accel, s.r_accel]) ** 2)
         self.started = False
-        self._u = np.zeros(5)
+        self._u = np.zeros(5)    # the steering angle, then (unused) torque slots: the torques are states
         self._acc = np.zeros(2)  # the latest measured a_x, a_y: the load transfer of the next predict
-        self._torque = None      # the smoothed wheel torques
 
     def _fx_batch(self, sigmas, dt, u):
         out = np.empty_like(sigmas)
@@ -282,16 +334,21 @@ class FrictionObserver:
         return out
 
     def _hx_batch(self, sigmas, u):
-        out = np.empty((sigmas.shape[0], 7))
+        out = np.empty((sigmas.shape[0], 11))
         sens = np.empty(sigmas.shape[0])
         measure(np.ascontiguousarray(sigmas), u, self._p, out, sens)
         return out
 
-    def _start(self, omegas, yaw_rate):
+    def _torque_std(self, torques):
+        share, floor = self.settings.r_torque
+        return share * np.abs(torques) + floor
+
+    def _start(self, omegas, yaw_rate, torques):
         s = self.settings
         v0 = float(np.mean(omegas[2:])) * self.params.wheel_radius
-        self.ukf.x = np.array([yaw_rate, 0.0, *omegas, v0, s.mu0])
-        self.ukf.P = np.diag(np.array([0.02, 0.01, 0.1, 0.1, 0.1, 0.1, 0.3, s.mu0_std]) ** 2)
+        self.ukf.x = np.array([yaw_rate, 0.0, *omegas, v0, s.mu0, *torques])
+        self.ukf.P = np.diag(np.concatenate([[0.02, 0.01, 0.1, 0.1, 0.1, 0.1, 0.3, s.mu0_std],
+                                             self._torque_std(torques)]) ** 2)
         self.started = True
 
     def step(self, steering, torques, omegas, yaw_rate, ax, ay) -> Estimate | None:
@@ -300,23 +357,18 @@ class FrictionObserver:
         values = np.array([steering, *torques, *omegas, yaw_rate, ax, ay], dtype=np.float64)
         if values.shape != (12,) or not np.all(np.isfinite(values)):
             raise ValueError(f"friction observer: bus sample must be 12 finite numbers, got {values.tolist()}")
-        omegas = values[5:9]
         if not self.started:
-            self._start(omegas, yaw_rate)
+            self._start(values[5:9], values[9], values[1:5])
         self._u[0] = values[0]
-        if self._torque is None:
-            self._torque = values[1:5].copy()
-        else:
-            a = self.dt / (self.settings.torque_smoothing + self.dt)
-            self._torque += a * (values[1:5] - self._torque)
-        self._u[1:] = self._torque
         self._acc[:] = values[10:12]
+        r = self.ukf.R
+        r[range(4), range(4)] = self._torque_std(values[1:5]) ** 2
         self.ukf.predict(u=self._u)
-        self.ukf.update(values[5:12][[0, 1, 2, 3, 4, 5, 6]], u=self._u)
+        self.ukf.update(values[1:], u=self._u)
         x = self.ukf.x
         x[7] = min(max(x[7], MU_RANGE[0]), MU_RANGE[1])
         sens = np.empty(1)
-        out = np.empty((1, 7))
+        out = np.empty((1, 11))
         measure(x[None, :].copy(), self._u, self._p, out, sens)
         std = math.sqrt(max(self.ukf.P[7, 7], 0.0))
         s = self.settings

@@ -80,8 +80,12 @@ def magic(y, c, e):
     """g(y) and g'(y) of the normalised magic formula (slope 1 at 0, peak 1)."""
     b = 1.0 / c
     by = b * y
-    phi = by - e * (by - math.atan(by))
-    dphi = b - e * (b - b / (1.0 + by * by))
+    if e == 0.0:
+        phi = by
+        dphi = b
+    else:
+        phi = by - e * (by - math.atan(by))
+        dphi = b - e * (b - b / (1.0 + by * by))
     arg = c * math.atan(phi)
     return math.sin(arg), math.cos(arg) * c / (1.0 + phi * phi) * dphi
 
@@ -117,8 +121,12 @@ def dynamics(x, u, mu, p, dx, aux, sweeps=2):
     wb = lf + lr
     rad = p[P_R]
     vmin = p[P_VMIN]
-    vx = v * math.cos(beta)
-    vy = v * math.sin(beta)
+    cb = math.cos(beta)
+    sb = math.sin(beta)
+    vx = v * cb
+    vy = v * sb
+    cdf = math.cos(delta)
+    sdf = math.sin(delta)
     ax = aux[AUX_AX]
     ay = aux[AUX_AY]
     for sweep in range(sweeps):  # loads from the accelerations of the previous sweep
@@ -135,9 +143,8 @@ def dynamics(x, u, mu, p, dx, aux, sweeps=2):
             lat_shift = m * ay * p[P_H] / (p[P_BF] if front else p[P_BR]) * axle_share
             fz = static + long_shift + (-lat_shift if i % 2 == 0 else lat_shift)
             fz = max(fz, 50.0)
-            d = delta if front else 0.0
-            cd = math.cos(d)
-            sd = math.sin(d)
+            cd = cdf if front else 1.0
+            sd = sdf if front else 0.0
             ui = vx - r * yi
             wi = vy + r * xi
             ul = ui * cd + wi * sd
@@ -168,8 +175,8 @@ def dynamics(x, u, mu, p, dx, aux, sweeps=2):
     aux[AUX_AX] = ax
     aux[AUX_AY] = ay
     vd = max(v, vmin)
-    dx[6] = ax * math.cos(beta) + ay * math.sin(beta)
-    dx[1] = (-ax * math.sin(beta) + ay * math.cos(beta)) / vd - r
+    dx[6] = ax * cb + ay * sb
+    dx[1] = (-ax * sb + ay * cb) / vd - r
     dx[0] = mz / p[P_IZ]
 
 
@@ -178,15 +185,18 @@ def step(x, u, mu, p, dt, out, aux, dx, sweeps=2):
     """One semi-implicit Euler step of ``dt``: ``out`` gets the new state, ``aux`` the outputs at x."""
     dynamics(x, u, mu, p, dx, aux, sweeps)
     rad = p[P_R]
+    vx = x[6] * math.cos(x[1])
+    vy = x[6] * math.sin(x[1])
+    cdf = math.cos(u[0])
+    sdf = math.sin(u[0])
     for i in range(4):
         # each wheel implicitly in its own slip stiffness (linear tire, the stiffest case)
         front = i < 2
-        d = u[0] if front else 0.0
         xi = p[P_LF] if front else -p[P_LR]
         yi = (p[P_BF] if front else p[P_BR]) * (0.5 if i % 2 == 0 else -0.5)
-        ui = x[6] * math.cos(x[1]) - x[0] * yi
-        wi = x[6] * math.sin(x[1]) + x[0] * xi
-        ul = ui * math.cos(d) + wi * math.sin(d)
+        ui = vx - x[0] * yi
+        wi = vy + x[0] * xi
+        ul = ui * cdf + wi * sdf if front else ui
         stiff = rad * rad * p[P_CX] * aux[AUX_FZ + i] / (p[P_J] * max(abs(ul), p[P_VMIN]))
         out[2 + i] = max(x[2 + i] + dt * dx[2 + i] / (1.0 + dt * stiff), 0.0)
     out[0] = x[0] + dt * dx[0]

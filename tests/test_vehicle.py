@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from filterpy.kalman import KalmanFilter, MerweScaledSigmaPoints
 
-from sensors.observer import (CompiledSigmaPoints, FrictionObserver, GuardedUKF, ObserverSettings,
+from sensors.observer import (CompiledSigmaPoints, FrictionObserver, GuardedUKF,
                               compiled_unscented_transform)
 from sensors.simulator import SIGNALS, Manoeuvre, simulate
 from sensors.vehicle import VehicleParams, tire
@@ -143,26 +143,29 @@ def test_braking_on_a_low_friction_road():
     assert estimates and abs(estimates[-1].mu - 0.3) < 0.1
 
 
-@pytest.mark.xfail(strict=True, reason="straight braking at 0.3 g uses only 30-50 % of mu 1.0 or 0.6: "
-                   "the estimate never gets confident enough to be emitted (1.0) or comes out 0.1-0.2 "
-                   "high under the noise of the torque signals (0.6)")
-@pytest.mark.parametrize("mu", [0.6, 1.0])
-def test_braking_estimate_within_0_1_in_2_s(mu):
-    estimates = braking_estimates(mu)
-    assert estimates and abs(estimates[-1].mu - mu) < 0.1
+def test_braking_on_a_medium_friction_road():
+    """The torque signals' noise is measurement noise of the torque states, not an exact input:
+    read as exact, it made braking on mu 0.6 come out 0.1-0.2 high."""
+    estimates = braking_estimates(0.6)
+    assert estimates and abs(estimates[-1].mu - 0.6) < 0.1
 
 
-def test_smoothed_torques_remove_the_braking_bias():
-    """With the torque signals smoothed over 10 ms, braking on mu 0.6 comes out within 0.1."""
-    start = 3.0
-    drive = simulate(6.0, 20.0, [(0, 0.6)], [Manoeuvre("brake", start, 3.0, 0.3 * 9.81)], seed=3)
-    obs = FrictionObserver(settings=ObserverSettings(torque_smoothing=0.01))
-    last = None
-    for k, s in enumerate(drive.signals):
-        e = obs.step(s[COL["steering"]], s[2:6], s[6:10], s[COL["yaw_rate"]], s[COL["ax"]], s[COL["ay"]])
-        if e is not None and start <= k * 0.01 <= start + 2.0:
-            last = e
-    assert last is not None and abs(last.mu - 0.6) < 0.1
+@pytest.mark.xfail(strict=True, reason="straight braking at 0.3 g uses only 30 % of mu 1.0: the slip hardly "
+                   "depends on mu there (S_mu about 0.02), so the estimate never gets confident enough to be "
+                   "emitted")
+def test_braking_on_a_high_friction_road():
+    estimates = braking_estimates(1.0)
+    assert estimates and abs(estimates[-1].mu - 1.0) < 0.1
+
+
+def test_no_confident_estimate_without_information():
+    """Where braking says little about mu 1.0, what the observer does emit is not far off."""
+    for seed in range(3):
+        drive = simulate(6.0, 20.0, [(0, 1.0)], [Manoeuvre("brake", 3.0, 3.0, 0.3 * 9.81)], seed=seed)
+        obs = FrictionObserver()
+        for k, s in enumerate(drive.signals):
+            e = obs.step(s[COL["steering"]], s[2:6], s[6:10], s[COL["yaw_rate"]], s[COL["ax"]], s[COL["ay"]])
+            assert e is None or abs(e.mu - 1.0) < 3 * e.std, (seed, k, e)
 
 
 def test_constant_speed_emits_nothing():
