@@ -7,12 +7,12 @@ import json
 import sys
 from pathlib import Path
 
-from . import dynamic, observer, static, streaming
+from . import dynamic, observer, replay, static, streaming
 from .common import machine
 
 HERE = Path(__file__).parent
 SUITES = {"static": static.run, "dynamic": dynamic.run, "observer": observer.run,
-          "streaming": streaming.run}
+          "streaming": streaming.run, "replay": replay.run}
 #: Largest disagreement with an exact peer that ``--check`` accepts.
 CHECK_TOL = 1e-9
 EXACT_PEERS = {"static": ("pyAgrum LazyPropagation", "numpy einsum"),
@@ -76,6 +76,48 @@ def render_readme(doc: dict) -> str:
                   "The passes over axes with short contiguous runs (the last axes of the layout) "
                   "vectorise poorly, and each pass is bound by loads and stores rather than arithmetic.",
                   ""]
+        g = d.get("grid_peers")
+        if g:
+            lines += ["### Peers on the flattened joint", "",
+                      f"Stream: {g['stream']} (same sensor mix; the N x N transition is one matrix, and "
+                      "every reading's likelihood over the N states is computed once, outside the timing, "
+                      "for all). Peers compute the filtered joint; the differences are over every "
+                      "persistent variable's marginal at every event.", "",
+                      "| filter | µs/event | ratio to roadbn | max abs diff to roadbn |", "|---|---:|---:|---:|",
+                      f"| roadbn batch kernel | {g['roadbn_us_per_event']:.2f} | 1 | 0 |"]
+            for name, r in g["results"].items():
+                if "missing" in r:
+                    lines.append(f"| {name} | {r['missing']} | | |")
+                else:
+                    lines.append(f"| {name} | {r['us_per_event']:.1f} | {r['ratio_to_roadbn']:.0f} | "
+                                 f"{r['max_abs_diff_to_roadbn']:.1e} |")
+            for name, u in d.get("unrolled", {}).items():
+                if "missing" in u:
+                    lines.append(f"| {name} | {u['missing']} | | |")
+                    continue
+                ok = [r for r in u["runs"] if "failed" not in r]
+                if ok:
+                    r = ok[0]
+                    lines.append(f"| {name}, {r['slices']} slices, one inference | {r['seconds'] * 1e6:.1f} | "
+                                 f"{r['seconds'] * 1e6 / g['roadbn_us_per_event']:.0f} | "
+                                 f"{r['max_abs_diff_to_roadbn']:.1e} |")
+            fastest = min((r["ratio_to_roadbn"] for r in g["results"].values() if "ratio_to_roadbn" in r),
+                          default=None)
+            if fastest is not None:
+                lines += ["", f"Target: at least 100x faster than the fastest peer; measured {fastest:.0f}x.", ""]
+            for name, u in d.get("unrolled", {}).items():
+                if "runs" not in u:
+                    continue
+                lines += [f"{name}: the two-slice network unrolled over T grid slices, one virtual-evidence "
+                          "node per reading; the time is one inference for the belief at the last slice, "
+                          "which is what it takes to give the latest belief. It grows with T:", "",
+                          "| slices T | nodes | seconds | max abs diff to roadbn |", "|---:|---:|---:|---:|"]
+                for r in u["runs"]:
+                    tail = (f"failed: {r['failed']}" if "failed" in r else f"{r['max_abs_diff_to_roadbn']:.1e}")
+                    lines.append(f"| {r['slices']} | {r['nodes']} | {r['seconds']:.3f} | {tail} |")
+                lines += ["", "pgmpy's `DBNInference` is not run: its CPDs are the same in every slice, so the "
+                          "tempering of repeated readings (a likelihood that changes from slice to slice) and "
+                          "soft evidence cannot be expressed, and it takes hard evidence only.", ""]
     if "observer" in doc["suites"]:
         o = doc["suites"]["observer"]
         r = o["results"]["roadbn FrictionObserver.step"]
@@ -87,23 +129,54 @@ def render_readme(doc: dict) -> str:
     if "streaming" in doc["suites"]:
         st = doc["suites"]["streaming"]
         u, tg = st["update"], st["targets"]
-        lines += ["## Streaming API and replay (test-track drive, one core)", "",
-                  f"`RoadFilter.update` from Python: p50 {u['median_us']:.1f} µs, p99 {u['p99_us']:.1f} µs, "
-                  f"p99.9 {u['p999_us']:.1f} µs (targets {tg['update_p50_us']:.0f} and {tg['update_p99_us']:.0f} µs).",
-                  f"`roadbn replay`: {st['replay_events_per_s']:,.0f} events per second over {st['replay_events']:,} "
-                  f"events (target {tg['replay_events_per_s']:,}); replay still runs event by event through "
-                  "`RoadFilter`, not through the batch kernel.", ""]
+        lines += ["## Streaming API (test-track drive, one core)", "",
+                  f"`RoadFilter.update` from Python, one event at a time: p50 {u['median_us']:.1f} µs, "
+                  f"p99 {u['p99_us']:.1f} µs, p99.9 {u['p999_us']:.1f} µs (targets {tg['update_p50_us']:.0f} "
+                  f"and {tg['update_p99_us']:.0f} µs).", ""]
+    if "replay" in doc["suites"]:
+        rp = doc["suites"]["replay"]
+        tg = rp["targets"]
+        lines += ["## Replay throughput, memory and start-up (fresh `roadbn replay` processes)", "",
+                  "Logs: the simulated test-track drive repeated with shifted times, one drive per log; "
+                  "with 2 processes, two such drives replay at once, one per core.", "",
+                  "| events | processes | seconds | events/s (all processes) | peak RSS MB (largest process) |",
+                  "|---:|---:|---:|---:|---:|"]
+        by = {}
+        for r in rp["runs"]:
+            by[(r["events"], r["processes"])] = r
+            lines.append(f"| {r['events']:,} | {r['processes']} | {r['seconds']:.1f} | {r['events_per_s']:,.0f} | "
+                         f"{r['peak_rss_mb']:.0f} |")
+        one = [r for r in rp["runs"] if r["processes"] == 1]
+        best = max(one, key=lambda r: r["events"])
+        two = by.get((best["events"], 2))
+        w, c = rp["first_estimate"]["warm"], rp["first_estimate"]["cold"]
+        lines += ["", f"On the largest log: {best['events_per_s']:,.0f} events per second on one core "
+                  f"(target {tg['events_per_s']:,}, {tg['events_per_s'] / best['events_per_s']:.1f}x short)"
+                  + (f"; two cores {two['events_per_s'] / best['events_per_s']:.2f}x one "
+                     f"(target {tg['two_core_speedup']}x)" if two else "")
+                  + f"; peak memory {max(r['peak_rss_mb'] for r in rp['runs']):.0f} MB "
+                  f"(target under {tg['peak_rss_mb']:.0f} MB).",
+                  f"Time to the first estimate of a fresh process (`RoadFilter()` and one event): warm numba "
+                  f"cache {w['process_s']:.2f} s in all, {w['import_to_estimate_s']:.2f} s of it from the first "
+                  f"import (target {tg['warm_first_estimate_s']:.0f} s); empty cache {c['process_s']:.1f} s "
+                  "(every kernel compiled).", ""]
     return "\n".join(lines)
 
 
 def check(doc: dict) -> list[str]:
     problems = []
-    for suite, peers in EXACT_PEERS.items():
-        results = doc["suites"].get(suite, {}).get("results", {})
+    tables = [(suite, doc["suites"].get(suite, {}).get("results", {}), peers)
+              for suite, peers in EXACT_PEERS.items()]
+    grid = doc["suites"].get("dynamic", {}).get("grid_peers", {}).get("results", {})
+    tables.append(("dynamic grid", grid, list(grid)))  # every peer on the grid is exact
+    for name, u in doc["suites"].get("dynamic", {}).get("unrolled", {}).items():
+        runs = {f"{name}, {r['slices']} slices": r for r in u.get("runs", []) if "failed" not in r}
+        tables.append(("dynamic unrolled", runs, list(runs)))
+    for suite, results, peers in tables:
         for peer in peers:
-            if peer in results and results[peer]["max_abs_diff_to_roadbn"] > CHECK_TOL:
-                problems.append(f"{suite}: {peer} disagrees with roadbn by "
-                                f"{results[peer]['max_abs_diff_to_roadbn']:.3g} (> {CHECK_TOL:g})")
+            diff = results.get(peer, {}).get("max_abs_diff_to_roadbn", 0.0)
+            if not diff <= CHECK_TOL:
+                problems.append(f"{suite}: {peer} disagrees with roadbn by {diff:.3g} (> {CHECK_TOL:g})")
     return problems
 
 

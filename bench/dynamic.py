@@ -16,6 +16,8 @@ from dbn import _filter_kernels as K
 from dbn.dense import DenseFilter
 
 from .common import summarise
+from .dynamic_peers import run_peers
+from .dynamic_unrolled import run_unrolled
 from .streams_mix import event_arrays
 
 
@@ -87,4 +89,6 @@ def run(quick: bool) -> dict:
                                            "max_abs_diff_to_roadbn": worst},
         },
         "target_us": 3.0,
+        "grid_peers": run_peers(model, 100 if quick else 500),
+        "unrolled": run_unrolled(model, (2, 4, 8) if quick else (2, 4, 8, 16, 24, 32)),
     }

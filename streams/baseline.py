@@ -22,7 +22,7 @@ import numpy as np
 import dbn
 from dbn.paper import CAMERA_CLASSES
 
-from .filter import Posterior, default_readers
+from .filter import Posterior, Posteriors, apply_event, default_readers
 
 _PAVEMENT_OF = {"AD": 0, "AW": 0, "CD": 1, "CW": 1, "CbD": 2, "CbW": 2}
 _WEATHER_OF = {"AD": 0, "AW": 1, "CD": 0, "CW": 1, "CbD": 0, "CbW": 1, "S": 2}
@@ -81,6 +81,11 @@ class _PerSample:
     def update(self, t, sensor, value=None, scores=None) -> Posterior:
         self.sync.take(t, sensor, value, scores)
         return self._posterior()
+
+    def update_many(self, times, sensors, values, scores=None) -> Posteriors:
+        scores = [None] * len(times) if scores is None else scores
+        return Posteriors.of([apply_event(self, t, s, v, sc)
+                              for t, s, v, sc in zip(np.asarray(times).tolist(), sensors, values, scores)])
 
     def predict(self, t) -> Posterior:
         self.sync.t = max(self.sync.t, float(t))

@@ -85,8 +85,13 @@ def format_domain_table(results) -> str:
 
 
 def cmd_replay(args) -> int:
+    import pyarrow as pa
+
     from .replay import LogError, replay
 
+    # the command owns its process: Arrow's default pool keeps the buffers of batches already written,
+    # the system allocator hands them back (peak memory about 10 % lower, bench/README.md)
+    pa.set_memory_pool(pa.system_memory_pool())
     try:
         n = replay(args.log, args.out, every=args.every, progress=not args.quiet)
     except LogError as err:

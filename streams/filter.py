@@ -35,8 +35,9 @@ import numpy as np
 import dbn
 from dbn.dynamic import STATUS_TEXT
 from sensors import AcousticSensor, AirTemperature, Camera, FrictionClass, readings
-from sensors.observer import FrictionObserver
 
+#: Events per call of the batch kernel in ``update_many``.
+BATCH_SPAN = 16384
 SENSORS = ("camera", "rcs_left", "rcs_right", "air_temperature", "friction_observer", "speed")
 MU_EDGES = np.array(readings.MU_EDGES)
 
@@ -64,17 +65,89 @@ class Posterior:
     @property
     def mu_mean(self) -> float:
         """The mean of mu_max, each class at its centre."""
-        return float(self.mu @ (0.5 * (MU_EDGES[:-1] + MU_EDGES[1:])))
+        return float(mu_means(self.mu[None, :])[0])
 
     def mu_interval(self, mass: float = 0.9) -> tuple[float, float]:
         """The central credible interval of mu_max holding ``mass``, uniform within each class."""
-        if not 0.0 < mass < 1.0:
-            raise ValueError(f"mass must be in (0, 1), got {mass!r}")
-        cdf = np.concatenate([[0.0], np.cumsum(self.mu)])
-        cdf /= cdf[-1]
-        lo = float(np.interp((1.0 - mass) / 2, cdf, MU_EDGES))
-        hi = float(np.interp((1.0 + mass) / 2, cdf, MU_EDGES))
-        return lo, hi
+        lo, hi = mu_intervals(self.mu[None, :], mass)
+        return float(lo[0]), float(hi[0])
+
+
+def mu_means(mu: np.ndarray) -> np.ndarray:
+    """Per row of mu_max probabilities, the mean with each class at its centre."""
+    return (mu * (0.5 * (MU_EDGES[:-1] + MU_EDGES[1:]))).sum(axis=1)
+
+
+def mu_intervals(mu: np.ndarray, mass: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
+    """Per row of mu_max probabilities, the central interval holding ``mass``, uniform within each class."""
+    if not 0.0 < mass < 1.0:
+        raise ValueError(f"mass must be in (0, 1), got {mass!r}")
+    cdf = np.concatenate([np.zeros((mu.shape[0], 1)), np.cumsum(mu, axis=1)], axis=1)
+    cdf /= cdf[:, -1:]
+    return _interp_rows((1.0 - mass) / 2, cdf), _interp_rows((1.0 + mass) / 2, cdf)
+
+
+def _interp_rows(q: float, cdf: np.ndarray) -> np.ndarray:
+    """``np.interp(q, cdf[i], MU_EDGES)`` for every row i of a non-decreasing ``cdf``, as numpy does it."""
+    j = (cdf <= q).sum(axis=1) - 1          # the last j with cdf[j] <= q
+    last = cdf.shape[1] - 1
+    jj = np.clip(j, 0, last - 1)
+    rows = np.arange(cdf.shape[0])
+    x0, x1 = cdf[rows, jj], cdf[rows, jj + 1]
+    y0, y1 = MU_EDGES[jj], MU_EDGES[jj + 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inner = (y1 - y0) / (x1 - x0) * (q - x0) + y0
+    out = np.where(x0 == q, y0, inner)
+    out = np.where(j < 0, MU_EDGES[0], out)
+    return np.where(j >= last, MU_EDGES[last], out)
+
+
+@dataclass(frozen=True)
+class Posteriors:
+    """The beliefs after each of many events, as columns (one row per event, in input order)."""
+
+    t: np.ndarray
+    R: np.ndarray
+    W: np.ndarray
+    T: np.ndarray
+    P: np.ndarray
+    mu: np.ndarray
+    log_evidence: np.ndarray
+    status: list
+
+    @classmethod
+    def of(cls, posts: list) -> "Posteriors":
+        """The columns of a list of :class:`Posterior`."""
+        def col(name, k):
+            return np.array([getattr(p, name) for p in posts], dtype=np.float64).reshape(len(posts), k)
+
+        return cls(col("t", 1)[:, 0], col("R", 3), col("W", 3), col("T", 4), col("P", 2), col("mu", 8),
+                   col("log_evidence", 1)[:, 0], [p.status for p in posts])
+
+    def __len__(self) -> int:
+        return self.t.shape[0]
+
+    def __getitem__(self, i: int) -> Posterior:
+        return Posterior(float(self.t[i]), self.R[i], self.W[i], self.T[i], self.P[i], self.mu[i],
+                         float(self.log_evidence[i]), self.status[i])
+
+    @property
+    def mu_mean(self) -> np.ndarray:
+        return mu_means(self.mu)
+
+    def mu_interval(self, mass: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
+        return mu_intervals(self.mu, mass)
+
+
+def apply_event(f, t: float, sensor: str, value, scores=None) -> Posterior:
+    """One event through a filter; a reading it refuses becomes a rejected posterior (the latest belief)."""
+    try:
+        if value is not None and isinstance(value, float) and math.isnan(value) and scores is not None:
+            value = None
+        return f.update(t, sensor, value, scores)
+    except ValueError as err:  # the filter is unchanged
+        latest = f.current()
+        return Posterior(float(t), latest.R, latest.W, latest.T, latest.P, latest.mu, math.nan, f"rejected: {err}")
 
 
 @dataclass(frozen=True)
@@ -140,7 +213,7 @@ class RoadFilter:
         self._dyn = _Dynamic()
         self._history: deque = deque()  # (event, filter state before it, dynamic state before it)
         self.status = FilterStatus()
-        self.observer: FrictionObserver | None = None  # made by the first update_bus
+        self.observer = None  # the friction observer, made by the first update_bus
         self._bus_t = -math.inf
 
     # -- readings ------------------------------------------------------------
@@ -242,6 +315,8 @@ class RoadFilter:
         if not math.isfinite(t):
             raise ValueError(f"event time {t!r} is not finite")
         if self.observer is None:
+            from sensors.observer import FrictionObserver  # filterpy only for bus signals
+
             self.observer = FrictionObserver()
             self._bus_t = -math.inf
         if t <= self._bus_t:
@@ -289,6 +364,138 @@ class RoadFilter:
         self._count(status)
         self._forget()
         return self._posterior(self._dyn.last_t, status)
+
+    def update_many(self, times, sensors, values, scores=None) -> Posteriors:
+        """Many events at once: the same beliefs, statuses and final state as ``update`` on each in turn.
+
+        A reading ``update`` would refuse with ``ValueError`` gets the status
+        ``rejected: <why>`` here (and the latest belief) instead, and changes
+        nothing. The in-order part of the events runs through the compiled
+        batch kernel; the last ``reorder_window`` seconds, and any events
+        that come out of order, go through ``update`` so that a later event
+        can still be put back in its place.
+        """
+        times = np.asarray(times, dtype=np.float64)
+        n = times.shape[0]
+        if not (len(sensors) == len(values) == n and (scores is None or len(scores) == n)):
+            raise ValueError("times, sensors, values and scores must have one entry per event")
+        scores = [None] * n if scores is None else scores
+        r, w, tt, p, mu = (np.empty((n, k)) for k in (3, 3, 4, 2, 8))
+        logev = np.empty(n)
+        status: list = [""] * n
+        times_out = times.copy()  # in order, each event's belief is at its own time
+        i = 0
+        while i < n:
+            fast = self._fast_prefix(times[i:i + BATCH_SPAN])
+            if fast:
+                self._run_batch(times[i:i + fast], sensors[i:i + fast], values[i:i + fast], scores[i:i + fast],
+                                tuple(c[i:i + fast] for c in (r, w, tt, p, mu, logev)), status, i)
+                i += fast
+                continue
+            post = apply_event(self, times[i], sensors[i], values[i], scores[i])
+            r[i], w[i], tt[i], p[i], mu[i] = post.R, post.W, post.T, post.P, post.mu
+            logev[i], status[i], times_out[i] = post.log_evidence, post.status, post.t
+            i += 1
+        return Posteriors(times_out, r, w, tt, p, mu, logev, status)
+
+    def _fast_prefix(self, times: np.ndarray) -> int:
+        """How many leading events can go through the batch kernel: in order, finite, and older than
+        the reorder window's reach from the latest of them."""
+        if times.shape[0] == 0 or not np.all(np.isfinite(times)) or times[0] < self._dyn.last_t:
+            return 0
+        back = np.flatnonzero(np.diff(times) < 0)
+        end = int(back[0]) + 1 if back.size else times.shape[0]
+        horizon = times[end - 1] - self.reorder_window
+        return int(np.searchsorted(times[:end], horizon, side="left"))
+
+    def _run_batch(self, times, sensors, values, scores, columns, status, offset):
+        """In-order events through the compiled kernel, as ``_apply`` would do them one by one."""
+        model = self.model
+        index = model.compiled.channel_index
+        k_t, k_s, k_c, k_v, k_row = [], [], [], [], []
+        soft = [np.zeros(model.compiled.kmax_obs)]
+        own = np.full(len(times), -1, dtype=np.int64)   # each event's own kernel event
+        latest = np.full(len(times), -1, dtype=np.int64)  # for a refused reading: the kernel event before it
+        notes: list = [None] * len(times)
+        dyn = self._dyn.copy()
+
+        def kernel_event(t, s, channel=None, state=None, lik=None):
+            k_t.append(t)
+            k_s.append(s)
+            if channel is None:
+                k_c.append(-1)
+                k_v.append(0)
+                k_row.append(-1)
+                return
+            obs, vec = model.observation_vector(channel, state, lik)
+            k_c.append(index[channel])
+            k_v.append(obs)
+            if vec is None:
+                k_row.append(-1)
+            else:
+                row = np.zeros(model.compiled.kmax_obs)
+                row[:vec.shape[0]] = vec
+                k_row.append(len(soft))
+                soft.append(row)
+
+        for e, t in enumerate(times.tolist()):
+            try:
+                if sensors[e] == "predict":
+                    raise ValueError("unknown sensor 'predict'; use RoadFilter.predict(t)")
+                channel, state, lik = self._reading(sensors[e], values[e], scores[e])
+            except ValueError as err:
+                notes[e] = f"rejected: {err}"
+                latest[e] = len(k_t) - 1
+                continue
+            while dyn.pending and dyn.pending[0][0] <= dyn.odometer(t):
+                due, st, lk = dyn.pending[0]
+                kernel_event(min(max(dyn.time_at(due), dyn.last_t), t), due, "camera", st, lk)
+                dyn.pending = dyn.pending[1:]
+            s = dyn.odometer(t)
+            own[e] = len(k_t)
+            if channel == "speed":
+                dyn.odo_s, dyn.odo_t, dyn.speed = s, t, state
+                kernel_event(t, s)
+            elif channel == "camera" and self.look_ahead > 0:
+                if math.isnan(dyn.speed):
+                    kernel_event(t, s, channel, state, lik)
+                    notes[e] = "applied at once: no speed known for the look-ahead"
+                else:
+                    due = s + self.look_ahead
+                    dyn.pending = dyn.pending + ((due, state, lik),)
+                    kernel_event(t, s)
+                    notes[e] = f"deferred by the look-ahead to odometer {due:.2f} m"
+            else:
+                kernel_event(t, s, channel, state, lik)
+            dyn.last_t = max(dyn.last_t, t)
+        before = self.current()
+        logev_before = self._filter.log_evidence
+        out, k_logev, codes = self._filter.run(
+            np.array(k_t), np.array(k_s), np.array(k_c, dtype=np.int64), np.array(k_v, dtype=np.int64),
+            np.array(soft), np.array(k_row, dtype=np.int64))
+        self._dyn = dyn
+        self._history.clear()  # nothing later can reach back past these events (see _fast_prefix)
+        # a rejected step leaves the filter's log-evidence as the step before it left it
+        ok = codes == 0
+        last_ok = np.maximum.accumulate(np.where(ok, np.arange(len(k_t)), -1))
+        k_logev = np.where(last_ok >= 0, k_logev[np.maximum(last_ok, 0)], logev_before)
+        sl = self.model.compiled.out_slices
+        r, w, tt, p, mu, logev = columns
+        refused = own < 0
+        rows = np.where(refused, latest, own)
+        from_kernel = rows >= 0
+        for col, var in ((r, "R"), (w, "W"), (tt, "T"), (p, "P"), (mu, "mu_max")):
+            col[from_kernel] = out[rows[from_kernel], sl[var]]
+        for col, value in ((r, before.R), (w, before.W), (tt, before.T), (p, before.P), (mu, before.mu)):
+            col[~from_kernel] = value
+        logev[:] = np.where(refused, math.nan, k_logev[np.maximum(own, 0)])
+        for e in range(len(times)):
+            if refused[e]:
+                status[offset + e] = notes[e]
+                continue
+            code = int(codes[own[e]])
+            status[offset + e] = text = f"rejected: {STATUS_TEXT[code]}" if code != 0 else (notes[e] or "ok")
+            self._count(text)
 
     @property
     def latest(self) -> float:

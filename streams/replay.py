@@ -25,7 +25,7 @@ import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
 from .files import temp_beside
-from .filter import SENSORS, Posterior, RoadFilter
+from .filter import SENSORS, Posterior, Posteriors, RoadFilter, apply_event
 
 STATES = {"R": ("asphalt", "concrete", "cobblestone"), "W": ("dry", "wet", "snow"),
           "T": ("1", "2", "3", "4"), "P": ("yes", "no")}
@@ -37,7 +37,7 @@ ESTIMATE_SCHEMA = pa.schema(
     + [(c, pa.float64()) for c in PROB_COLUMNS]
     + [("mu_mean", pa.float64()), ("mu_lo90", pa.float64()), ("mu_hi90", pa.float64()),
        ("log_evidence", pa.float64())])
-OUT_BATCH = 65536
+OUT_BATCH = 16384
 
 
 class LogError(ValueError):
@@ -54,7 +54,7 @@ def _open(path: Path):
     try:
         if head[:4] == b"PAR1":
             pf = pq.ParquetFile(path)
-            return pf.schema_arrow, pf.metadata.num_rows, pf.iter_batches(batch_size=OUT_BATCH)
+            return pf.schema_arrow, pf.metadata.num_rows, pf.iter_batches(batch_size=OUT_BATCH, use_threads=False)
         if head[:6] == b"ARROW1":
             reader = ipc.open_file(path)
             return reader.schema, None, (reader.get_batch(i) for i in range(reader.num_record_batches))
@@ -135,17 +135,6 @@ def row_of(drive: str, sensor: str, post: Posterior) -> tuple:
             post.mu_mean, lo, hi, post.log_evidence)
 
 
-def apply_event(f: RoadFilter, t: float, sensor: str, value, scores) -> Posterior:
-    """One log row through a filter; an unusable reading becomes a rejected posterior."""
-    try:
-        if value is not None and isinstance(value, float) and math.isnan(value) and scores is not None:
-            value = None
-        return f.update(t, sensor, value, scores)
-    except ValueError as err:  # the filter is unchanged; the row shows its latest belief
-        latest = f.current()
-        return Posterior(t, latest.R, latest.W, latest.T, latest.P, latest.mu, math.nan, f"rejected: {err}")
-
-
 class _Writer:
     """Estimate rows, batched, to a temporary file renamed into place on success."""
 
@@ -159,22 +148,46 @@ class _Writer:
         self.tmp = temp_beside(out)
         self.writer = (pq.ParquetWriter(self.tmp, ESTIMATE_SCHEMA) if suffix == ".parquet"
                        else ipc.new_file(self.tmp, ESTIMATE_SCHEMA))
-        self.rows: list = []
+        self.rows: list = []      # single rows (the time grid), not yet a batch
+        self.batches: list = []   # record batches not yet written
+        self.pending = 0
         self.count = 0
 
     def add(self, row):
         self.rows.append(row)
-        if len(self.rows) >= OUT_BATCH:
+        if len(self.rows) >= 4096:
+            self._batch_rows()
+
+    def add_many(self, drive: str, sensors: list, posts: Posteriors):
+        """The estimate rows of many events of one drive."""
+        lo, hi = posts.mu_interval(0.9)
+        n = len(posts)
+        cols = [pa.array([drive] * n, pa.string()), pa.array(posts.t), pa.array(sensors, pa.string()),
+                pa.array(posts.status, pa.string())]
+        for block in (posts.R, posts.W, posts.T, posts.P, posts.mu):
+            cols += [pa.array(block[:, j]) for j in range(block.shape[1])]
+        cols += [pa.array(posts.mu_mean), pa.array(lo), pa.array(hi), pa.array(posts.log_evidence)]
+        self._queue(pa.record_batch(cols, schema=ESTIMATE_SCHEMA))
+
+    def _batch_rows(self):
+        if self.rows:
+            cols = list(zip(*self.rows))
+            self.rows = []
+            self._queue(pa.record_batch([pa.array(c, type=f.type) for c, f in zip(cols, ESTIMATE_SCHEMA)],
+                                        schema=ESTIMATE_SCHEMA))
+
+    def _queue(self, batch):
+        self.batches.append(batch)
+        self.pending += batch.num_rows
+        if self.pending >= OUT_BATCH:
             self.flush()
 
     def flush(self):
-        if not self.rows:
-            return
-        cols = list(zip(*self.rows))
-        arrays = [pa.array(c, type=f.type) for c, f in zip(cols, ESTIMATE_SCHEMA)]
-        self.writer.write_batch(pa.record_batch(arrays, schema=ESTIMATE_SCHEMA))
-        self.count += len(self.rows)
-        self.rows = []
+        self._batch_rows()
+        if self.batches:
+            self.writer.write_table(pa.Table.from_batches(self.batches, schema=ESTIMATE_SCHEMA))
+            self.count += self.pending
+            self.batches, self.pending = [], 0
 
     def close(self, ok: bool):
         try:
@@ -210,6 +223,15 @@ class _Progress:
         sys.stderr.flush()
 
 
+def _runs(drives: list):
+    """(drive, start, end) of each run of consecutive rows of one drive."""
+    start = 0
+    for i in range(1, len(drives) + 1):
+        if i == len(drives) or drives[i] != drives[start]:
+            yield drives[start] or "", start, i
+            start = i
+
+
 def replay(log, out, every: float | None = None, make_filter=RoadFilter, progress: bool = True) -> int:
     """Replay ``log`` into the estimate table ``out``; returns the number of rows written."""
     log, out = Path(log), Path(out)
@@ -224,14 +246,23 @@ def replay(log, out, every: float | None = None, make_filter=RoadFilter, progres
     try:
         done = 0
         for _, drives, times, sensors, values, scores in read_events(log):
+            if every is None:
+                for drive, lo, hi in _runs(drives):
+                    f = filters.get(drive)
+                    if f is None:
+                        f = filters[drive] = make_filter()
+                    vals = [None if (sc is not None and math.isnan(v)) else v
+                            for v, sc in zip(values[lo:hi].tolist(), scores[lo:hi])]
+                    writer.add_many(drive, sensors[lo:hi], f.update_many(times[lo:hi], sensors[lo:hi], vals,
+                                                                         scores[lo:hi]))
+                done += len(times)
+                bar.show(done)
+                continue
             for drive, t, sensor, value, sc in zip(drives, times.tolist(), sensors, values.tolist(), scores):
                 drive = drive or ""
                 f = filters.get(drive)
                 if f is None:
                     f = filters[drive] = make_filter()
-                if every is None:
-                    writer.add(row_of(drive, sensor, apply_event(f, t, sensor, value, sc)))
-                    continue
                 g = grid.setdefault(drive, t)
                 while g <= t and math.isfinite(t):
                     if g >= f.latest:

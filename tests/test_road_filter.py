@@ -179,3 +179,57 @@ def test_bus_signals_run_the_friction_observer_inside():
     assert f.current().mu_mean < 0.5
     late = f.update_bus(1.0, 0.0, [0.0] * 4, [60.0] * 4, 0.0, 0.0, 0.0)
     assert late.status.startswith("rejected: bus sample at 1.0 s is not after")
+
+
+def _apply_one(f: RoadFilter, t, sensor, value, scores) -> Posterior:
+    """``update`` with a refused reading turned into its status, as ``update_many`` reports it."""
+    try:
+        return f.update(t, sensor, value, scores)
+    except ValueError as err:
+        latest = f.current()
+        return Posterior(t, latest.R, latest.W, latest.T, latest.P, latest.mu, float("nan"), f"rejected: {err}")
+
+
+@pytest.mark.parametrize("chunk", [7, 64, 5000])
+def test_update_many_equals_update_one_by_one(chunk):
+    """The batch kernel path gives the beliefs, statuses, counts and final state of ``update``, exactly:
+    deferred and at-once camera frames, soft scores, refused readings, late events in and out of the
+    window, the first events before any speed."""
+    rng = np.random.default_rng(SEED + chunk)
+    events = drive_events(rng, n=3000)
+    events.insert(0, (0.0, "camera", 3, None))                   # before any speed: applied at once
+    events[500] = (events[500][0], "rcs_left", float("nan"), None)  # refused reading
+    events[900] = (events[899][0] - 0.2, "camera", 1, None)      # late, within the window
+    events[1500] = (events[1499][0] - 3.0, "rcs_right", 100, None)  # late, beyond the window
+    events[2000] = (events[2000][0], "predict", None, None)      # refused: predict is not a sensor
+    one, many = RoadFilter(), RoadFilter()
+    expected = [_apply_one(one, *ev) if ev[1] != "predict" else
+                _apply_one(one, ev[0], "nope", None, None) for ev in events]
+    got = []
+    for lo in range(0, len(events), chunk):
+        part = events[lo:lo + chunk]
+        posts = many.update_many([e[0] for e in part], [e[1] for e in part], [e[2] for e in part],
+                                 [e[3] for e in part])
+        got += [posts[i] for i in range(len(posts))]
+    assert len(got) == len(expected)
+    for i, (g, e) in enumerate(zip(got, expected)):
+        if events[i][1] == "predict":
+            assert g.status == "rejected: unknown sensor 'predict'; use RoadFilter.predict(t)"
+            assert e.status.startswith("rejected: unknown sensor 'nope'")
+            continue
+        assert g.status == e.status, i
+        assert g.t == e.t, i
+        for name in ("R", "W", "T", "P", "mu"):
+            np.testing.assert_array_equal(getattr(g, name), getattr(e, name), err_msg=f"event {i} {name}")
+        assert g.log_evidence == e.log_evidence or (np.isnan(g.log_evidence) and np.isnan(e.log_evidence)), i
+        assert g.mu_interval() == e.mu_interval() and g.mu_mean == e.mu_mean
+    assert many.status == one.status
+    assert {"deferred", "without_look_ahead", "reordered", "rejected"} <= {
+        k for k, v in many.status.__dict__.items() if isinstance(v, int) and v > 0}
+    np.testing.assert_array_equal(many._filter.state, one._filter.state)
+    # and both go on alike, a late event included
+    t_end = events[-1][0]
+    for f in (one, many):
+        f.update(t_end + 0.1, "camera", 2)
+        f.update(t_end - 0.1, "rcs_left", 9000)
+    np.testing.assert_array_equal(many._filter.state, one._filter.state)

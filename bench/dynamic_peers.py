@@ -1,0 +1,122 @@
+"""Peers of the dynamic filter, each on the flattened joint of the same model.
+
+They run on a stream on a fixed 10 ms grid (one reading per tick, the
+test-track mix of sensors, 15 m/s), so that the N x N transition is one
+matrix for every peer and each can be exact; the likelihood of every reading
+over the N states (with the model's outlier floor and tempering) is computed
+once, outside the timing, and handed to each peer:
+
+* numpy: ``p = (p @ K) * l`` and normalise;
+* filterpy ``discrete_bayes``: its ``update`` for the reading; its ``predict``
+  is a convolution with a shift-invariant kernel, which cannot express this
+  transition, so the prediction is the same matrix product;
+* hmmlearn's compiled forward pass (``_hmmc.forward_scaling``) on the
+  flattened joint as a homogeneous HMM with per-step likelihoods.
+
+roadbn's batch kernel runs the same stream from the same readings; every
+peer's filtered marginals are compared with roadbn's.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .streams_mix import RATES, SPEED
+
+DT = 0.01
+
+
+def grid_stream(model, events: int, seed: int = 3):
+    """(times, odometer, channel names, values) on the grid; channels drawn in the mix's proportions."""
+    rng = np.random.default_rng(seed)
+    names = list(RATES)
+    share = np.array([RATES[n] for n in names])
+    picks = rng.choice(len(names), size=events, p=share / share.sum())
+    channels = [names[i] for i in picks]
+    times = DT * np.arange(events)
+    odometer = SPEED * times
+    values, _ = model.sample(times, odometer, channels, rng)
+    return times, odometer, channels, values
+
+
+def likelihoods(model, times, channels, values) -> np.ndarray:
+    """Each reading's likelihood over the state, tempered as the filter tempers it."""
+    n = model.size
+    out = np.ones((len(times), n))
+    last = {}
+    for e, (t, ch) in enumerate(zip(times, channels)):
+        if ch is None:
+            continue
+        dec = model.channels[ch].decorrelation
+        power = 1.0 if (dec <= 0 or ch not in last) else 1.0 - np.exp(-(t - last[ch]) / dec)
+        out[e] = model.dense_likelihood(ch, int(values[e]), power=power)
+        last[ch] = t
+    return out
+
+
+def _marginals(model, joints: np.ndarray) -> np.ndarray:
+    """Per event, the marginals of the persistent variables, side by side."""
+    return np.array([np.concatenate([model.marginal(v, p) for v in model.persistent]) for p in joints])
+
+
+def _numpy(prior, kmat, lik):
+    joints = np.empty_like(lik)
+    p = prior
+    for e in range(lik.shape[0]):
+        p = (p @ kmat if e else p) * lik[e]
+        p = p / p.sum()
+        joints[e] = p
+    return joints
+
+
+def _filterpy(prior, kmat, lik):
+    from filterpy.discrete_bayes import update
+
+    joints = np.empty_like(lik)
+    p = prior
+    for e in range(lik.shape[0]):
+        p = update(lik[e], p @ kmat if e else p)
+        joints[e] = p
+    return joints
+
+
+def _hmmlearn(prior, kmat, lik):
+    from hmmlearn import _hmmc
+
+    _, fwd, _ = _hmmc.forward_scaling(prior, kmat, lik)
+    return fwd  # scaled forward variables: the filtered joint at each step
+
+
+PEERS = {"numpy p @ K on the joint": _numpy, "filterpy discrete_bayes": _filterpy,
+         "hmmlearn forward pass": _hmmlearn}
+
+
+def run_peers(model, events: int) -> dict:
+    """Time per event of roadbn and of each peer on one grid stream, and their disagreement."""
+    times, odo, channels, values = grid_stream(model, events)
+    lik = likelihoods(model, times, channels, values)
+    kmat = np.ascontiguousarray(model.dense_transition(DT, SPEED * DT))
+    prior = model.prior()
+    index = model.compiled.channel_index
+    ch_idx = np.array([index[c] if c is not None else -1 for c in channels], dtype=np.int64)
+    model.filter().run(times[:5], odo[:5], ch_idx[:5], values[:5])  # compiled before timing
+    f = model.filter()
+    t0 = time.perf_counter_ns()
+    out, _, _ = f.run(times, odo, ch_idx, values)
+    roadbn_us = (time.perf_counter_ns() - t0) / events / 1e3
+    sl = model.compiled.out_slices
+    ours = np.concatenate([out[:, sl[v]] for v in model.persistent], axis=1)
+    results = {}
+    for name, peer in PEERS.items():
+        try:
+            t0 = time.perf_counter_ns()
+            joints = peer(prior, kmat, lik)
+            us = (time.perf_counter_ns() - t0) / events / 1e3
+        except ImportError as err:
+            results[name] = {"missing": f"not installed ({err})"}
+            continue
+        results[name] = {"us_per_event": us, "ratio_to_roadbn": us / roadbn_us,
+                         "max_abs_diff_to_roadbn": float(np.abs(_marginals(model, joints) - ours).max())}
+    return {"stream": f"{events} events on a {DT * 1e3:.0f} ms grid, one reading per tick",
+            "roadbn_us_per_event": roadbn_us, "results": results}

@@ -1,0 +1,106 @@
+"""Replay throughput, memory and start-up, each in fresh processes of `roadbn replay`.
+
+Logs of 10^5, 10^6 and 10^7 events are the simulated test-track drive
+repeated with shifted times (one drive per log). Each size is replayed once
+alone (one core) and twice at once (two drives on two cores); a process's
+peak resident memory is its own high-water mark (``VmHWM``, read as it
+exits, so that the benchmark's own memory, shared at the fork, does not
+count). The time to the first
+estimate is that of a fresh ``python`` process making a ``RoadFilter`` and
+taking one event, with the numba cache warm and with an empty one.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from streams.scenarios import simulate_scenario
+
+REPLAY = ("import sys; from streams.cli import main; code = main(['replay', '--quiet'] + sys.argv[1:]); "
+          "print([l for l in open('/proc/self/status') if l.startswith('VmHWM')][0].split()[1]); "
+          "sys.exit(code)")
+FIRST_ESTIMATE = ("import time; t0 = time.perf_counter(); from streams import RoadFilter; "
+                  "RoadFilter().update(0.0, 'camera', 0); print(time.perf_counter() - t0)")
+
+
+def make_log(path: Path, events: int, seed: int = 11):
+    """``events`` rows of the test-track drive, lap after lap, written in row groups."""
+    base, _ = simulate_scenario("test-track", seed=seed)
+    base = base.drop_columns([c for c in base.column_names if c not in ("t", "sensor", "value")])
+    span = float(pa.compute.max(base.column("t")).as_py()) + 0.01
+    with pq.ParquetWriter(path, base.schema) as writer:
+        done, lap = 0, 0
+        while done < events:
+            part = base.slice(0, min(base.num_rows, events - done))
+            t = part.column("t").to_numpy() + lap * span
+            writer.write_table(part.set_column(0, "t", pa.array(t)))
+            done += part.num_rows
+            lap += 1
+
+
+def _spawn(args, env):
+    return subprocess.Popen(args, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def _reap(proc) -> str:
+    """Wait for ``proc``; its stdout as text."""
+    out, err = proc.communicate()
+    if proc.returncode != 0:
+        raise RuntimeError(f"{proc.args} failed ({proc.returncode}): {err.decode().strip()[-500:]}")
+    return out.decode()
+
+
+def replay_runs(logs: dict[int, Path], tmp: Path, env) -> list[dict]:
+    cmd = [sys.executable, "-c", REPLAY]
+    rows = []
+    for n, log in logs.items():
+        for procs in (1, 2):
+            started = time.perf_counter()
+            running = [_spawn(cmd + [str(log), "-o", str(tmp / f"est-{n}-{k}.parquet")], env)
+                       for k in range(procs)]
+            rss = [int(_reap(p).split()[-1]) * 1024 for p in running]  # VmHWM is in kB
+            seconds = time.perf_counter() - started
+            rows.append({"events": n, "processes": procs, "seconds": seconds,
+                         "events_per_s": n * procs / seconds, "peak_rss_mb": max(rss) / 2**20})
+            for k in range(procs):
+                (tmp / f"est-{n}-{k}.parquet").unlink()
+    return rows
+
+
+def first_estimate(env, cold: bool) -> dict:
+    """Seconds from interpreter start-up to the first estimate: (inside the process, whole process)."""
+    runs = []
+    for _ in range(1 if cold else 3):
+        with tempfile.TemporaryDirectory() as cache:
+            e = dict(env, NUMBA_CACHE_DIR=cache) if cold else env
+            t0 = time.perf_counter()
+            out = _reap(_spawn([sys.executable, "-c", FIRST_ESTIMATE], e))
+            runs.append((float(out.strip()), time.perf_counter() - t0))
+    inside, whole = np.median(np.array(runs), axis=0)
+    return {"import_to_estimate_s": float(inside), "process_s": float(whole)}
+
+
+def run(quick: bool) -> dict:
+    sizes = (20_000,) if quick else (100_000, 1_000_000, 10_000_000)
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[1]), env.get("PYTHONPATH", "")])
+    with tempfile.TemporaryDirectory() as tmpdir:
+        tmp = Path(tmpdir)
+        logs = {}
+        for n in sizes:
+            logs[n] = tmp / f"log-{n}.parquet"
+            make_log(logs[n], n)
+        warm = first_estimate(env, cold=False)  # also fills the cache the replays use
+        cold = first_estimate(env, cold=True)
+        rows = replay_runs(logs, tmp, env)
+    return {"runs": rows, "first_estimate": {"warm": warm, "cold": cold},
+            "targets": {"events_per_s": 300_000, "two_core_speedup": 1.8, "peak_rss_mb": 300.0,
+                        "warm_first_estimate_s": 2.0}}
