@@ -74,8 +74,15 @@ def render_readme(doc: dict) -> str:
                   f"whole state, then the update and the marginals; that is the {a['per_event']:,} "
                   f"multiply-adds above, done at {a['per_event'] / (k * 1e3):.1f} multiply-adds per ns. "
                   "The passes over axes with short contiguous runs (the last axes of the layout) "
-                  "vectorise poorly, and each pass is bound by loads and stores rather than arithmetic.",
-                  ""]
+                  "vectorise poorly, and the general chain's matrix exponential is recomputed at every "
+                  "event.", ""]
+        mr = d.get("machine_rate")
+        if mr:
+            limit = a["per_event"] / mr["multiply_adds_per_ns"] / 1e3
+            lines += [f"The limit: plain vectorised passes over a state of {a['state_size']:,} doubles "
+                      f"(y = a y + b x, in L1) run at {mr['multiply_adds_per_ns']:.1f} multiply-adds per ns on "
+                      f"one core of this machine, so the event's arithmetic needs at least {limit:.2f} µs; "
+                      f"the kernel takes {k / limit:.1f}x that.", ""]
         g = d.get("grid_peers")
         if g:
             lines += ["### Peers on the flattened joint", "",

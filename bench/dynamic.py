@@ -4,6 +4,9 @@ next to a plain numpy dense forward filter on the same model, in one run.
 The arithmetic of one event is counted from the compiled model: each
 transition of a k-state axis reads the whole state (a relaxation costs 3
 multiply-adds per entry, a general chain k), an update 2, the marginals 1.
+What a core can do with it is measured by plain vectorisable passes over a
+state of the same size (``machine_rate``); the arithmetic at that rate is the
+physical limit the kernel is compared with.
 """
 from __future__ import annotations
 
@@ -13,6 +16,7 @@ import numpy as np
 
 import dbn
 from dbn import _filter_kernels as K
+from dbn._numba import jit
 from dbn.dense import DenseFilter
 
 from .common import summarise
@@ -31,6 +35,26 @@ def multiply_adds(model) -> dict:
     predict = sum(ops.values())
     return {"state_size": n, "predict": predict, "per_transition": ops, "update": 2 * n, "marginals": n,
             "per_event": predict + 3 * n}
+
+
+@jit
+def _passes(y, x, a, b, reps):
+    """``reps`` passes of y <- a y + b x over an L1-resident state: 2 multiply-adds per entry."""
+    for _ in range(reps):
+        for i in range(y.shape[0]):
+            y[i] = a * y[i] + b * x[i]
+
+
+def machine_rate(n: int, reps: int = 20000) -> dict:
+    """What a core does with a state of n doubles: multiply-adds per ns in plain vectorisable passes."""
+    y, x = np.full(n, 1.0 / n), np.full(n, 1.0 / n)
+    _passes(y, x, 0.5, 0.5, 10)
+    best = np.inf
+    for _ in range(7):
+        t0 = time.perf_counter_ns()
+        _passes(y, x, 0.5, 0.5, reps)
+        best = min(best, (time.perf_counter_ns() - t0) / reps)
+    return {"multiply_adds_per_ns": 2 * n / best, "ns_per_pass": best}
 
 
 def run(quick: bool) -> dict:
@@ -89,6 +113,7 @@ def run(quick: bool) -> dict:
                                            "max_abs_diff_to_roadbn": worst},
         },
         "target_us": 3.0,
+        "machine_rate": machine_rate(model.size),
         "grid_peers": run_peers(model, 100 if quick else 500),
         "unrolled": run_unrolled(model, (2, 4, 8) if quick else (2, 4, 8, 16, 24, 32)),
     }

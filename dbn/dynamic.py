@@ -492,7 +492,6 @@ class ForwardFilter:
                              f"got {self.state.shape}")
         self._work, self._kmat, self._scratch = self.compiled.buffers()
         self._soft = np.zeros(self.compiled.kmax_obs)
-        self._out = np.zeros(self.compiled.n_out)
 
     @property
     def started(self) -> bool:
@@ -565,8 +564,9 @@ class ForwardFilter:
         return out, logev, status
 
     def marginals(self) -> dict[str, np.ndarray]:
-        K.marginals(self.compiled.mi, self.compiled.mf, self.state, self._out, self._work)
-        return {v: self._out[sl].copy() for v, sl in self.compiled.out_slices.items()}
+        out = np.empty(self.compiled.n_out)  # fresh: the marginals are views of it
+        K.marginals(self.compiled.mi, self.compiled.mf, self.state, out, self._work)
+        return {v: out[sl] for v, sl in self.compiled.out_slices.items()}
 
     def copy(self) -> "ForwardFilter":
         return ForwardFilter(self.model, self.state)
