@@ -83,6 +83,11 @@ def render_readme(doc: dict) -> str:
                       f"(y = a y + b x, in L1) run at {mr['multiply_adds_per_ns']:.1f} multiply-adds per ns on "
                       f"one core of this machine, so the event's arithmetic needs at least {limit:.2f} µs; "
                       f"the kernel takes {k / limit:.1f}x that.", ""]
+        bd = d.get("breakdown_us")
+        if bd:
+            lines += ["Where a step's time goes (each part alone, repeated on a 10 ms, 0.15 m step):", "",
+                      "| part | µs |", "|---|---:|"] + [f"| {name} | {us:.2f} |" for name, us in bd.items()] + [
+                      f"| sum | {sum(bd.values()):.2f} |", ""]
         g = d.get("grid_peers")
         if g:
             lines += ["### Peers on the flattened joint", "",

@@ -10,6 +10,7 @@ physical limit the kernel is compared with.
 """
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -55,6 +56,55 @@ def machine_rate(n: int, reps: int = 20000) -> dict:
         _passes(y, x, 0.5, 0.5, reps)
         best = min(best, (time.perf_counter_ns() - t0) / reps)
     return {"multiply_adds_per_ns": 2 * n / best, "ns_per_pass": best}
+
+
+@jit
+def _one_part(mi, mf, state, work, kmat, part, dt, ds, reps):
+    """``reps`` times one part of a step: transition ``part`` (>= 0), the update (-1), the marginals (-2)."""
+    b0 = mi[K.I_BELIEF]
+    p = state[b0:b0 + mi[K.I_N]]
+    out = np.empty(mi[K.I_NOUT])
+    soft = np.zeros(1)
+    for rep in range(reps):
+        if part >= 0:
+            r = mi[K.I_OPS] + part * K.OP_W
+            k, outer, inner = mi[r + 1], mi[r + 2], mi[r + 3]
+            if mi[r] == K.OP_RELAX:
+                h = dt * mf[mi[r + 9]] + ds * mf[mi[r + 9] + 1]
+                K.relax(p, outer, k, inner, math.exp(-h), -math.expm1(-h), mf, mi[r + 6], mi[r + 4], mi,
+                        mi[r + 5], mi[r + 7], work)
+            else:
+                q = kmat[k:2 * k, :k]
+                for a in range(k):
+                    for b in range(k):
+                        q[a, b] = mf[mi[r + 7] + a * k + b]
+                K.expm_small(q, k, dt if mi[r + 8] == 0 else ds, kmat[:k, :k], kmat[2 * k:3 * k, :k],
+                             kmat[3 * k:4 * k, :k])
+                K.apply_matrix(p, outer, k, inner, kmat, work)
+        elif part == -1:
+            K.update(mi, mf, state, 0, 0, soft, 1.0 + rep * dt, work)
+        else:
+            K.marginals(mi, mf, state, out, work)
+
+
+def breakdown(model, reps: int = 20000) -> dict:
+    """Time of each part of one step (µs, best of 5 runs of ``reps``): each transition, update, marginals."""
+    c = model.compiled
+    f = model.filter()
+    f.step(0.0, 0.0, "camera", 0)
+    work, kmat, _ = c.buffers()
+    parts = {f"transition {v}": i for i, v in enumerate(model.order)}
+    parts.update({"update (camera)": -1, "marginals": -2})
+    out = {}
+    for name, part in parts.items():
+        _one_part(c.mi, c.mf, f.state, work, kmat, part, 0.01, 0.15, 10)
+        best = np.inf
+        for _ in range(5):
+            t0 = time.perf_counter_ns()
+            _one_part(c.mi, c.mf, f.state, work, kmat, part, 0.01, 0.15, reps)
+            best = min(best, (time.perf_counter_ns() - t0) / reps / 1e3)
+        out[name] = best
+    return out
 
 
 def run(quick: bool) -> dict:
@@ -114,6 +164,7 @@ def run(quick: bool) -> dict:
         },
         "target_us": 3.0,
         "machine_rate": machine_rate(model.size),
+        "breakdown_us": breakdown(model, 2000 if quick else 20000),
         "grid_peers": run_peers(model, 100 if quick else 500),
         "unrolled": run_unrolled(model, (2, 4, 8) if quick else (2, 4, 8, 16, 24, 32)),
     }
