@@ -120,16 +120,21 @@ def render_readme(doc: dict) -> str:
             for name, u in d.get("unrolled", {}).items():
                 if "runs" not in u:
                     continue
-                lines += [f"{name}: the two-slice network unrolled over T grid slices, one virtual-evidence "
-                          "node per reading; the time is one inference for the belief at the last slice, "
-                          "which is what it takes to give the latest belief. It grows with T:", "",
-                          "| slices T | nodes | seconds | max abs diff to roadbn |", "|---:|---:|---:|---:|"]
+                if name.startswith("pyAgrum"):
+                    lines += [f"{name}: the two-slice network unrolled over T grid slices, one "
+                              "virtual-evidence node per reading; the time is one inference for the belief at "
+                              "the last slice, which is what it takes to give the latest belief."]
+                else:
+                    lines += [f"{name}: the road model as pgmpy's 2-TBN, with what pgmpy can express: its "
+                              "CPDs are the same in every slice, so a reading's likelihood cannot change from "
+                              "slice to slice (no tempering of repeated readings, which is switched off on "
+                              "both sides here) and it takes hard evidence only; one observed node per "
+                              "channel; forward inference to the last slice."]
+                lines += ["", "| slices T | seconds | max abs diff to roadbn |", "|---:|---:|---:|"]
                 for r in u["runs"]:
                     tail = (f"failed: {r['failed']}" if "failed" in r else f"{r['max_abs_diff_to_roadbn']:.1e}")
-                    lines.append(f"| {r['slices']} | {r['nodes']} | {r['seconds']:.3f} | {tail} |")
-                lines += ["", "pgmpy's `DBNInference` is not run: its CPDs are the same in every slice, so the "
-                          "tempering of repeated readings (a likelihood that changes from slice to slice) and "
-                          "soft evidence cannot be expressed, and it takes hard evidence only.", ""]
+                    lines.append(f"| {r['slices']} | {r['seconds']:.3f} | {tail} |")
+                lines.append("")
     if "observer" in doc["suites"]:
         o = doc["suites"]["observer"]
         r = o["results"]["roadbn FrictionObserver.step"]

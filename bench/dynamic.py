@@ -22,7 +22,7 @@ from dbn.dense import DenseFilter
 
 from .common import summarise
 from .dynamic_peers import run_peers
-from .dynamic_unrolled import run_unrolled
+from .dynamic_unrolled import run_pgmpy, run_unrolled
 from .streams_mix import event_arrays
 
 
@@ -166,5 +166,6 @@ def run(quick: bool) -> dict:
         "machine_rate": machine_rate(model.size),
         "breakdown_us": breakdown(model, 2000 if quick else 20000),
         "grid_peers": run_peers(model, 100 if quick else 500),
-        "unrolled": run_unrolled(model, (2, 4, 8) if quick else (2, 4, 8, 16, 24, 32)),
+        "unrolled": {**run_unrolled(model, (2, 4, 8) if quick else (2, 4, 8, 16, 24, 32)),
+                     **({} if quick else run_pgmpy((2, 4, 8)))},
     }

@@ -115,3 +115,88 @@ def run_unrolled(model, slice_counts=(4, 8, 16, 32)) -> dict:
         diff = max(float(np.abs(theirs[v] - out[slices - 1, sl[v]]).max()) for v in model.persistent)
         rows.append({"slices": slices, "seconds": seconds, "nodes": bn.size(), "max_abs_diff_to_roadbn": diff})
     return {"pyAgrum LazyPropagation (unrolled)": {"runs": rows, "version": gum.__version__}}
+
+
+def _pgmpy_dbn(model):
+    """The road model as a pgmpy 2-TBN: per slice the persistent variables, mu_max, and one observed
+    node per channel (its CPT with the outlier floor); transitions for one grid step."""
+    from pgmpy.factors.discrete import TabularCPD
+    from pgmpy.models import DynamicBayesianNetwork
+
+    var = model.slice.variables
+    dbn_ = DynamicBayesianNetwork()
+    kernels = {v: model.transition_tensor(v, DT, SPEED * DT) for v in model.order}
+    obs_node = {}
+    cpds = []
+
+    def cpd(node, t, parents, table):
+        """TabularCPD of (node, t) from a table over (parents..., node)."""
+        k = table.shape[-1]
+        values = table.reshape(-1, k).T
+        if not parents:
+            return TabularCPD((node, t), k, values)
+        return TabularCPD((node, t), k, values, evidence=list(parents),
+                          evidence_card=[var[p].card for p, _ in parents])
+
+    for v in list(model.order) + list(model.transient):
+        for p in model.slice.cpts[v].parents:
+            dbn_.add_edge((p.name, 0), (v, 0))
+    for v in model.order:
+        dbn_.add_edge((v, 0), (v, 1))
+    for name, ch in model.channels.items():
+        table = model.slice.cpts[ch.node].table if ch.node not in model.axis else np.eye(var[ch.node].card)
+        parents = ([p.name for p in model.slice.cpts[ch.node].parents] if ch.node not in model.axis
+                   else [ch.node])
+        node = f"obs_{name}"
+        obs_node[name] = node
+        for p in parents:
+            dbn_.add_edge((p, 0), (node, 0))
+        k = table.shape[-1]
+        mixed = (1.0 - ch.outlier) * table + ch.outlier / k
+        for t in (0, 1):
+            cpds.append(cpd(node, t, [(p, t) for p in parents], mixed))
+    for v in model.order:
+        parents = [p.name for p in model.slice.cpts[v].parents]
+        cpds.append(cpd(v, 0, [(p, 0) for p in parents], model.slice.cpts[v].table))
+        cpds.append(cpd(v, 1, [(p, 1) for p in parents] + [(v, 0)], kernels[v]))
+    for v in model.transient:
+        parents = [p.name for p in model.slice.cpts[v].parents]
+        for t in (0, 1):
+            cpds.append(cpd(v, t, [(p, t) for p in parents], model.slice.cpts[v].table))
+    dbn_.add_cpds(*cpds)
+    dbn_.initialize_initial_state()
+    return dbn_, obs_node
+
+
+def run_pgmpy(slice_counts=(2, 4, 8)) -> dict:
+    """pgmpy's DBNInference on what it can express: the road model without tempering, hard readings."""
+    import dbn
+
+    try:
+        from pgmpy.inference import DBNInference
+    except ImportError as err:
+        return {"pgmpy DBNInference": {"missing": f"not installed ({err})"}}
+    model = dbn.road_model(tempering=False)
+    events = max(slice_counts)
+    times, odo, channels, values = grid_stream(model, events)
+    index = model.compiled.channel_index
+    ch_idx = np.array([index[c] if c is not None else -1 for c in channels], dtype=np.int64)
+    out, _, _ = model.filter().run(times, odo, ch_idx, values)
+    sl = model.compiled.out_slices
+    net, obs_node = _pgmpy_dbn(model)
+    rows = []
+    for slices in slice_counts:
+        evidence = {(obs_node[c], t): int(values[t]) for t, c in enumerate(channels[:slices]) if c is not None}
+        t0 = time.perf_counter()
+        try:
+            got = DBNInference(net).forward_inference([(v, slices - 1) for v in model.persistent], evidence)
+        except Exception as err:  # report what the engine does, whatever it is
+            rows.append({"slices": slices, "failed": f"{type(err).__name__}: {err}"[:300],
+                         "seconds": time.perf_counter() - t0})
+            break
+        seconds = time.perf_counter() - t0
+        diff = max(float(np.abs(np.asarray(got[(v, slices - 1)].values) - out[slices - 1, sl[v]]).max())
+                   for v in model.persistent)
+        rows.append({"slices": slices, "seconds": seconds, "max_abs_diff_to_roadbn": diff})
+    return {"pgmpy DBNInference": {"runs": rows, "model": "tempering off (pgmpy cannot express it); hard "
+                                   "readings"}}

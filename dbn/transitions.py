@@ -19,7 +19,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 #: Largest |row sum| of a generator accepted, relative to its largest rate.
 GENERATOR_TOL = 1e-9
@@ -59,6 +58,8 @@ class CTMC:
 
     def matrix(self, dt: float, ds: float) -> np.ndarray:
         """The kernel K[x_old, x_new] by scipy's expm (the reference)."""
+        import scipy.linalg  # only for the dense views: the compiled filter has its own
+
         return scipy.linalg.expm(self.generator * (dt if self.clock == "time" else ds))
 
     def stationary(self) -> np.ndarray:

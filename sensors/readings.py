@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 from numbers import Real
 
 import numpy as np
-from scipy.special import ndtr
 
 import dbn
 from dbn.paper import CAMERA_CLASSES, ILLUSTRATIVE_CAMERA, camera_matrix, camera_row, load_confusion_matrix
@@ -171,10 +170,10 @@ class AirTemperature:
         lo, hi = self.valid_range
         if not lo <= x <= hi:
             raise ValueError(f"air temperature: {celsius!r} degC is outside the valid range {lo}..{hi} degC")
-        edges = np.array([np.inf, *TEMPERATURE_EDGES, -np.inf])
-        upper = ndtr((edges[:-1] - x) / self.noise)
-        lower = ndtr((edges[1:] - x) / self.noise)
-        lik = np.clip(upper - lower, 0.0, None)
+        # the normal CDF at each interval edge: Phi(z) = erfc(-z / sqrt 2) / 2
+        cdf = np.array([0.5 * math.erfc((x - e) / (self.noise * math.sqrt(2.0)))
+                        for e in (math.inf, *TEMPERATURE_EDGES, -math.inf)])
+        lik = np.clip(cdf[:-1] - cdf[1:], 0.0, None)
         return lik / lik.sum()
 
     def evidence(self, celsius) -> Evidence:

@@ -37,7 +37,9 @@ ESTIMATE_SCHEMA = pa.schema(
     + [(c, pa.float64()) for c in PROB_COLUMNS]
     + [("mu_mean", pa.float64()), ("mu_lo90", pa.float64()), ("mu_hi90", pa.float64()),
        ("log_evidence", pa.float64())])
-OUT_BATCH = 16384
+#: Rows per batch read from a log, and per row group written to the estimate table.
+IN_BATCH = 16384
+OUT_ROWS = 65536
 
 
 class LogError(ValueError):
@@ -54,7 +56,7 @@ def _open(path: Path):
     try:
         if head[:4] == b"PAR1":
             pf = pq.ParquetFile(path)
-            return pf.schema_arrow, pf.metadata.num_rows, pf.iter_batches(batch_size=OUT_BATCH, use_threads=False)
+            return pf.schema_arrow, pf.metadata.num_rows, _row_groups(pf)
         if head[:6] == b"ARROW1":
             reader = ipc.open_file(path)
             return reader.schema, None, (reader.get_batch(i) for i in range(reader.num_record_batches))
@@ -62,6 +64,13 @@ def _open(path: Path):
         return reader.schema, None, iter(reader)
     except (pa.ArrowInvalid, OSError) as err:
         raise LogError(f"{path}: not a Parquet or Arrow IPC file ({err})") from None
+
+
+def _row_groups(pf: pq.ParquetFile):
+    """The batches of a Parquet file, one row group read at a time (``iter_batches`` keeps growing
+    native buffers over millions of rows; this stays flat)."""
+    for i in range(pf.num_row_groups):
+        yield from pf.read_row_group(i, use_threads=False).to_batches(max_chunksize=IN_BATCH)
 
 
 def _check_schema(schema: pa.Schema, path: Path):
@@ -179,7 +188,7 @@ class _Writer:
     def _queue(self, batch):
         self.batches.append(batch)
         self.pending += batch.num_rows
-        if self.pending >= OUT_BATCH:
+        if self.pending >= OUT_ROWS:
             self.flush()
 
     def flush(self):

@@ -152,6 +152,24 @@ def test_posterior_summaries():
         p.mu_interval(1.0)
 
 
+def test_row_wise_intervals_are_numpys_interpolation():
+    """The intervals of many rows at once equal np.interp on each row's CDF, ties and empty classes too."""
+    from streams.filter import MU_EDGES, mu_intervals
+
+    rng = np.random.default_rng(SEED)
+    rows = rng.dirichlet(np.full(8, 0.3), size=2000)
+    rows[::3, rng.integers(8, size=3)] = 0.0
+    rows[1::7] = np.eye(8)[rng.integers(8, size=len(rows[1::7]))]
+    rows /= rows.sum(axis=1, keepdims=True)
+    for mass in (0.9, 0.5, 0.99):
+        lo, hi = mu_intervals(rows, mass)
+        for i, mu in enumerate(rows):
+            cdf = np.concatenate([[0.0], np.cumsum(mu)])
+            cdf /= cdf[-1]
+            assert lo[i] == np.interp((1 - mass) / 2, cdf, MU_EDGES)
+            assert hi[i] == np.interp((1 + mass) / 2, cdf, MU_EDGES)
+
+
 def test_custom_sensor_models_are_used():
     f = RoadFilter(rcs=(AcousticSensor("rcs_left", thresholds=(100, 200)),
                         AcousticSensor("rcs_right", thresholds=(100, 200))),
