@@ -236,41 +236,45 @@ class RoadFilter:
         return ev.channel, ev.state, ev.likelihood
 
     # -- the core: apply one event in order -------------------------------------
-    def _advance(self, t: float):
-        """Apply every deferred camera frame that falls due by time ``t``, each at its own moment."""
-        dyn = self._dyn
-        while dyn.pending and dyn.pending[0][0] <= dyn.odometer(t):
-            due, state, lik = dyn.pending[0]
-            t_due = min(max(dyn.time_at(due), dyn.last_t), t)
-            self._filter.step(t_due, due, "camera", state, lik)
-            dyn.pending = dyn.pending[1:]
-
-    def _apply(self, ev: _Event, reading) -> str:
-        dyn = self._dyn
+    def _schedule(self, dyn: _Dynamic, t: float, reading, emit) -> str | None:
+        """The filter steps of one in-order event, through ``emit(t, s, channel, state, lik)``: first
+        every deferred camera frame that falls due by ``t`` (each at its own moment), then the event's
+        own step, always the last. Updates ``dyn``; returns the event's note (None: nothing to say)."""
         channel, state, lik = reading
-        self._advance(ev.t)
-        s = dyn.odometer(ev.t)
-        status = "ok"
+        while dyn.pending and dyn.pending[0][0] <= dyn.odometer(t):
+            due, st, lk = dyn.pending[0]
+            emit(min(max(dyn.time_at(due), dyn.last_t), t), due, "camera", st, lk)
+            dyn.pending = dyn.pending[1:]
+        s = dyn.odometer(t)
+        note = None
         if channel == "predict":
-            code = self._filter.step(ev.t, s)
+            emit(t, s)
         elif channel == "speed":
-            dyn.odo_s, dyn.odo_t, dyn.speed = s, ev.t, state
-            code = self._filter.step(ev.t, s)
+            dyn.odo_s, dyn.odo_t, dyn.speed = s, t, state
+            emit(t, s)
         elif channel == "camera" and self.look_ahead > 0:
             if math.isnan(dyn.speed):
-                code = self._filter.step(ev.t, s, channel, state, lik)
-                status = "applied at once: no speed known for the look-ahead"
+                emit(t, s, channel, state, lik)
+                note = "applied at once: no speed known for the look-ahead"
             else:
-                due = s + self.look_ahead
-                dyn.pending = tuple(sorted(dyn.pending + ((due, state, lik),), key=lambda p: p[0]))
-                code = self._filter.step(ev.t, s)
-                status = f"deferred by the look-ahead to odometer {due:.2f} m"
+                due = s + self.look_ahead  # the odometer only grows: the pending frames stay in due order
+                dyn.pending = dyn.pending + ((due, state, lik),)
+                emit(t, s)
+                note = f"deferred by the look-ahead to odometer {due:.2f} m"
         else:
-            code = self._filter.step(ev.t, s, channel, state, lik)
-        dyn.last_t = max(dyn.last_t, ev.t)
-        if code != 0:
-            return f"rejected: {STATUS_TEXT[code]}"
-        return status
+            emit(t, s, channel, state, lik)
+        dyn.last_t = max(dyn.last_t, t)
+        return note
+
+    @staticmethod
+    def _status(code: int, note: str | None) -> str:
+        return f"rejected: {STATUS_TEXT[code]}" if code != 0 else (note or "ok")
+
+    def _apply(self, ev: _Event, reading) -> str:
+        codes = []
+        note = self._schedule(self._dyn, ev.t, reading,
+                              lambda *step: codes.append(self._filter.step(*step)))
+        return self._status(codes[-1], note)
 
     def _posterior(self, t: float, status: str) -> Posterior:
         m = self._filter.marginals()
@@ -409,7 +413,8 @@ class RoadFilter:
         return int(np.searchsorted(times[:end], horizon, side="left"))
 
     def _run_batch(self, times, sensors, values, scores, columns, status, offset):
-        """In-order events through the compiled kernel, as ``_apply`` would do them one by one."""
+        """In-order events through the compiled kernel: the steps ``_apply`` would take one by one,
+        collected by ``_schedule`` and run in one call."""
         model = self.model
         index = model.compiled.channel_index
         k_t, k_s, k_c, k_v, k_row = [], [], [], [], []
@@ -442,32 +447,13 @@ class RoadFilter:
             try:
                 if sensors[e] == "predict":
                     raise ValueError("unknown sensor 'predict'; use RoadFilter.predict(t)")
-                channel, state, lik = self._reading(sensors[e], values[e], scores[e])
+                reading = self._reading(sensors[e], values[e], scores[e])
             except ValueError as err:
                 notes[e] = f"rejected: {err}"
                 latest[e] = len(k_t) - 1
                 continue
-            while dyn.pending and dyn.pending[0][0] <= dyn.odometer(t):
-                due, st, lk = dyn.pending[0]
-                kernel_event(min(max(dyn.time_at(due), dyn.last_t), t), due, "camera", st, lk)
-                dyn.pending = dyn.pending[1:]
-            s = dyn.odometer(t)
-            own[e] = len(k_t)
-            if channel == "speed":
-                dyn.odo_s, dyn.odo_t, dyn.speed = s, t, state
-                kernel_event(t, s)
-            elif channel == "camera" and self.look_ahead > 0:
-                if math.isnan(dyn.speed):
-                    kernel_event(t, s, channel, state, lik)
-                    notes[e] = "applied at once: no speed known for the look-ahead"
-                else:
-                    due = s + self.look_ahead
-                    dyn.pending = dyn.pending + ((due, state, lik),)
-                    kernel_event(t, s)
-                    notes[e] = f"deferred by the look-ahead to odometer {due:.2f} m"
-            else:
-                kernel_event(t, s, channel, state, lik)
-            dyn.last_t = max(dyn.last_t, t)
+            notes[e] = self._schedule(dyn, t, reading, kernel_event)
+            own[e] = len(k_t) - 1
         before = self.current()
         logev_before = self._filter.log_evidence
         out, k_logev, codes = self._filter.run(
@@ -493,8 +479,7 @@ class RoadFilter:
             if refused[e]:
                 status[offset + e] = notes[e]
                 continue
-            code = int(codes[own[e]])
-            status[offset + e] = text = f"rejected: {STATUS_TEXT[code]}" if code != 0 else (notes[e] or "ok")
+            status[offset + e] = text = self._status(int(codes[own[e]]), notes[e])
             self._count(text)
 
     @property

@@ -39,7 +39,7 @@ ESTIMATE_SCHEMA = pa.schema(
        ("log_evidence", pa.float64())])
 #: Rows per batch read from a log, and per row group written to the estimate table.
 IN_BATCH = 16384
-OUT_ROWS = 65536
+OUT_ROWS = 16384
 
 
 class LogError(ValueError):
