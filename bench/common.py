@@ -61,3 +61,29 @@ def machine() -> dict:
         "versions": {d: _version(d) for d in ("numpy", "numba", "scipy", "pyarrow", "filterpy",
                                                "pyagrum", "pgmpy", "hmmlearn")},
     }
+
+
+def in_child(module: str, function: str, args: list, memory_gb: float, timeout_s: float = 900.0) -> dict:
+    """``module.function(*args)`` in a fresh Python process whose address space is capped at
+    ``memory_gb``, so that a peer that runs out of memory fails alone (a MemoryError or bad_alloc
+    inside it, or its death, is reported) instead of taking the machine's memory. The function
+    returns something JSON can carry."""
+    import json
+    import subprocess
+    import sys
+
+    code = ("import json, resource, sys\n"
+            f"limit = int({memory_gb} * 2**30)\n"
+            "resource.setrlimit(resource.RLIMIT_AS, (limit, limit))\n"
+            f"from {module} import {function}\n"
+            f"print('RESULT ' + json.dumps({function}(*json.loads(sys.argv[1]))))\n")
+    try:
+        proc = subprocess.run([sys.executable, "-c", code, json.dumps(args)], capture_output=True, text=True,
+                              timeout=timeout_s, env=dict(os.environ, OPENBLAS_NUM_THREADS="1"))
+    except subprocess.TimeoutExpired:
+        return {"failed": f"no answer within {timeout_s:.0f} s"}
+    for line in proc.stdout.splitlines():
+        if line.startswith("RESULT "):
+            return json.loads(line[len("RESULT "):])
+    tail = (proc.stderr.strip().splitlines() or ["(no message)"])[-1]
+    return {"failed": f"the process ended with code {proc.returncode} under a {memory_gb:g} GB limit: {tail}"[:300]}

@@ -20,9 +20,8 @@ from dbn import _filter_kernels as K
 from dbn._numba import jit
 from dbn.dense import DenseFilter
 
-from .common import summarise
+from .common import in_child, summarise
 from .dynamic_peers import run_peers
-from .dynamic_unrolled import run_pgmpy, run_unrolled
 from .streams_mix import event_arrays
 
 
@@ -107,6 +106,23 @@ def breakdown(model, reps: int = 20000) -> dict:
     return out
 
 
+#: Address-space cap of the general engines' processes: pgmpy asks for far more than the machine has.
+ENGINE_MEMORY_GB = 10.0
+
+
+def unrolled_engines(quick: bool) -> dict:
+    """pyAgrum on the unrolled network and pgmpy's DBNInference, each in its own capped process."""
+    out = {}
+    runs = [("run_unrolled", [[2, 4, 8] if quick else [2, 4, 8, 16, 24, 32]], "pyAgrum LazyPropagation (unrolled)")]
+    if not quick:  # pgmpy takes a minute to fail
+        runs.append(("run_pgmpy", [[2, 4, 8]], "pgmpy DBNInference"))
+    for function, args, name in runs:
+        got = in_child("bench.dynamic_unrolled", function, args, ENGINE_MEMORY_GB)
+        out.update(got if "failed" not in got else {name: {"runs": [{"slices": args[0][0], "seconds": 0.0,
+                                                                     "failed": got["failed"]}]}})
+    return out
+
+
 def run(quick: bool) -> dict:
     model = dbn.road_model()
     duration = 200.0 if quick else 1000.0
@@ -166,6 +182,5 @@ def run(quick: bool) -> dict:
         "machine_rate": machine_rate(model.size),
         "breakdown_us": breakdown(model, 2000 if quick else 20000),
         "grid_peers": run_peers(model, 100 if quick else 500),
-        "unrolled": {**run_unrolled(model, (2, 4, 8) if quick else (2, 4, 8, 16, 24, 32)),
-                     **({} if quick else run_pgmpy((2, 4, 8)))},
+        "unrolled": unrolled_engines(quick),
     }

@@ -86,11 +86,14 @@ def _fill(bn, node: str, ours: list, table: np.ndarray):
     bn.cpt(node).fillWith(np.transpose(table, [ours.index(v) for v in theirs]).ravel().tolist())
 
 
-def run_unrolled(model, slice_counts=(4, 8, 16, 32)) -> dict:
+def run_unrolled(slice_counts=(4, 8, 16, 32)) -> dict:
+    import dbn
+
     try:
         import pyagrum as gum
     except ImportError as err:
         return {"pyAgrum LazyPropagation (unrolled)": {"missing": f"not installed ({err})"}}
+    model = dbn.road_model()
     events = max(slice_counts)
     times, odo, channels, values = grid_stream(model, events)
     lik = likelihoods(model, times, channels, values)
