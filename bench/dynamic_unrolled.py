@@ -12,10 +12,11 @@ which is compared with roadbn's at the same event; the time is that of one
 inference over the T slices, which is what a general engine spends to give
 the latest belief.
 
-pgmpy's ``DBNInference`` is not run: its CPDs are the same in every slice,
-so a reading's likelihood cannot change from slice to slice (the tempering
-of repeated readings, and soft evidence, are not expressible), and it takes
-hard evidence only.
+pgmpy's ``DBNInference`` gets what it can express: its CPDs are the same in
+every slice, so a reading's likelihood cannot change from slice to slice (the
+tempering of repeated readings is switched off on both sides) and it takes
+hard evidence only. Both engines run in processes of their own with a capped
+address space (``bench.common.in_child``): their memory grows with the slices.
 """
 from __future__ import annotations
 
@@ -32,9 +33,11 @@ def _factor(model, lik: np.ndarray):
     arr = lik.reshape(model.shape)
     names, index = [], []
     for a, name in enumerate(model.persistent):
-        varies = np.ptp(arr, axis=a).max() > 0
-        names.append(name) if varies else None
-        index.append(slice(None) if varies else 0)
+        if np.ptp(arr, axis=a).max() > 0:
+            names.append(name)
+            index.append(slice(None))
+        else:
+            index.append(0)
     return names, arr[tuple(index)]
 
 

@@ -2,6 +2,6 @@
 
 It calls ``dbn`` (probability) and ``sensors`` (readings to likelihoods).
 """
-from .filter import Posterior, RoadFilter
+from .filter import Posterior, Posteriors, RoadFilter
 
-__all__ = ["Posterior", "RoadFilter"]
+__all__ = ["Posterior", "Posteriors", "RoadFilter"]

@@ -251,3 +251,14 @@ def test_update_many_equals_update_one_by_one(chunk):
         f.update(t_end + 0.1, "camera", 2)
         f.update(t_end - 0.1, "rcs_left", 9000)
     np.testing.assert_array_equal(many._filter.state, one._filter.state)
+
+
+def test_update_many_edge_cases():
+    f = RoadFilter()
+    empty = f.update_many([], [], [])
+    assert len(empty) == 0 and f.status.applied == 0
+    with pytest.raises(ValueError, match="one entry per event"):
+        f.update_many([0.0, 0.1], ["speed"], [10.0])
+    posts = f.update_many([0.0, float("nan"), 0.2], ["speed", "camera", "camera"], [10.0, 2, 2])
+    assert posts.status[1] == "rejected: event time nan is not finite"
+    assert posts.status[2].startswith("deferred") and f.status.applied == 1 and f.status.deferred == 1
