@@ -139,12 +139,17 @@ class Posteriors:
         return mu_intervals(self.mu, mass)
 
 
+def _value(value, scores):
+    """A log's empty value (NaN) beside classifier scores means: the scores are the reading."""
+    if scores is not None and isinstance(value, float) and math.isnan(value):
+        return None
+    return value
+
+
 def apply_event(f, t: float, sensor: str, value, scores=None) -> Posterior:
     """One event through a filter; a reading it refuses becomes a rejected posterior (the latest belief)."""
     try:
-        if value is not None and isinstance(value, float) and math.isnan(value) and scores is not None:
-            value = None
-        return f.update(t, sensor, value, scores)
+        return f.update(t, sensor, _value(value, scores), scores)
     except ValueError as err:  # the filter is unchanged
         latest = f.current()
         return Posterior(float(t), latest.R, latest.W, latest.T, latest.P, latest.mu, math.nan, f"rejected: {err}")
@@ -447,7 +452,7 @@ class RoadFilter:
             try:
                 if sensors[e] == "predict":
                     raise ValueError("unknown sensor 'predict'; use RoadFilter.predict(t)")
-                reading = self._reading(sensors[e], values[e], scores[e])
+                reading = self._reading(sensors[e], _value(values[e], scores[e]), scores[e])
             except ValueError as err:
                 notes[e] = f"rejected: {err}"
                 latest[e] = len(k_t) - 1

@@ -164,7 +164,7 @@ class _Writer:
 
     def add(self, row):
         self.rows.append(row)
-        if len(self.rows) >= 4096:
+        if len(self.rows) >= IN_BATCH:
             self._batch_rows()
 
     def add_many(self, drive: str, sensors: list, posts: Posteriors):
@@ -260,10 +260,8 @@ def replay(log, out, every: float | None = None, make_filter=RoadFilter, progres
                     f = filters.get(drive)
                     if f is None:
                         f = filters[drive] = make_filter()
-                    vals = [None if (sc is not None and math.isnan(v)) else v
-                            for v, sc in zip(values[lo:hi].tolist(), scores[lo:hi])]
-                    writer.add_many(drive, sensors[lo:hi], f.update_many(times[lo:hi], sensors[lo:hi], vals,
-                                                                         scores[lo:hi]))
+                    writer.add_many(drive, sensors[lo:hi], f.update_many(
+                        times[lo:hi], sensors[lo:hi], values[lo:hi].tolist(), scores[lo:hi]))
                 done += len(times)
                 bar.show(done)
                 continue
