@@ -161,10 +161,10 @@ def run(quick: bool) -> dict:
         value = int(v[e]) if ch is not None else None
         t0 = time.perf_counter_ns()
         dense.step(float(t[e]), float(s[e]), ch, value)
-        dense.marginals()
+        want = dense.marginals()
         dense_ns.append(time.perf_counter_ns() - t0)
         fast.step(float(t[e]), float(s[e]), ch, value)
-        got, want = fast.marginals(), dense.marginals()
+        got = fast.marginals()
         worst = max(worst, max(float(np.abs(got[k] - want[k]).max()) for k in want))
     dense_stats = summarise(dense_ns)
     arithmetic = multiply_adds(model)

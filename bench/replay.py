@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from streams.scenarios import simulate_scenario
@@ -35,7 +36,7 @@ def make_log(path: Path, events: int, seed: int = 11):
     """``events`` rows of the test-track drive, lap after lap, written in row groups."""
     base, _ = simulate_scenario("test-track", seed=seed)
     base = base.drop_columns([c for c in base.column_names if c not in ("t", "sensor", "value")])
-    span = float(pa.compute.max(base.column("t")).as_py()) + 0.01
+    span = float(pc.max(base.column("t")).as_py()) + 0.01
     with pq.ParquetWriter(path, base.schema) as writer:
         done, lap = 0, 0
         while done < events:

@@ -325,7 +325,7 @@ class FrictionObserver:
         # measurement noise in the order of measure(); the torques' part follows their values
         self.ukf.R = np.diag(np.array([0.0] * 4 + [s.r_omega] * 4 + [s.r_yaw, s.r_accel, s.r_accel]) ** 2)
         self.started = False
-        self._u = np.zeros(5)    # the steering angle, then (unused) torque slots: the torques are states
+        self._u = np.zeros(1)    # the one input, the steering angle (the torques are states)
         self._acc = np.zeros(2)  # the latest measured a_x, a_y: the load transfer of the next predict
 
     def _fx_batch(self, sigmas, dt, u):

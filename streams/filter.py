@@ -139,6 +139,12 @@ class Posteriors:
         return mu_intervals(self.mu, mass)
 
 
+def _not_predict(sensor: str):
+    """'predict' names the filter's own advance-only events; a user's event must name a sensor."""
+    if sensor == "predict":
+        raise ValueError("unknown sensor 'predict'; use RoadFilter.predict(t)")
+
+
 def _value(value, scores):
     """A log's empty value (NaN) beside classifier scores means: the scores are the reading."""
     if scores is not None and isinstance(value, float) and math.isnan(value):
@@ -307,8 +313,7 @@ class RoadFilter:
         t = float(t)
         if not math.isfinite(t):
             raise ValueError(f"event time {t!r} is not finite")
-        if sensor == "predict":
-            raise ValueError("unknown sensor 'predict'; use RoadFilter.predict(t)")
+        _not_predict(sensor)
         return self._take(_Event(t, sensor, value, scores))
 
     def update_bus(self, t: float, steering: float, torques, omegas, yaw_rate: float, ax: float,
@@ -450,8 +455,7 @@ class RoadFilter:
 
         for e, t in enumerate(times.tolist()):
             try:
-                if sensors[e] == "predict":
-                    raise ValueError("unknown sensor 'predict'; use RoadFilter.predict(t)")
+                _not_predict(sensors[e])
                 reading = self._reading(sensors[e], _value(values[e], scores[e]), scores[e])
             except ValueError as err:
                 notes[e] = f"rejected: {err}"

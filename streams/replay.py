@@ -164,7 +164,7 @@ class _Writer:
 
     def add(self, row):
         self.rows.append(row)
-        if len(self.rows) >= IN_BATCH:
+        if len(self.rows) >= OUT_ROWS:
             self._batch_rows()
 
     def add_many(self, drive: str, sensors: list, posts: Posteriors):
