@@ -45,7 +45,7 @@ S_CH = 4
 #: long streams never compute on subnormal numbers.
 FLOOR = 1e-200
 #: Step results
-OK, REJECT_TIME, REJECT_DISTANCE, REJECT_ZERO = 0, 1, 2, 3
+OK, REJECT_TIME, REJECT_DISTANCE, REJECT_ZERO, REJECT_OVERFLOW = 0, 1, 2, 3, 4
 
 
 @jit
@@ -64,6 +64,9 @@ def expm_small(q, k, t, out, tmp, term):
         rate = max(rate, -q[i, i])
     r = rate * t
     s = 0
+    if r == np.inf:  # rate * t overflows: scale t down by 2^1024 first (exact), square 1024 times more
+        r = rate * (t * 2.0 ** -1024)
+        s = 1024
     while r > 0.5:
         r *= 0.5
         s += 1
@@ -396,7 +399,7 @@ def update(mi, mf, state, c, obs, soft, t, work):
         v = p[j] * factors[codes[j]]
         p[j] = v
         z += v
-    if not z > 0.0:  # p is all zero now; step() restores the state it saved
+    if not (z > 0.0 and z < np.inf):  # p is zero or not finite now; step() restores the state it saved
         return -np.inf
     inv = 1.0 / z
     for j in range(n):
@@ -548,6 +551,8 @@ def step(mi, mf, state, t, s, c, obs, soft, work, kmat, scratch):
     """
     n = mi[I_N]
     b0 = mi[I_BELIEF]
+    if not (math.isfinite(t) and math.isfinite(s)):
+        return REJECT_OVERFLOW
     if state[S_STARTED] == 0.0:
         state[S_T] = t
         state[S_S] = s
@@ -558,10 +563,15 @@ def step(mi, mf, state, t, s, c, obs, soft, work, kmat, scratch):
         return REJECT_TIME
     if not ds >= 0.0:
         return REJECT_DISTANCE
-    # With an outlier floor every likelihood is positive and no evidence can be
-    # impossible (the belief sums to 1, each factor is >= (outlier / k)^power);
-    # without one the state is saved, to be restored on rejection.
-    if c >= 0 and mf[mi[mi[I_CH] + c * CH_W + 5]] == 0.0:
+    if not (dt < np.inf and ds < np.inf):
+        return REJECT_OVERFLOW
+    # With an outlier floor and a hard reading every factor lies in
+    # [(outlier / k)^power, 1] (the tables' entries are probabilities) and the
+    # belief sums to 1, so the step cannot fail. Without a floor, or with a
+    # likelihood vector from outside, the state is saved first and restored
+    # if the step would leave a belief that is zero or not finite.
+    saved = c >= 0 and (obs < 0 or mf[mi[mi[I_CH] + c * CH_W + 5]] == 0.0)
+    if saved:
         for j in range(state.shape[0]):
             scratch[j] = state[j]
     if dt > 0.0 or ds > 0.0:
@@ -573,7 +583,7 @@ def step(mi, mf, state, t, s, c, obs, soft, work, kmat, scratch):
     state[S_LOGEV] = 0.0
     if c >= 0:
         le = update(mi, mf, state, c, obs, soft, t, work)
-        if le == -np.inf:
+        if le == -np.inf and saved:
             for j in range(state.shape[0]):
                 state[j] = scratch[j]
             return REJECT_ZERO

@@ -67,7 +67,8 @@ class DenseFilter:
             var = parents[0]
             table = m.slice.cpts[ch.node].table
             k = table.shape[-1]
-            lam = np.eye(k)[value] if scores is None else np.asarray(scores, dtype=float)
+            obs, vec = m.observation_vector(channel, value, scores)
+            lam = np.eye(k)[obs] if vec is None else vec
             lik_v = ((1 - ch.outlier) * (table @ lam) + ch.outlier * lam.mean()) ** power
             factor = self._transient_factor(var, lik_v)
             self.slice_lik[var] = self.slice_lik[var] * lik_v

@@ -152,11 +152,15 @@ class DynamicNetwork:
         ch = self.channel(channel)
         var = self.slice.variables[ch.node]
         if scores is not None:
-            vec = np.asarray(scores, dtype=np.float64)
-            if vec.shape != (var.card,) or not np.all(np.isfinite(vec)) or np.any(vec < 0) or not vec.sum() > 0:
+            try:
+                vec = np.asarray(scores, dtype=np.float64)
+            except (TypeError, ValueError):
+                vec = None
+            if vec is None or vec.shape != (var.card,) or not np.all(np.isfinite(vec)) or np.any(vec < 0) \
+                    or not vec.max() > 0:
                 raise ValueError(f"channel {channel}: a likelihood needs {var.card} finite non-negative "
-                                 f"entries, not all zero; got {np.asarray(scores).tolist()}")
-            return -1, vec
+                                 f"entries, not all zero; got {scores!r}")
+            return -1, vec / vec.max()  # a likelihood's scale is free; at most 1, it cannot overflow
         return var.index(value), None
 
     # -- dense views (numpy, for checking) ----------------------------------
@@ -471,7 +475,8 @@ class Compiled:
 
 STATUS_TEXT = {K.OK: "ok", K.REJECT_TIME: "time goes backwards",
                K.REJECT_DISTANCE: "odometer goes backwards",
-               K.REJECT_ZERO: "evidence has probability zero"}
+               K.REJECT_ZERO: "evidence has probability zero",
+               K.REJECT_OVERFLOW: "time or odometer is not finite"}
 
 
 class ForwardFilter:
@@ -556,6 +561,19 @@ class ForwardFilter:
             raise ValueError(f"soft must be (rows, >= {self.compiled.kmax_obs}) and soft_rows one per event")
         if np.any((values < 0) & (channels >= 0) & (soft_rows < 0)):
             raise ValueError("an event with value -1 needs a soft likelihood row")
+        cards = np.array([self.model.slice.variables[ch.node].card for ch in self.model.channels.values()]
+                         + [1], dtype=np.int64)  # the last entry serves channel -1
+        if np.any(values >= cards[channels]):
+            raise ValueError("a state index is out of range for its channel's node")
+        if np.any(soft_rows >= soft.shape[0]):
+            raise ValueError(f"a soft row index is out of range (soft has {soft.shape[0]} rows)")
+        used = np.unique(soft_rows[(values < 0) & (channels >= 0)])
+        if used.size and not (np.all(np.isfinite(soft[used])) and np.all(soft[used] >= 0)
+                              and np.all(soft[used].max(axis=1) > 0)):
+            raise ValueError("a soft likelihood row is not finite and non-negative, or all zero")
+        if used.size:  # the same scale as step's: at most 1
+            soft = soft.copy()
+            soft[used] /= soft[used].max(axis=1, keepdims=True)
         out = np.empty((n, self.compiled.n_out))
         logev = np.empty(n)
         status = np.empty(n, dtype=np.int8)

@@ -2,6 +2,6 @@
 
 ``sensors`` knows no time ordering and no files; ``streams`` calls it.
 """
-from .readings import AcousticSensor, AirTemperature, Camera, Evidence, FrictionClass
+from .readings import AcousticSensor, AirTemperature, Camera, Evidence, FrictionClass, Speed
 
-__all__ = ["AcousticSensor", "AirTemperature", "Camera", "Evidence", "FrictionClass"]
+__all__ = ["AcousticSensor", "AirTemperature", "Camera", "Evidence", "FrictionClass", "Speed"]

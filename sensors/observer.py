@@ -302,6 +302,48 @@ class ObserverSettings:
 
 
 @dataclass(frozen=True)
+class BusLimits:
+    """The plausible range of each bus signal; a sample outside it is a fault and is refused.
+
+    Each bound is well beyond what a road car produces, so that only broken
+    signals (a wrong scale, an overflowed counter, a decoding error) fall
+    outside: steering 1 rad at the wheels (57 deg, past full lock), 10,000 N m
+    per wheel (a strong electric drive is about 3,000 N m at the wheel),
+    400 rad/s of wheel speed (about 430 km/h on a 0.3 m wheel), 3 rad/s of yaw
+    rate (a full spin in two seconds), 30 m/s^2 (3 g) of acceleration.
+    """
+
+    steering: float = 1.0      # rad, |value|
+    torque: float = 10000.0    # N m, |value|
+    omega: float = 400.0       # rad/s, |value|
+    yaw_rate: float = 3.0      # rad/s, |value|
+    accel: float = 30.0        # m/s^2, |value| of a_x and a_y
+
+    def check(self, steering, torques, omegas, yaw_rate, ax, ay) -> np.ndarray:
+        """The sample as 12 float64 values (steering, 4 torques, 4 wheel speeds, yaw rate, a_x, a_y),
+        or ``ValueError`` naming the signal that is missing, not a number, or out of range."""
+        out = np.empty(12)
+        for i, (name, value, limit, count) in enumerate((
+                ("steering", steering, self.steering, 1), ("torques", torques, self.torque, 4),
+                ("omegas", omegas, self.omega, 4), ("yaw_rate", yaw_rate, self.yaw_rate, 1),
+                ("ax", ax, self.accel, 1), ("ay", ay, self.accel, 1))):
+            lo = (0, 1, 5, 9, 10, 11)[i]
+            try:
+                vec = np.asarray(value, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"bus sample: {name} {value!r} is not a number") from None
+            if isinstance(value, (bool, np.bool_)) or vec.dtype == object:
+                raise ValueError(f"bus sample: {name} {value!r} is not a number")
+            if vec.shape != ((count,) if count > 1 else ()):
+                raise ValueError(f"bus sample: {name} needs {'one number' if count == 1 else f'{count} numbers (fl, fr, rl, rr)'}, "
+                                 f"got {value!r}")
+            if not np.all(np.isfinite(vec)) or np.any(np.abs(vec) > limit):
+                raise ValueError(f"bus sample: {name} {vec.tolist()} must be finite and within +-{limit:g}")
+            out[lo:lo + count] = vec.ravel()
+        return out
+
+
+@dataclass(frozen=True)
 class Estimate:
     mu: float
     std: float
@@ -312,10 +354,12 @@ class FrictionObserver:
     """The friction observer, fed one 100 Hz bus sample at a time by :meth:`step`."""
 
     def __init__(self, params: VehicleParams | None = None, settings: ObserverSettings | None = None,
-                 dt: float = 0.01):
+                 dt: float = 0.01, limits: BusLimits | None = None):
         self.params = params or VehicleParams()
         self.settings = s = settings or ObserverSettings()
+        self.limits = limits or BusLimits()
         self.dt = dt
+        self.resets = 0  # how often the filter's state stopped being finite and it started afresh
         self._p = self.params.array()
         points = CompiledSigmaPoints(12, alpha=0.5, beta=2.0, kappa=0.0)
         self.ukf = GuardedUKF(dim_x=12, dim_z=11, dt=dt, fx=None, hx=None, points=points,
@@ -354,9 +398,7 @@ class FrictionObserver:
     def step(self, steering, torques, omegas, yaw_rate, ax, ay) -> Estimate | None:
         """One bus sample (steering [rad at the wheels], 4 torques [N m], 4 wheel speeds [rad/s],
         yaw rate [rad/s], a_x and a_y [m/s^2]); returns an estimate or None."""
-        values = np.array([steering, *torques, *omegas, yaw_rate, ax, ay], dtype=np.float64)
-        if values.shape != (12,) or not np.all(np.isfinite(values)):
-            raise ValueError(f"friction observer: bus sample must be 12 finite numbers, got {values.tolist()}")
+        values = self.limits.check(steering, torques, omegas, yaw_rate, ax, ay)  # raises before any change
         if not self.started:
             self._start(values[5:9], values[9], values[1:5])
         self._u[0] = values[0]
@@ -365,6 +407,11 @@ class FrictionObserver:
         r[range(4), range(4)] = self._torque_std(values[1:5]) ** 2
         self.ukf.predict(u=self._u)
         self.ukf.update(values[1:], u=self._u)
+        if not (np.all(np.isfinite(self.ukf.x)) and np.all(np.isfinite(self.ukf.P))):
+            # a state that is not finite never recovers: start afresh from the next sample
+            self.started = False
+            self.resets += 1
+            return None
         x = self.ukf.x
         x[7] = min(max(x[7], MU_RANGE[0]), MU_RANGE[1])
         sens = np.empty(1)

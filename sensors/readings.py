@@ -210,3 +210,27 @@ class FrictionClass:
         table = dbn.paper_network().cpts["S_FO"].table if table is None else table
         cls = _draw(rng, table[mu_class])
         return float(rng.uniform(MU_EDGES[cls], MU_EDGES[cls + 1]))
+
+
+@dataclass(frozen=True)
+class Speed:
+    """The vehicle speed, in m/s (the odometer integrates it).
+
+    Readings outside ``valid_range`` are taken as faults; the default upper
+    end, 100 m/s (360 km/h), is above any road car's top speed.
+    """
+
+    valid_range: tuple[float, float] = (0.0, 100.0)
+    channel: str = "speed"
+
+    def __post_init__(self):
+        lo, hi = self.valid_range
+        if not (lo == 0.0 and 0.0 < hi < math.inf):
+            raise ValueError(f"speed: valid_range {self.valid_range} must be (0, a finite maximum in m/s)")
+
+    def value(self, speed) -> float:
+        x = _finite(self.channel, speed, "speed")
+        lo, hi = self.valid_range
+        if not lo <= x <= hi:
+            raise ValueError(f"speed: {speed!r} m/s is outside the valid range {lo:g}..{hi:g} m/s")
+        return x

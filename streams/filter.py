@@ -21,32 +21,65 @@ again, so the result equals that of sorted input, and in-order events are
 never delayed. An event older than the window is rejected with a reason and
 changes nothing. Invalid readings (an unknown sensor, NaN, out of range)
 raise ``ValueError`` and change nothing.
+
+Every call that fails raises ``ValueError`` and leaves the filter exactly as
+it was, reorder history included; the belief is always finite, non-negative
+and normalised (the compiled step refuses, and undoes, a step that would
+leave it otherwise).
 """
 from __future__ import annotations
 
 import bisect
 import copy
+import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from numbers import Real
 
 import numpy as np
 
 import dbn
 from dbn.dynamic import STATUS_TEXT
-from sensors import AcousticSensor, AirTemperature, Camera, FrictionClass, readings
+from sensors import AcousticSensor, AirTemperature, Camera, FrictionClass, Speed, readings
 
 #: Events per call of the batch kernel in ``update_many``.
 BATCH_SPAN = 16384
 SENSORS = ("camera", "rcs_left", "rcs_right", "air_temperature", "friction_observer", "speed")
 MU_EDGES = np.array(readings.MU_EDGES)
+#: Event times beyond +-1e10 s (about 317 years from the epoch) are refused: the odometer and
+#: the time steps stay finite, and a time that large is a unit error (nanoseconds read as seconds).
+MAX_TIME = 1e10
+#: Upper bounds of the filter's settings: a longer reorder window keeps unbounded history,
+#: a longer look-ahead is no camera's.
+MAX_REORDER_WINDOW = 60.0
+MAX_LOOK_AHEAD = 1000.0
 
 
-def default_readers(camera: Camera | None = None, rcs=None, air: AirTemperature | None = None) -> dict:
-    """The reading model of every evidence sensor, the given ones or the defaults of ``sensors``."""
+def default_readers(camera: Camera | None = None, rcs=None, air: AirTemperature | None = None,
+                    speed: Speed | None = None) -> dict:
+    """The reading model of every sensor, the given ones or the defaults of ``sensors``."""
     left, right = rcs or (AcousticSensor("rcs_left"), AcousticSensor("rcs_right"))
     return {"camera": camera or Camera(), "rcs_left": left, "rcs_right": right,
-            "air_temperature": air or AirTemperature(), "friction_observer": FrictionClass()}
+            "air_temperature": air or AirTemperature(), "friction_observer": FrictionClass(),
+            "speed": speed or Speed()}
+
+
+def number(name: str, value, lo: float, hi: float) -> float:
+    """``value`` as a float in [lo, hi], or ``ValueError`` naming ``name`` and the range."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (Real, np.integer, np.floating)):
+        raise ValueError(f"{name} {value!r} is not a number")
+    x = float(value)
+    if not math.isfinite(x):
+        raise ValueError(f"{name} {value!r} is not finite")
+    if not lo <= x <= hi:
+        raise ValueError(f"{name} {value!r} is outside {lo:g}..{hi:g}")
+    return x
+
+
+def event_time(t) -> float:
+    """An event time in seconds, finite and within +-``MAX_TIME``."""
+    return number("event time", t, -MAX_TIME, MAX_TIME)
 
 
 @dataclass(frozen=True)
@@ -157,8 +190,13 @@ def apply_event(f, t: float, sensor: str, value, scores=None) -> Posterior:
     try:
         return f.update(t, sensor, _value(value, scores), scores)
     except ValueError as err:  # the filter is unchanged
-        latest = f.current()
-        return Posterior(float(t), latest.R, latest.W, latest.T, latest.P, latest.mu, math.nan, f"rejected: {err}")
+        return rejected(f.current(), t, f"rejected: {err}")
+
+
+def rejected(latest: Posterior, t, status: str) -> Posterior:
+    """A rejected event's row: the latest belief, at the event's own time, without log-evidence."""
+    t = float(t) if isinstance(t, (Real, np.integer, np.floating)) and not isinstance(t, bool) else math.nan
+    return Posterior(t, latest.R, latest.W, latest.T, latest.P, latest.mu, math.nan, status)
 
 
 @dataclass(frozen=True)
@@ -171,13 +209,23 @@ class _Event:
 
 @dataclass
 class _Dynamic:
-    """Everything an event changes besides the network's state: odometer and deferred frames."""
+    """Everything an event changes besides the network's state: odometer and deferred frames.
+
+    The deferred camera frames, (due odometer, state, likelihood) in due
+    order, are ``frames[head:tail]``. Copies share the list: entries below a
+    copy's ``tail`` never change (a push appends in place only at the list's
+    end, and otherwise starts a new list), so saving this state before every
+    event costs the same however many frames wait (at a standstill, all of
+    them).
+    """
 
     last_t: float = -math.inf     # time of the latest event applied
     odo_t: float = math.nan       # time of the latest speed sample
     odo_s: float = 0.0            # odometer at that time [m]
     speed: float = math.nan       # latest speed [m/s], held until the next sample
-    pending: tuple = ()           # deferred camera evidence: (due odometer, state, likelihood)
+    frames: list = field(default_factory=list)
+    head: int = 0
+    tail: int = 0
 
     def odometer(self, t: float) -> float:
         if math.isnan(self.speed):
@@ -185,24 +233,53 @@ class _Dynamic:
         return self.odo_s + self.speed * max(t - self.odo_t, 0.0)
 
     def time_at(self, s: float) -> float:
-        """When the odometer reaches ``s`` at the current speed."""
+        """When the odometer reaches ``s`` at the current speed (at a standstill: the latest speed sample)."""
+        if not self.speed > 0.0:
+            return self.odo_t
         return self.odo_t + (s - self.odo_s) / self.speed
 
+    @property
+    def pending(self) -> int:
+        return self.tail - self.head
+
+    def first(self) -> tuple:
+        return self.frames[self.head]
+
+    def pop(self):
+        self.head += 1
+
+    def push(self, frame: tuple):
+        if self.tail != len(self.frames) or (self.head > 1024 and 2 * self.head > self.tail):
+            self.frames = self.frames[self.head:self.tail]  # a new list: other copies keep theirs
+            self.tail -= self.head
+            self.head = 0
+        self.frames.append(frame)
+        self.tail += 1
+
     def copy(self) -> "_Dynamic":
-        return _Dynamic(self.last_t, self.odo_t, self.odo_s, self.speed, self.pending)
+        return dataclasses.replace(self)
 
 
 @dataclass
 class FilterStatus:
-    """Counts of what the filter did with its events; ``last`` is the latest event's status."""
+    """Counts of what the filter did with its events; ``last`` is the latest event's status.
+
+    ``reasons`` counts the rejections by kind (the status up to its first
+    parenthesis, so that the numbers in it do not make a kind of their own);
+    ``observer_resets`` counts the friction observer's fresh starts.
+    """
 
     applied: int = 0
     deferred: int = 0
     reordered: int = 0
     rejected: int = 0
     without_look_ahead: int = 0
+    observer_resets: int = 0
     last: str = ""
     reasons: dict = field(default_factory=dict)
+
+    def copy(self) -> "FilterStatus":
+        return dataclasses.replace(self, reasons=dict(self.reasons))
 
 
 class RoadFilter:
@@ -211,15 +288,13 @@ class RoadFilter:
     def __init__(self, model: dbn.DynamicNetwork | None = None, reorder_window: float = 0.5,
                  look_ahead: float = 6.3, camera: Camera | None = None,
                  rcs: tuple[AcousticSensor, AcousticSensor] | None = None,
-                 air: AirTemperature | None = None):
-        if not reorder_window >= 0:
-            raise ValueError(f"reorder_window must be >= 0 seconds, got {reorder_window!r}")
-        if not look_ahead >= 0:
-            raise ValueError(f"look_ahead must be >= 0 metres, got {look_ahead!r}")
+                 air: AirTemperature | None = None, speed: Speed | None = None):
+        self.reorder_window = number("reorder_window [s]", reorder_window, 0.0, MAX_REORDER_WINDOW)
+        self.look_ahead = number("look_ahead [m]", look_ahead, 0.0, MAX_LOOK_AHEAD)
+        if model is not None and not isinstance(model, dbn.DynamicNetwork):
+            raise ValueError(f"model must be a dbn.DynamicNetwork (dbn.road_model()), got {type(model).__name__}")
         self.model = model or dbn.road_model()
-        self.reorder_window = float(reorder_window)
-        self.look_ahead = float(look_ahead)
-        self.readers = default_readers(camera, rcs, air)
+        self.readers = default_readers(camera, rcs, air, speed)
         self._filter = self.model.filter()
         self._dyn = _Dynamic()
         self._history: deque = deque()  # (event, filter state before it, dynamic state before it)
@@ -232,18 +307,19 @@ class RoadFilter:
         """Validate a reading: (channel, state, likelihood), ('speed', v, None) or ('predict', ...)."""
         if sensor == "predict":
             return "predict", None, None
-        if sensor not in SENSORS:
+        if not isinstance(sensor, str) or sensor not in SENSORS:
             raise ValueError(f"unknown sensor {sensor!r}; sensors are {list(SENSORS)}")
+        if scores is not None and sensor != "camera":
+            raise ValueError(f"{sensor}: scores are the camera's only; give the reading as the value")
         if sensor == "speed":
-            try:
-                v = float(value)
-            except (TypeError, ValueError):
-                raise ValueError(f"speed: {value!r} is not a number") from None
-            if not (math.isfinite(v) and v >= 0.0):
-                raise ValueError(f"speed: {value!r} m/s must be finite and >= 0")
-            return "speed", v, None
+            return "speed", self.readers["speed"].value(value), None
         reader = self.readers[sensor]
-        ev = reader.evidence(value, scores=scores) if sensor == "camera" else reader.evidence(value)
+        if sensor == "camera":
+            if scores is not None and value is not None:
+                raise ValueError(f"camera: give a label or scores, not both (label {value!r})")
+            ev = reader.evidence(value, scores=scores)
+        else:
+            ev = reader.evidence(value)
         return ev.channel, ev.state, ev.likelihood
 
     # -- the core: apply one event in order -------------------------------------
@@ -252,10 +328,10 @@ class RoadFilter:
         every deferred camera frame that falls due by ``t`` (each at its own moment), then the event's
         own step, always the last. Updates ``dyn``; returns the event's note (None: nothing to say)."""
         channel, state, lik = reading
-        while dyn.pending and dyn.pending[0][0] <= dyn.odometer(t):
-            due, st, lk = dyn.pending[0]
+        while dyn.pending and dyn.first()[0] <= dyn.odometer(t):
+            due, st, lk = dyn.first()
             emit(min(max(dyn.time_at(due), dyn.last_t), t), due, "camera", st, lk)
-            dyn.pending = dyn.pending[1:]
+            dyn.pop()
         s = dyn.odometer(t)
         note = None
         if channel == "predict":
@@ -269,7 +345,7 @@ class RoadFilter:
                 note = "applied at once: no speed known for the look-ahead"
             else:
                 due = s + self.look_ahead  # the odometer only grows: the pending frames stay in due order
-                dyn.pending = dyn.pending + ((due, state, lik),)
+                dyn.push((due, state, lik))
                 emit(t, s)
                 note = f"deferred by the look-ahead to odometer {due:.2f} m"
         else:
@@ -305,14 +381,13 @@ class RoadFilter:
             st.without_look_ahead += 1
         elif inner.startswith("rejected"):
             st.rejected += 1
-            st.reasons[inner] = st.reasons.get(inner, 0) + 1
+            kind = inner.split(" (", 1)[0]
+            st.reasons[kind] = st.reasons.get(kind, 0) + 1
 
     # -- the public API -------------------------------------------------------
     def update(self, t: float, sensor: str, value=None, scores=None) -> Posterior:
         """Take one event; returns the belief at ``t`` (for a late event: at the latest time)."""
-        t = float(t)
-        if not math.isfinite(t):
-            raise ValueError(f"event time {t!r} is not finite")
+        t = event_time(t)
         _not_predict(sensor)
         return self._take(_Event(t, sensor, value, scores))
 
@@ -323,108 +398,158 @@ class RoadFilter:
         The friction observer of ``sensors`` runs inside on these samples; while
         it emits, its estimate enters as a ``friction_observer`` event at ``t``.
         The observer is itself a filter, so bus samples must come in order: a
-        late one is rejected.
+        late one is rejected. A signal that is missing, not a number or outside
+        its plausible range (``sensors.observer.BusLimits``) raises
+        ``ValueError`` and changes nothing; an observer whose state stops being
+        finite starts afresh, and the sample's status says so.
         """
-        t = float(t)
-        if not math.isfinite(t):
-            raise ValueError(f"event time {t!r} is not finite")
+        t = event_time(t)
         if self.observer is None:
             from sensors.observer import FrictionObserver  # filterpy only for bus signals
 
             self.observer = FrictionObserver()
             self._bus_t = -math.inf
+        self.observer.limits.check(steering, torques, omegas, yaw_rate, ax, ay)  # raises before any change
         if t <= self._bus_t:
-            status = f"rejected: bus sample at {t} s is not after the previous one at {self._bus_t} s"
+            status = f"rejected: bus sample not after the previous one (at {t:.6g} s, previous {self._bus_t:.6g} s)"
             self._count(status)
-            return self.current(status)
+            return rejected(self.current(), t, status)
+        resets = self.observer.resets
         estimate = self.observer.step(steering, torques, omegas, yaw_rate, ax, ay)
         self._bus_t = t
-        if estimate is None:
-            return self.predict(t)
-        return self.update(t, "friction_observer", estimate.mu)
+        post = self.predict(t) if estimate is None else self.update(t, "friction_observer", estimate.mu)
+        if self.observer.resets != resets:
+            self.status.observer_resets += 1
+            post = dataclasses.replace(post, status="friction observer reset: its state stopped being finite; "
+                                                    "it starts afresh from the next sample")
+        return post
 
     def predict(self, t: float) -> Posterior:
         """The belief at ``t`` without new evidence (deferred frames due by then are applied)."""
-        t = float(t)
-        if not math.isfinite(t):
-            raise ValueError(f"time {t!r} is not finite")
-        return self._take(_Event(t, "predict", None, None))
+        return self._take(_Event(event_time(t), "predict", None, None))
 
     def _take(self, ev: _Event) -> Posterior:
         reading = self._reading(ev.sensor, ev.value, ev.scores)  # raises before anything changes
         latest = self._dyn.last_t
         if ev.t < latest - self.reorder_window:
-            status = (f"rejected: {latest - ev.t:.3f} s older than the latest event, "
-                      f"beyond the reorder window of {self.reorder_window} s")
-            self._count(status)
-            return self._posterior(latest, status)
+            return self._refuse(ev.t, f"rejected: older than the reorder window ({latest - ev.t:.3g} s before "
+                                      f"the latest event; the window is {self.reorder_window:g} s)")
         if ev.t >= latest:
             self._remember(ev)
             status = self._apply(ev, reading)
         else:
             # a late event: back to the state before the first later one, then forward again
             i = bisect.bisect_right([h[0].t for h in self._history], ev.t)
-            later = [h[0] for h in list(self._history)[i:]]
-            _, state, dyn = self._history[i]
-            for _ in range(len(self._history) - i):
-                self._history.pop()
-            self._filter.state[:] = state
-            self._dyn = dyn.copy()
-            self._remember(ev)
-            status = "reordered: " + self._apply(ev, reading)
-            for e in later:
-                self._remember(e)
-                self._apply(e, self._reading(e.sensor, e.value, e.scores))
+            if i == len(self._history):
+                return self._refuse(ev.t, "rejected: cannot be put back in its place (the filter keeps no "
+                                          "state from before it: it came after a final batch or a restore)")
+            saved = self._save()
+            try:
+                later = [h[0] for h in list(self._history)[i:]]
+                _, state, dyn = self._history[i]
+                for _ in range(len(self._history) - i):
+                    self._history.pop()
+                self._filter.state[:] = state
+                self._dyn = dyn.copy()
+                self._remember(ev)
+                status = "reordered: " + self._apply(ev, reading)
+                for e in later:
+                    self._remember(e)
+                    self._apply(e, self._reading(e.sensor, e.value, e.scores))
+            except BaseException:
+                self._load(saved)
+                raise
         self._count(status)
         self._forget()
         return self._posterior(self._dyn.last_t, status)
 
-    def update_many(self, times, sensors, values, scores=None) -> Posteriors:
+    def _refuse(self, t: float, status: str) -> Posterior:
+        self._count(status)
+        return rejected(self.current(), t, status)
+
+    def _save(self) -> tuple:
+        """Everything a call can change, to undo it if the call fails half-way."""
+        return (self._filter.state.copy(), self._dyn.copy(), deque(self._history), self.status.copy())
+
+    def _load(self, saved: tuple):
+        state, dyn, history, status = saved
+        self._filter.state[:] = state
+        self._dyn, self._history, self.status = dyn, history, status
+
+    def update_many(self, times, sensors, values, scores=None, final: bool = False) -> Posteriors:
         """Many events at once: the same beliefs, statuses and final state as ``update`` on each in turn.
 
         A reading ``update`` would refuse with ``ValueError`` gets the status
-        ``rejected: <why>`` here (and the latest belief) instead, and changes
-        nothing. The in-order part of the events runs through the compiled
-        batch kernel; the last ``reorder_window`` seconds, and any events
-        that come out of order, go through ``update`` so that a later event
-        can still be put back in its place.
+        ``rejected: <why>`` here (and the latest belief, at the event's own
+        time) instead, and changes nothing. The in-order part of the events
+        runs through the compiled batch kernel; the last ``reorder_window``
+        seconds, and any events that come out of order, go through ``update``
+        so that a later event can still be put back in its place. With
+        ``final=True`` the caller promises that no later event will be older
+        than these: every in-order event runs through the kernel, and an event
+        that comes later but older than the latest is rejected. Arguments of
+        the wrong shape or type raise ``ValueError`` and change nothing.
         """
-        times = np.asarray(times, dtype=np.float64)
+        times, sensors, values, scores = _event_columns(times, sensors, values, scores)
         n = times.shape[0]
-        if not (len(sensors) == len(values) == n and (scores is None or len(scores) == n)):
-            raise ValueError("times, sensors, values and scores must have one entry per event")
-        scores = [None] * n if scores is None else scores
         r, w, tt, p, mu = (np.empty((n, k)) for k in (3, 3, 4, 2, 8))
         logev = np.empty(n)
         status: list = [""] * n
-        times_out = times.copy()  # in order, each event's belief is at its own time
-        i = 0
-        while i < n:
-            fast = self._fast_prefix(times[i:i + BATCH_SPAN])
-            if fast:
-                self._run_batch(times[i:i + fast], sensors[i:i + fast], values[i:i + fast], scores[i:i + fast],
-                                tuple(c[i:i + fast] for c in (r, w, tt, p, mu, logev)), status, i)
-                i += fast
-                continue
-            post = apply_event(self, times[i], sensors[i], values[i], scores[i])
-            r[i], w[i], tt[i], p[i], mu[i] = post.R, post.W, post.T, post.P, post.mu
-            logev[i], status[i], times_out[i] = post.log_evidence, post.status, post.t
-            i += 1
+        times_out = times.copy()  # each row at its event's own time
+        saved = self._save()
+        try:
+            for lo in range(0, n, BATCH_SPAN):
+                hi = min(lo + BATCH_SPAN, n)
+                readings = [self._parse(t, sensors[e], values[e], scores[e])
+                            for e, t in enumerate(times[lo:hi].tolist(), start=lo)]
+                valid = np.fromiter((not isinstance(x, str) for x in readings), bool, len(readings))
+                i = lo
+                while i < hi:
+                    fast = self._fast_prefix(times[i:hi], valid[i - lo:], final)
+                    if fast:
+                        self._run_batch(times[i:i + fast], readings[i - lo:i - lo + fast],
+                                        tuple(c[i:i + fast] for c in (r, w, tt, p, mu, logev)), status, i)
+                        i += fast
+                        continue
+                    post = apply_event(self, times[i], sensors[i], values[i], scores[i])
+                    r[i], w[i], tt[i], p[i], mu[i] = post.R, post.W, post.T, post.P, post.mu
+                    logev[i], status[i], times_out[i] = post.log_evidence, post.status, post.t
+                    i += 1
+        except BaseException:
+            self._load(saved)
+            raise
         return Posteriors(times_out, r, w, tt, p, mu, logev, status)
 
-    def _fast_prefix(self, times: np.ndarray) -> int:
-        """How many leading events can go through the batch kernel: in order, finite, and older than
-        the reorder window's reach from the latest of them."""
-        if times.shape[0] == 0 or not np.all(np.isfinite(times)) or times[0] < self._dyn.last_t:
-            return 0
-        back = np.flatnonzero(np.diff(times) < 0)
-        end = int(back[0]) + 1 if back.size else times.shape[0]
-        horizon = times[end - 1] - self.reorder_window
-        return int(np.searchsorted(times[:end], horizon, side="left"))
+    def _parse(self, t: float, sensor, value, scores):
+        """An event's reading, or the text of its rejection (``update``'s ``ValueError``)."""
+        try:
+            event_time(t)
+            _not_predict(sensor)
+            return self._reading(sensor, _value(value, scores), scores)
+        except ValueError as err:
+            return f"rejected: {err}"
 
-    def _run_batch(self, times, sensors, values, scores, columns, status, offset):
+    def _fast_prefix(self, times: np.ndarray, valid: np.ndarray, final: bool) -> int:
+        """How many leading events can go through the batch kernel: the valid readings in order from
+        the latest event, each older than the reorder window's reach from where the latest will
+        then be at least (the latest valid time among them), so that no later event can reach back
+        past them. Refused readings change nothing and may sit anywhere in the batch."""
+        if not valid.any():
+            return len(valid)
+        vt = times[valid]
+        running = np.maximum.accumulate(np.concatenate([[self._dyn.last_t], vt]))
+        back = np.flatnonzero(vt < running[:-1])          # valid events that come out of order
+        pos = np.flatnonzero(valid)
+        end = int(pos[back[0]]) if back.size else len(valid)
+        if final:
+            return end
+        horizon = running[back[0]] if back.size else running[-1]
+        late_enough = np.flatnonzero(valid[:end] & (times[:end] >= horizon - self.reorder_window))
+        return int(late_enough[0]) if late_enough.size else end
+
+    def _run_batch(self, times, readings, columns, status, offset):
         """In-order events through the compiled kernel: the steps ``_apply`` would take one by one,
-        collected by ``_schedule`` and run in one call."""
+        collected by ``_schedule`` and run in one call. Nothing changes until the kernel has run."""
         model = self.model
         index = model.compiled.channel_index
         k_t, k_s, k_c, k_v, k_row = [], [], [], [], []
@@ -454,16 +579,21 @@ class RoadFilter:
                 soft.append(row)
 
         for e, t in enumerate(times.tolist()):
-            try:
-                _not_predict(sensors[e])
-                reading = self._reading(sensors[e], _value(values[e], scores[e]), scores[e])
-            except ValueError as err:
-                notes[e] = f"rejected: {err}"
+            if isinstance(readings[e], str):
+                notes[e] = readings[e]
                 latest[e] = len(k_t) - 1
                 continue
-            notes[e] = self._schedule(dyn, t, reading, kernel_event)
+            notes[e] = self._schedule(dyn, t, readings[e], kernel_event)
             own[e] = len(k_t) - 1
         before = self.current()
+        r, w, tt, p, mu, logev = columns
+        refused = own < 0
+        if not k_t:  # only refused readings: nothing to run, nothing changes
+            for col, value in ((r, before.R), (w, before.W), (tt, before.T), (p, before.P), (mu, before.mu)):
+                col[:] = value
+            logev[:] = math.nan
+            status[offset:offset + len(times)] = notes
+            return
         logev_before = self._filter.log_evidence
         out, k_logev, codes = self._filter.run(
             np.array(k_t), np.array(k_s), np.array(k_c, dtype=np.int64), np.array(k_v, dtype=np.int64),
@@ -475,8 +605,6 @@ class RoadFilter:
         last_ok = np.maximum.accumulate(np.where(ok, np.arange(len(k_t)), -1))
         k_logev = np.where(last_ok >= 0, k_logev[np.maximum(last_ok, 0)], logev_before)
         sl = self.model.compiled.out_slices
-        r, w, tt, p, mu, logev = columns
-        refused = own < 0
         rows = np.where(refused, latest, own)
         from_kernel = rows >= 0
         for col, var in ((r, "R"), (w, "W"), (tt, "T"), (p, "P"), (mu, "mu_max")):
@@ -516,24 +644,84 @@ class RoadFilter:
             "model": self.model, "readers": self.readers, "state": self._filter.state.copy(),
             "dynamic": self._dyn.copy(),
             "history": [(e, s.copy(), d.copy()) for e, s, d in self._history],
-            "status": FilterStatus(**{**self.status.__dict__, "reasons": dict(self.status.reasons)}),
+            "status": self.status.copy(),
             "observer": copy.deepcopy(self.observer), "bus_t": self._bus_t,
         }
 
     @classmethod
     def restore(cls, snapshot: dict) -> "RoadFilter":
+        """A filter that resumes exactly where ``snapshot`` (from :meth:`snapshot`) left off.
+
+        A snapshot with a missing or mistyped entry, or whose belief is not
+        finite, non-negative and normalised, raises ``ValueError``.
+        """
         if not isinstance(snapshot, dict) or snapshot.get("version") != 1:
             raise ValueError("not a RoadFilter snapshot (version 1)")
-        f = cls.__new__(cls)
-        f.model = snapshot["model"]
-        f.reorder_window = snapshot["reorder_window"]
-        f.look_ahead = snapshot["look_ahead"]
-        f.readers = snapshot["readers"]
-        f._filter = dbn.ForwardFilter(f.model, snapshot["state"])
+        missing = sorted(set(_SNAPSHOT_TYPES) - set(snapshot))
+        if missing:
+            raise ValueError(f"RoadFilter snapshot: missing {', '.join(missing)}")
+        for key, kind in _SNAPSHOT_TYPES.items():
+            if not isinstance(snapshot[key], kind):
+                raise ValueError(f"RoadFilter snapshot: {key} is a {type(snapshot[key]).__name__}, "
+                                 f"not a {kind.__name__ if isinstance(kind, type) else kind[0].__name__}")
+        f = cls(model=snapshot["model"], reorder_window=snapshot["reorder_window"],
+                look_ahead=snapshot["look_ahead"])
+        readers = snapshot["readers"]
+        if not isinstance(readers, dict) or set(readers) != set(f.readers):
+            raise ValueError(f"RoadFilter snapshot: readers must name {sorted(f.readers)}")
+        f.readers = dict(readers)
+        try:
+            f._filter = dbn.ForwardFilter(f.model, snapshot["state"])
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"RoadFilter snapshot: state: {err}") from None
+        _check_belief(f._filter.belief, "state")
+        if not np.all(np.isfinite(f._filter.state[:2])):
+            raise ValueError("RoadFilter snapshot: the state's time or odometer is not finite")
         f._dyn = snapshot["dynamic"].copy()
-        f._history = deque((e, s.copy(), d.copy()) for e, s, d in snapshot["history"])
-        f.status = FilterStatus(**{**snapshot["status"].__dict__,
-                                   "reasons": dict(snapshot["status"].reasons)})
+        history = []
+        for entry in snapshot["history"]:
+            if not (isinstance(entry, tuple) and len(entry) == 3 and isinstance(entry[0], _Event)
+                    and isinstance(entry[2], _Dynamic)):
+                raise ValueError("RoadFilter snapshot: history entries must be (event, state, dynamic)")
+            state = np.array(entry[1], dtype=np.float64)
+            if state.shape != f._filter.state.shape:
+                raise ValueError("RoadFilter snapshot: a history state does not fit the model")
+            _check_belief(state[f.model.compiled.belief], "history")
+            history.append((entry[0], state, entry[2].copy()))
+        f._history = deque(history)
+        f.status = snapshot["status"].copy()
         f.observer = copy.deepcopy(snapshot["observer"])
-        f._bus_t = snapshot["bus_t"]
+        f._bus_t = float(snapshot["bus_t"])
         return f
+
+
+_SNAPSHOT_TYPES = {"reorder_window": (Real,), "look_ahead": (Real,), "model": dbn.DynamicNetwork,
+                   "readers": dict, "state": np.ndarray, "dynamic": _Dynamic, "history": list,
+                   "status": FilterStatus, "bus_t": (Real,), "observer": object}
+
+
+def _check_belief(belief: np.ndarray, what: str):
+    if not (np.all(np.isfinite(belief)) and np.all(belief >= 0) and abs(belief.sum() - 1.0) < 1e-9):
+        raise ValueError(f"RoadFilter snapshot: the belief in {what} is not finite, non-negative and "
+                         "normalised")
+
+
+def _event_columns(times, sensors, values, scores):
+    """``update_many``'s arguments checked: times as a 1-d float64 array, the rest one entry per event."""
+    raw = np.asarray(times) if not isinstance(times, np.ndarray) else times
+    if raw.ndim != 1 or raw.dtype.kind not in "fiu":
+        raise ValueError(f"times must be a 1-d sequence of numbers (seconds), got {type(times).__name__} "
+                         f"of dtype {raw.dtype} and shape {raw.shape}")
+    times = raw.astype(np.float64)
+    n = times.shape[0]
+    columns = []
+    for name, col in (("sensors", sensors), ("values", values), ("scores", scores)):
+        if col is None and name == "scores":
+            columns.append([None] * n)
+            continue
+        if isinstance(col, (str, bytes)) or not hasattr(col, "__len__") or not hasattr(col, "__getitem__"):
+            raise ValueError(f"{name} must be a sequence with one entry per event, got {type(col).__name__}")
+        if len(col) != n:
+            raise ValueError(f"times has {n} entries but {name} has {len(col)}; give one entry per event")
+        columns.append(col.tolist() if isinstance(col, np.ndarray) else col)
+    return (times, *columns)

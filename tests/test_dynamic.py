@@ -164,7 +164,8 @@ def brute_force(model, events):
                 ch = model.channels[chn]
                 node = ch.node
                 var = net.variables[node]
-                lam = np.eye(var.card)[value] if scores is None else np.asarray(scores)
+                # a likelihood vector counts at the filter's scale: its largest entry is 1
+                lam = np.eye(var.card)[value] if scores is None else np.asarray(scores) / np.max(scores)
                 if node == "B":
                     probs = np.eye(var.card)[st["B"]]
                 elif node == "E1":

@@ -67,9 +67,12 @@ def test_events_older_than_the_window_are_rejected_and_change_nothing():
     f.update(1.0, "camera", 3)
     before = f.snapshot()["state"]
     p = f.update(0.5, "rcs_left", 30000)
-    assert p.status.startswith("rejected: 0.500 s older than the latest event")
+    assert p.status == ("rejected: older than the reorder window (0.5 s before the latest event; "
+                        "the window is 0.2 s)")
+    assert p.t == 0.5  # the row keeps its own time
     np.testing.assert_array_equal(f._filter.state, before)
     assert f.status.rejected == 1 and f.status.last == p.status
+    assert f.status.reasons == {"rejected: older than the reorder window": 1}
 
 
 def test_camera_look_ahead_timing():
@@ -126,8 +129,13 @@ def test_snapshot_and_restore_resume_exactly():
     ("camera", None, [0.5, 0.5], "need 7 entries"),
     ("rcs_left", 70000, None, "rcs_left: level 70000"),
     ("air_temperature", float("nan"), None, "not finite"),
-    ("speed", -1.0, None, "speed: -1.0 m/s must be finite and >= 0"),
-    ("speed", "fast", None, "speed: 'fast' is not a number"),
+    ("speed", -1.0, None, "speed: -1.0 m/s is outside the valid range 0..100 m/s"),
+    ("speed", 1e308, None, r"speed: 1e\+308 m/s is outside the valid range"),
+    ("speed", True, None, "speed: the speed True is not a number"),
+    ("speed", "12.5", None, "speed: the speed '12.5' is not a number"),
+    ("speed", "fast", None, "speed: the speed 'fast' is not a number"),
+    ("rcs_left", None, [0.2, 0.8, 0.0], "rcs_left: scores are the camera's only"),
+    ("camera", 3, [1 / 7] * 7, "camera: give a label or scores, not both"),
     ("friction_observer", 3.0, None, "outside"),
 ])
 def test_bad_readings_raise_and_change_nothing(sensor, value, scores, message):
@@ -196,7 +204,7 @@ def test_bus_signals_run_the_friction_observer_inside():
     # the estimates of mu_max 0.3 pull the friction posterior down
     assert f.current().mu_mean < 0.5
     late = f.update_bus(1.0, 0.0, [0.0] * 4, [60.0] * 4, 0.0, 0.0, 0.0)
-    assert late.status.startswith("rejected: bus sample at 1.0 s is not after")
+    assert late.status.startswith("rejected: bus sample not after the previous one (at 1 s, previous 5.99 s)")
 
 
 def _apply_one(f: RoadFilter, t, sensor, value, scores) -> Posterior:

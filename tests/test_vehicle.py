@@ -176,11 +176,32 @@ def test_constant_speed_emits_nothing():
 
 def test_bad_bus_samples():
     obs = FrictionObserver()
-    with pytest.raises(ValueError, match="friction observer: bus sample must be 12 finite numbers"):
+    with pytest.raises(ValueError, match=r"bus sample: omegas \[60.0, 60.0, nan, 60.0\] must be finite"):
         obs.step(0.0, [0.0] * 4, [60.0, 60.0, float("nan"), 60.0], 0.0, 0.0, 0.0)
-    with pytest.raises(ValueError, match="friction observer"):
+    with pytest.raises(ValueError, match=r"bus sample: torques needs 4 numbers \(fl, fr, rl, rr\)"):
         obs.step(0.0, [0.0] * 3, [60.0] * 4, 0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="bus sample: torques needs 4 numbers"):  # 5 + 3 is 8, not misassigned
+        obs.step(0.0, [0.0] * 5, [60.0] * 3, 0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="bus sample: torques needs 4 numbers"):
+        obs.step(0.0, 0.0, [60.0] * 4, 0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match=r"bus sample: ax 1e\+300 must be finite and within \+-30"):
+        obs.step(0.0, [0.0] * 4, [60.0] * 4, 0.0, 1e300, 0.0)
+    with pytest.raises(ValueError, match="bus sample: omegas .* within \\+-400"):
+        obs.step(0.0, [0.0] * 4, [60.0, 1e200, 60.0, 60.0], 0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="bus sample: steering True is not a number"):
+        obs.step(True, [0.0] * 4, [60.0] * 4, 0.0, 0.0, 0.0)
     assert not obs.started
+
+
+def test_observer_whose_state_stops_being_finite_starts_afresh():
+    obs = FrictionObserver()
+    for _ in range(3):
+        obs.step(0.0, [50.0] * 4, [60.0] * 4, 0.0, 0.1, 0.0)
+    obs.ukf.P[0, 0] = np.nan  # what an overflow inside the model would leave
+    assert obs.step(0.0, [50.0] * 4, [60.0] * 4, 0.0, 0.1, 0.0) is None
+    assert obs.resets == 1 and not obs.started
+    obs.step(0.0, [50.0] * 4, [60.0] * 4, 0.0, 0.1, 0.0)  # a fresh start from this sample
+    assert obs.started and np.all(np.isfinite(obs.ukf.x)) and np.all(np.isfinite(obs.ukf.P))
 
 
 def test_road_mu_changes_with_distance_under_each_wheel():
