@@ -22,7 +22,7 @@ import numpy as np
 import dbn
 from dbn.paper import CAMERA_CLASSES
 
-from .filter import Posterior, Posteriors, apply_event, default_readers
+from .filter import Posterior, Posteriors, _value, apply_event, default_readers, event_time, rejected
 
 _PAVEMENT_OF = {"AD": 0, "AW": 0, "CD": 1, "CW": 1, "CbD": 2, "CbW": 2}
 _WEATHER_OF = {"AD": 0, "AW": 1, "CD": 0, "CW": 1, "CbD": 0, "CbW": 1, "S": 2}
@@ -39,21 +39,28 @@ class _Synchronised:
         self.speed = math.nan
         self.t = -math.inf
 
-    def take(self, t: float, sensor: str, value, scores):
-        t = float(t)
-        if not math.isfinite(t):
-            raise ValueError(f"event time {t!r} is not finite")
-        if sensor == "speed":
-            v = float(value)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"speed: {value!r} m/s must be finite and >= 0")
-            self.speed = v
-        elif sensor == "camera":
-            self.frames.append((t, self.readers["camera"].evidence(value, scores=scores)))
-        elif sensor in self.readers:
-            self.latest[sensor] = (t, self.readers[sensor].evidence(value))
-        else:
+    def check(self, t, sensor, value, scores) -> tuple:
+        """A reading as (sensor, speed or evidence), or ``ValueError``; nothing changes."""
+        event_time(t)
+        if not isinstance(sensor, str) or sensor not in self.readers:
             raise ValueError(f"unknown sensor {sensor!r}")
+        if scores is not None and sensor != "camera":
+            raise ValueError(f"{sensor}: scores are the camera's only; give the reading as the value")
+        if sensor == "speed":
+            return sensor, self.readers["speed"].value(value)
+        if sensor == "camera":
+            return sensor, self.readers["camera"].evidence(value, scores=scores)
+        return sensor, self.readers[sensor].evidence(value)
+
+    def take(self, t: float, reading: tuple):
+        t = float(t)
+        sensor, x = reading
+        if sensor == "speed":
+            self.speed = x
+        elif sensor == "camera":
+            self.frames.append((t, x))
+        else:
+            self.latest[sensor] = (t, x)
         self.t = max(self.t, t)
 
     def camera(self):
@@ -79,8 +86,26 @@ class _PerSample:
         raise NotImplementedError
 
     def update(self, t, sensor, value=None, scores=None) -> Posterior:
-        self.sync.take(t, sensor, value, scores)
+        self.sync.take(t, self.sync.check(t, sensor, value, scores))
         return self._posterior()
+
+    def parse(self, t, sensor, value, scores=None):
+        try:
+            return self.sync.check(t, sensor, _value(value, scores), scores)
+        except ValueError as err:
+            return f"rejected: {err}"
+
+    def run_final(self, times, readings) -> Posteriors:
+        posts = []
+        for t, reading in zip(np.asarray(times, dtype=np.float64).tolist(), readings):
+            if isinstance(reading, str):
+                posts.append(rejected(self.current(), t, reading))
+            elif reading[0] == "predict":
+                posts.append(self.predict(t))
+            else:
+                self.sync.take(t, reading)
+                posts.append(self._posterior())
+        return Posteriors.of(posts)
 
     def update_many(self, times, sensors, values, scores=None) -> Posteriors:
         scores = [None] * len(times) if scores is None else scores

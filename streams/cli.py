@@ -1,18 +1,36 @@
 """The ``roadbn`` command line (also ``python -m streams``).
 
-Every failure caused by the user's input ends with a one-line message on
-stderr and exit code 2, never a traceback.
+Exit codes: 0 done; 1 an output could not be written (a full disk, an I/O
+error); 2 bad input or arguments; 130 interrupted (Ctrl-C), 143 terminated
+(SIGTERM), 129 hung up (SIGHUP). Every failure ends with a one-line message
+on stderr, never a traceback, and leaves no partial output behind: an
+existing output file is replaced only by a complete new one.
 """
 from __future__ import annotations
 
 import argparse
 import csv
+import signal
 import sys
 from pathlib import Path
 
-from .files import atomic_file
+from .files import OutputError, OutputPathError, atomic_file, check_output, write_table_atomic
+from .plots import MissingExtra
 
+EXIT_OUTPUT = 1
 EXIT_USAGE = 2
+
+
+class Interrupted(BaseException):
+    """A terminating signal, raised where the program is so that every clean-up runs."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _raise_interrupted(signum, frame):
+    raise Interrupted(signum)
 
 
 class UsageError(Exception):
@@ -28,14 +46,7 @@ def write_csv_atomic(path: Path, header, rows) -> None:
 
 
 def _check_output(path: str | None, suffix: str) -> Path | None:
-    if path is None:
-        return None
-    out = Path(path)
-    if out.suffix.lower() != suffix:
-        raise UsageError(f"{path}: the file name must end in {suffix}")
-    if not out.parent.exists():
-        raise UsageError(f"{path}: the folder {out.parent} does not exist")
-    return out
+    return None if path is None else check_output(path, (suffix,))
 
 
 def cmd_domain(args) -> int:
@@ -93,18 +104,12 @@ def cmd_replay(args) -> int:
     # the system allocator hands them back (peak memory about 10 % lower, bench/README.md)
     pa.set_memory_pool(pa.system_memory_pool())
     try:
-        n = replay(args.log, args.out, every=args.every, progress=not args.quiet)
+        n = replay(args.log, args.out, every=args.every, progress=not args.quiet, time_unit=args.time_unit,
+                   max_gap=args.max_gap)
     except LogError as err:
         raise UsageError(str(err)) from None
     print(f"wrote {n:,} rows to {args.out}")
     return 0
-
-
-def _write_table_atomic(table, path: Path) -> None:
-    import pyarrow.parquet as pq
-
-    with atomic_file(path) as tmp:
-        pq.write_table(table, tmp)
 
 
 def cmd_simulate(args) -> int:
@@ -121,10 +126,10 @@ def cmd_simulate(args) -> int:
         log, table = simulate_scenario(args.scenario, seed=args.seed)
     except ValueError as err:
         raise UsageError(str(err)) from None
-    _write_table_atomic(log, out)
+    write_table_atomic(log, out)
     print(f"wrote {log.num_rows:,} events to {out}")
     if truth:
-        _write_table_atomic(table, truth)
+        write_table_atomic(table, truth)
         print(f"wrote {table.num_rows:,} truth rows to {truth}")
     return 0
 
@@ -166,7 +171,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("log", help="the event log (.parquet or Arrow IPC)")
     p.add_argument("-o", "--out", required=True, help="the estimate table to write (.parquet or .arrow)")
     p.add_argument("--every", type=float, metavar="SECONDS",
-                   help="one row per drive every SECONDS instead of one per event")
+                   help="one row per drive every SECONDS (at least 0.001) instead of one per event")
+    p.add_argument("--max-gap", type=float, default=60.0, metavar="SECONDS",
+                   help="with --every: no grid rows more than SECONDS after the latest event (default 60)")
+    p.add_argument("--time-unit", choices=["s", "ms", "us", "ns"],
+                   help="the unit of numeric times in column t (required for integer times)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_replay)
 
@@ -195,11 +204,31 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    handlers = {}
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        try:
+            handlers[sig] = signal.signal(sig, _raise_interrupted)
+        except ValueError:  # not the main thread: leave the signals alone
+            break
     try:
         return args.func(args)
-    except UsageError as err:
-        print(f"roadbn {args.command}: error: {err}", file=sys.stderr)
-        return EXIT_USAGE
+    except (UsageError, OutputPathError, MissingExtra) as err:
+        return _fail(args, err, EXIT_USAGE)
+    except OutputError as err:
+        return _fail(args, err, EXIT_OUTPUT)
+    except KeyboardInterrupt:
+        return _fail(args, "interrupted; no output was left behind", 128 + signal.SIGINT)
+    except Interrupted as err:
+        return _fail(args, f"stopped by {signal.Signals(err.signum).name}; no output was left behind",
+                     128 + err.signum)
     except BrokenPipeError:  # the reader of stdout went away (roadbn ... | head)
         sys.stderr.close()
         return 0
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+
+
+def _fail(args, message, code: int) -> int:
+    print(f"roadbn {args.command}: error: {message}", file=sys.stderr)
+    return code

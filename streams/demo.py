@@ -21,6 +21,7 @@ from dbn.domain import hellinger_to_truth
 from sensors.readings import PAVEMENTS, WEATHERS
 
 from .baseline import CameraOnly, StaticBaseline
+from .files import write_table_atomic
 from .filter import RoadFilter
 from .replay import replay
 from .scenarios import simulate_scenario
@@ -87,8 +88,8 @@ def run_demo(out_dir, seed: int = 0, plot: bool = True, progress: bool = False,
     out.mkdir(parents=True, exist_ok=True)
     log, truth = simulate_scenario(scenario, seed=seed)
     log_path, truth_path = out / f"{scenario}.parquet", out / f"{scenario}-truth.parquet"
-    pq.write_table(log, log_path)
-    pq.write_table(truth, truth_path)
+    write_table_atomic(log, log_path)
+    write_table_atomic(truth, truth_path)
     estimates = {}
     for method, factory in METHODS.items():
         path = out / f"estimates-{method}.parquet"

@@ -1,26 +1,125 @@
-"""Output files that appear whole or not at all."""
+"""Output files that appear whole or not at all, and the checks made before any input is read.
+
+An output is written to a temporary file beside it, ``.NAME.PID.XXXX.part``,
+which is renamed onto the output only once it is complete and flushed; a
+failure or an interrupt removes it, and the previous output, if any, is left
+as it was. A temporary file left by a process that was killed (SIGKILL, a
+power cut) is removed by the next run that writes the same output, once no
+process of that PID is alive. Files get the permissions of the user's umask,
+like those of any other program.
+"""
 from __future__ import annotations
 
 import os
+import re
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
 
+class OutputError(Exception):
+    """An output that cannot be written (a full disk, an I/O error): the message names the path."""
+
+
+class OutputPathError(OutputError):
+    """An output path that cannot be used, found before any input is read."""
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def check_output(path, suffixes: tuple[str, ...], inputs=()) -> Path:
+    """``path`` as an output file: its name ends in one of ``suffixes``, it is not a folder nor one of
+    ``inputs``, and its folder exists and can be written. Raises :class:`OutputPathError` otherwise."""
+    out = Path(path)
+    if out.suffix.lower() not in suffixes:
+        raise OutputPathError(f"{path}: the file name must end in {' or '.join(suffixes)}")
+    if out.is_dir():
+        raise OutputPathError(f"{path}: is a folder; give a file name inside it")
+    folder = out.parent
+    if not folder.exists():
+        raise OutputPathError(f"{path}: the folder {folder} does not exist")
+    if not folder.is_dir():
+        raise OutputPathError(f"{path}: {folder} is not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise OutputPathError(f"{path}: the folder {folder} cannot be written (permission denied)")
+    for source in inputs:
+        source = Path(source)
+        same = out.resolve() == source.resolve() or (out.exists() and source.exists()
+                                                      and os.path.samefile(out, source))
+        if same:
+            raise OutputPathError(f"{path}: is the input {source}; give another output file")
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True
+
+
+def remove_stale_parts(path: Path) -> None:
+    """Remove the temporary files of ``path`` left by processes that no longer run."""
+    pattern = re.compile(rf"^\.{re.escape(path.name)}\.(\d+)\.[^.]+\.part$")
+    try:
+        entries = list(path.parent.iterdir())
+    except OSError:
+        return
+    for entry in entries:
+        m = pattern.match(entry.name)
+        if m and int(m.group(1)) != os.getpid() and not _alive(int(m.group(1))):
+            entry.unlink(missing_ok=True)
+
+
 def temp_beside(path: Path) -> Path:
     """A new empty temporary file in ``path``'s folder, to be renamed onto ``path`` when complete."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    remove_stale_parts(path)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".part", dir=path.parent)
+    except OSError as err:
+        raise OutputPathError(f"{path}: cannot create a file in {path.parent} ({err.strerror or err})") from None
+    os.fchmod(fd, 0o666 & ~_umask())
     os.close(fd)
     return Path(tmp)
 
 
+def commit(tmp: Path, path: Path) -> None:
+    """Flush ``tmp`` to the disk and rename it onto ``path``."""
+    try:
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        tmp.replace(path)
+    except OSError as err:
+        tmp.unlink(missing_ok=True)
+        raise OutputError(f"{path}: cannot be written ({err.strerror or err})") from None
+
+
 @contextmanager
 def atomic_file(path: Path):
-    """Yield a temporary path; on success it replaces ``path``, on failure it is removed."""
+    """Yield a temporary path; on success it replaces ``path``, on any failure it is removed and an
+    ``OSError`` becomes :class:`OutputError` (``path`` keeps its previous content)."""
     tmp = temp_beside(path)
     try:
         yield tmp
-        tmp.replace(path)
+    except OSError as err:
+        tmp.unlink(missing_ok=True)
+        raise OutputError(f"{path}: cannot be written ({err.strerror or err})") from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+    commit(tmp, path)
+
+
+def write_table_atomic(table, path: Path) -> None:
+    """Write an Arrow table as Parquet, whole or not at all."""
+    import pyarrow.parquet as pq
+
+    with atomic_file(Path(path)) as tmp:
+        pq.write_table(table, tmp)

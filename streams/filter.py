@@ -476,7 +476,7 @@ class RoadFilter:
         self._filter.state[:] = state
         self._dyn, self._history, self.status = dyn, history, status
 
-    def update_many(self, times, sensors, values, scores=None, final: bool = False) -> Posteriors:
+    def update_many(self, times, sensors, values, scores=None) -> Posteriors:
         """Many events at once: the same beliefs, statuses and final state as ``update`` on each in turn.
 
         A reading ``update`` would refuse with ``ValueError`` gets the status
@@ -484,10 +484,7 @@ class RoadFilter:
         time) instead, and changes nothing. The in-order part of the events
         runs through the compiled batch kernel; the last ``reorder_window``
         seconds, and any events that come out of order, go through ``update``
-        so that a later event can still be put back in its place. With
-        ``final=True`` the caller promises that no later event will be older
-        than these: every in-order event runs through the kernel, and an event
-        that comes later but older than the latest is rejected. Arguments of
+        so that a later event can still be put back in its place. Arguments of
         the wrong shape or type raise ``ValueError`` and change nothing.
         """
         times, sensors, values, scores = _event_columns(times, sensors, values, scores)
@@ -500,12 +497,12 @@ class RoadFilter:
         try:
             for lo in range(0, n, BATCH_SPAN):
                 hi = min(lo + BATCH_SPAN, n)
-                readings = [self._parse(t, sensors[e], values[e], scores[e])
+                readings = [self.parse(t, sensors[e], values[e], scores[e])
                             for e, t in enumerate(times[lo:hi].tolist(), start=lo)]
                 valid = np.fromiter((not isinstance(x, str) for x in readings), bool, len(readings))
                 i = lo
                 while i < hi:
-                    fast = self._fast_prefix(times[i:hi], valid[i - lo:], final)
+                    fast = self._fast_prefix(times[i:hi], valid[i - lo:])
                     if fast:
                         self._run_batch(times[i:i + fast], readings[i - lo:i - lo + fast],
                                         tuple(c[i:i + fast] for c in (r, w, tt, p, mu, logev)), status, i)
@@ -520,8 +517,38 @@ class RoadFilter:
             raise
         return Posteriors(times_out, r, w, tt, p, mu, logev, status)
 
-    def _parse(self, t: float, sensor, value, scores):
-        """An event's reading, or the text of its rejection (``update``'s ``ValueError``)."""
+    def run_final(self, times, readings: list) -> Posteriors:
+        """Parsed events (:meth:`parse`) that are final: the valid ones in time order from the latest,
+        and no later event older than them will come. All run through the compiled kernel, and the
+        reorder history is dropped (a later event older than the latest is rejected). Row i holds
+        the belief after event i (for a refused reading, the latest belief) at ``times[i]``;
+        ``("predict", None, None)`` advances without evidence."""
+        times = np.asarray(times, dtype=np.float64)
+        n = times.shape[0]
+        if len(readings) != n:
+            raise ValueError(f"times has {n} entries but readings has {len(readings)}")
+        valid = np.fromiter((not isinstance(x, str) for x in readings), bool, n)
+        vt = times[valid]
+        if vt.size and not (np.all(np.isfinite(vt)) and vt[0] >= self._dyn.last_t and np.all(np.diff(vt) >= 0)):
+            raise ValueError("run_final needs the valid events in time order, none before the latest event")
+        r, w, tt, p, mu = (np.empty((n, k)) for k in (3, 3, 4, 2, 8))
+        logev = np.empty(n)
+        status: list = [""] * n
+        saved = self._save()
+        try:
+            for lo in range(0, n, BATCH_SPAN):
+                hi = min(lo + BATCH_SPAN, n)
+                self._run_batch(times[lo:hi], readings[lo:hi],
+                                tuple(c[lo:hi] for c in (r, w, tt, p, mu, logev)), status, lo)
+            self._history.clear()
+        except BaseException:
+            self._load(saved)
+            raise
+        return Posteriors(times.copy(), r, w, tt, p, mu, logev, status)
+
+    def parse(self, t: float, sensor, value, scores=None):
+        """An event's reading for :meth:`run_final`, or the text of its rejection (``update``'s
+        ``ValueError``); nothing changes."""
         try:
             event_time(t)
             _not_predict(sensor)
@@ -529,7 +556,7 @@ class RoadFilter:
         except ValueError as err:
             return f"rejected: {err}"
 
-    def _fast_prefix(self, times: np.ndarray, valid: np.ndarray, final: bool) -> int:
+    def _fast_prefix(self, times: np.ndarray, valid: np.ndarray) -> int:
         """How many leading events can go through the batch kernel: the valid readings in order from
         the latest event, each older than the reorder window's reach from where the latest will
         then be at least (the latest valid time among them), so that no later event can reach back
@@ -541,8 +568,6 @@ class RoadFilter:
         back = np.flatnonzero(vt < running[:-1])          # valid events that come out of order
         pos = np.flatnonzero(valid)
         end = int(pos[back[0]]) if back.size else len(valid)
-        if final:
-            return end
         horizon = running[back[0]] if back.size else running[-1]
         late_enough = np.flatnonzero(valid[:end] & (times[:end] >= horizon - self.reorder_window))
         return int(late_enough[0]) if late_enough.size else end

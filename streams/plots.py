@@ -3,14 +3,23 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .files import atomic_file
+
+
+class MissingExtra(ImportError):
+    """An optional dependency that a command needs is not installed; the message says which extra."""
+
+
+def _save(fig, path: Path, dpi: int) -> None:
+    with atomic_file(Path(path)) as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png")
+
 
 def _pyplot():
     try:
         import matplotlib
     except ImportError:
-        from .cli import UsageError
-
-        raise UsageError("drawing a figure needs matplotlib: pip install 'roadbn[plots]'") from None
+        raise MissingExtra("drawing a figure needs matplotlib: pip install 'roadbn[plots]'") from None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -37,7 +46,7 @@ def plot_domain(results, path: Path, title: str = "") -> None:
     if title:
         fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    _save(fig, path, 120)
     plt.close(fig)
 
 
@@ -79,5 +88,5 @@ def plot_drive(truth, estimates: dict, path: Path, labels: dict) -> None:
             ax.legend(loc="lower right", fontsize=7)
         axes[0, j].set_title(labels.get(method, method))
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _save(fig, path, 110)
     plt.close(fig)

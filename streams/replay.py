@@ -1,15 +1,27 @@
 """Replay of logged drives: an event log (Parquet or Arrow IPC) in, an estimate table out.
 
 The log is read in record batches and the estimates are written in batches,
-so memory stays flat however long the log is. Each drive (the optional
-``drive`` column) has its own :class:`~streams.filter.RoadFilter`; rows come
-out in input order, one per input event (or, with ``every``, one per point
-of a regular time grid per drive). A reading the filter cannot use (NaN, out
-of range, beyond the reorder window) gets its row with status
-``rejected: ...``. A file that is not Parquet or Arrow, a missing or
-mistyped column, or an unknown sensor name stops the replay with a
-:class:`LogError` naming the column or the row; the output file is then not
-left behind.
+so memory stays flat however long a drive is. Drives (the optional ``drive``
+column) are replayed one after another, each with its own
+:class:`~streams.filter.RoadFilter` on one shared model; the rows of a drive
+come out together, in the drive's input order, one per input event (or, with
+``every``, one per point of a regular time grid). A log whose drives are
+interleaved row by row is grouped by drive first (the whole log is then held
+in memory once).
+
+Time order: every row holds the belief at its own time ``t`` given the log's
+evidence up to ``t``, as if the log had been sorted by time. An event up to
+the filter's reorder window late is put in its place (status ``reordered:
+...``); an event older than the window before the latest event before it in
+the log is rejected, as the streaming filter would reject it. For a log in
+time order the rows equal those of ``RoadFilter.update`` fed event by event.
+
+Errors: a file that is not Parquet or Arrow, cannot be read, or has a missing
+or mistyped column, an unknown sensor name, or an empty ``drive`` stops the
+replay with a :class:`LogError` naming the file and the column or row, before
+anything is written; a reading the filter cannot use (NaN, out of range,
+beyond the reorder window) gets its own row with status ``rejected: ...``.
+The output appears whole or not at all (:mod:`streams.files`).
 """
 from __future__ import annotations
 
@@ -24,8 +36,10 @@ import pyarrow as pa
 import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
-from .files import temp_beside
-from .filter import SENSORS, Posterior, Posteriors, RoadFilter, apply_event
+import dbn
+
+from .files import OutputError, check_output, commit, temp_beside
+from .filter import SENSORS, RoadFilter, mu_intervals, mu_means
 
 STATES = {"R": ("asphalt", "concrete", "cobblestone"), "W": ("dry", "wet", "snow"),
           "T": ("1", "2", "3", "4"), "P": ("yes", "no")}
@@ -37,23 +51,36 @@ ESTIMATE_SCHEMA = pa.schema(
     + [(c, pa.float64()) for c in PROB_COLUMNS]
     + [("mu_mean", pa.float64()), ("mu_lo90", pa.float64()), ("mu_hi90", pa.float64()),
        ("log_evidence", pa.float64())])
+OUTPUT_SUFFIXES = (".parquet", ".arrow", ".feather")
 #: Rows per batch read from a log, and per row group written to the estimate table.
 IN_BATCH = 16384
 OUT_ROWS = 16384
+#: The finest time grid (``every``), and the default longest pause that still gets grid rows.
+MIN_EVERY = 1e-3
+MAX_GAP = 60.0
+#: Most grid points per call of the filter (memory stays bounded whatever the pauses).
+GRID_PIECE = 1 << 20
+#: The most events of one drive held back for late ones; past it the oldest are replayed and
+#: an event older than them is rejected (only a log whose clock stands still gets there).
+HOLDBACK_ROWS = 262144
+#: Integer (or scaled) times: seconds per unit.
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 
 
 class LogError(ValueError):
-    """An event log that cannot be replayed: the message names the column or row."""
+    """An event log that cannot be replayed: the message names the file and the column or row."""
 
 
 # -- reading -------------------------------------------------------------------
 def _open(path: Path):
     """(schema, number of rows or None, iterator of record batches)."""
+    if path.is_dir():
+        raise LogError(f"{path}: is a folder, not an event log file")
     if not path.is_file():
         raise LogError(f"{path}: no such file")
-    with path.open("rb") as fh:
-        head = fh.read(8)
     try:
+        with path.open("rb") as fh:
+            head = fh.read(8)
         if head[:4] == b"PAR1":
             pf = pq.ParquetFile(path)
             return pf.schema_arrow, pf.metadata.num_rows, _row_groups(pf)
@@ -62,8 +89,14 @@ def _open(path: Path):
             return reader.schema, None, (reader.get_batch(i) for i in range(reader.num_record_batches))
         reader = ipc.open_stream(path)
         return reader.schema, None, iter(reader)
-    except (pa.ArrowInvalid, OSError) as err:
-        raise LogError(f"{path}: not a Parquet or Arrow IPC file ({err})") from None
+    except (pa.ArrowException, OSError) as err:
+        raise LogError(f"{path}: not a Parquet or Arrow IPC file, or its footer is damaged "
+                       f"({_first_line(err)})") from None
+
+
+def _first_line(err: BaseException) -> str:
+    text = str(err).strip().splitlines()
+    return text[0] if text else type(err).__name__
 
 
 def _row_groups(pf: pq.ParquetFile):
@@ -73,7 +106,27 @@ def _row_groups(pf: pq.ParquetFile):
         yield from pf.read_row_group(i, use_threads=False).to_batches(max_chunksize=IN_BATCH)
 
 
-def _check_schema(schema: pa.Schema, path: Path):
+def _batches(path: Path, batches) -> Iterator[tuple[int, pa.RecordBatch]]:
+    """(first row number, batch), turning a damaged page or a cut stream into a :class:`LogError`."""
+    row = 0
+    while True:
+        try:
+            batch = next(batches)
+        except StopIteration:
+            return
+        except (pa.ArrowException, OSError) as err:
+            raise LogError(f"{path}: the rows from {row} on cannot be read; the file is damaged "
+                           f"({_first_line(err)})") from None
+        yield row, batch
+        row += batch.num_rows
+
+
+def _is_string(kind) -> bool:
+    return (pa.types.is_string(kind) or pa.types.is_large_string(kind)
+            or (pa.types.is_dictionary(kind) and pa.types.is_string(kind.value_type)))
+
+
+def _check_schema(schema: pa.Schema, path: Path, time_unit: str | None):
     def kind(name):
         return schema.field(name).type if name in schema.names else None
 
@@ -82,132 +135,369 @@ def _check_schema(schema: pa.Schema, path: Path):
             raise LogError(f"{path}: column '{name}' is missing (the log needs t, sensor, value; "
                            "drive and scores are optional)")
     t = kind("t")
-    if not (pa.types.is_floating(t) or pa.types.is_integer(t) or pa.types.is_timestamp(t)):
-        raise LogError(f"{path}: column 't' has type {t}; it must be float64 seconds or a timestamp")
-    s = kind("sensor")
-    if not (pa.types.is_string(s) or pa.types.is_large_string(s)
-            or (pa.types.is_dictionary(s) and pa.types.is_string(s.value_type))):
-        raise LogError(f"{path}: column 'sensor' has type {s}; it must be string or dictionary<string>")
+    if pa.types.is_timestamp(t):
+        if time_unit is not None:
+            raise LogError(f"{path}: column 't' is a timestamp ({t.unit}); --time-unit is for numeric times")
+    elif pa.types.is_integer(t):
+        if time_unit is None:
+            raise LogError(f"{path}: column 't' holds integers ({t}); say their unit with --time-unit "
+                           f"({', '.join(TIME_UNITS)}), or store float64 seconds or a timestamp")
+    elif not pa.types.is_floating(t):
+        raise LogError(f"{path}: column 't' has type {t}; it must be float64 seconds, a timestamp, "
+                       "or integers with --time-unit")
+    if not _is_string(kind("sensor")):
+        raise LogError(f"{path}: column 'sensor' has type {kind('sensor')}; it must be string or "
+                       "dictionary<string>")
     v = kind("value")
     if not (pa.types.is_floating(v) or pa.types.is_integer(v) or pa.types.is_null(v)):
         raise LogError(f"{path}: column 'value' has type {v}; it must be float64 (nullable)")
     sc = kind("scores")
     if sc is not None and not ((pa.types.is_list(sc) or pa.types.is_large_list(sc)
                                 or pa.types.is_fixed_size_list(sc))
-                               and (pa.types.is_floating(sc.value_type) or pa.types.is_null(sc.value_type))):
+                               and (pa.types.is_floating(sc.value_type) or pa.types.is_integer(sc.value_type)
+                                    or pa.types.is_null(sc.value_type))):
         raise LogError(f"{path}: column 'scores' has type {sc}; it must be list<float> (nullable)")
     d = kind("drive")
-    if d is not None and not (pa.types.is_string(d) or pa.types.is_large_string(d)
-                              or (pa.types.is_dictionary(d) and pa.types.is_string(d.value_type))):
+    if d is not None and not _is_string(d):
         raise LogError(f"{path}: column 'drive' has type {d}; it must be string")
 
 
-def _seconds(col: pa.Array) -> np.ndarray:
+def _seconds(col: pa.Array, time_unit: str | None) -> np.ndarray:
+    """Times as float64 seconds (null as NaN); integers in ``time_unit``, split so that no precision
+    is lost before the conversion to float."""
     if pa.types.is_timestamp(col.type):
-        unit = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}[col.type.unit]
-        return col.cast(pa.int64()).to_numpy(zero_copy_only=False).astype(np.float64) * unit
-    return col.cast(pa.float64()).to_numpy(zero_copy_only=False)
+        per = {"s": 1, "ms": 10 ** 3, "us": 10 ** 6, "ns": 10 ** 9}[col.type.unit]
+        ints = col.cast(pa.int64())
+    elif pa.types.is_integer(col.type):
+        per = round(1.0 / TIME_UNITS[time_unit])
+        ints = col.cast(pa.int64())
+    else:
+        return col.cast(pa.float64()).to_numpy(zero_copy_only=False) * TIME_UNITS[time_unit or "s"]
+    x = ints.fill_null(0).to_numpy(zero_copy_only=False)
+    whole, frac = np.divmod(x, per)
+    out = whole.astype(np.float64) + frac.astype(np.float64) / per
+    if ints.null_count:
+        out[ints.is_null().to_numpy(zero_copy_only=False)] = math.nan
+    return out
 
 
-def read_events(path) -> Iterator[tuple[int, list, np.ndarray, list, np.ndarray, list]]:
-    """Batches of (first row number, drives, times, sensors, values, scores) from an event log."""
+def _column(batch: pa.RecordBatch, name: str) -> pa.Array | None:
+    i = batch.schema.get_field_index(name)
+    return batch.column(i) if i >= 0 else None
+
+
+def _drive_ids(path: Path, batch: pa.RecordBatch, row: int) -> list:
+    col = _column(batch, "drive")
+    if col is None:
+        return [""] * batch.num_rows
+    if col.null_count:
+        bad = row + int(np.flatnonzero(col.is_null().to_numpy(zero_copy_only=False))[0])
+        raise LogError(f"{path}: row {bad}: column 'drive' is empty; give every row a drive id "
+                       "(or leave the column out for a log of one drive)")
+    return col.cast(pa.string()).to_pylist()
+
+
+def read_events(path, time_unit: str | None = None, batches=None) -> Iterator[tuple]:
+    """Batches of (first row number, drives, times, sensors, values, scores) from an event log.
+
+    ``batches`` (``(row, record batch)`` pairs) replaces the file's own, for a log grouped by drive.
+    """
     path = Path(path)
-    schema, _, batches = _open(path)
-    _check_schema(schema, path)
-    row = 0
-    for batch in batches:
+    if batches is None:
+        schema, _, raw = _open(path)
+        _check_schema(schema, path, time_unit)
+        batches = _batches(path, raw)
+    for row, batch in batches:
         n = batch.num_rows
-        t_col = batch.column(batch.schema.get_field_index("t"))
-        if t_col.null_count:
-            bad = row + int(np.flatnonzero(t_col.is_null().to_numpy(zero_copy_only=False))[0])
-            raise LogError(f"{path}: row {bad}: column 't' is empty")
-        times = _seconds(t_col)
-        sensors = batch.column(batch.schema.get_field_index("sensor")).cast(pa.string()).to_pylist()
-        values = batch.column(batch.schema.get_field_index("value")).cast(pa.float64()) \
-            .to_numpy(zero_copy_only=False)
-        scores = (batch.column(batch.schema.get_field_index("scores")).to_pylist()
-                  if "scores" in batch.schema.names else [None] * n)
-        drives = (batch.column(batch.schema.get_field_index("drive")).cast(pa.string()).to_pylist()
-                  if "drive" in batch.schema.names else [""] * n)
+        times = _seconds(_column(batch, "t"), time_unit)
+        sensors = _column(batch, "sensor").cast(pa.string()).to_pylist()
+        values = _column(batch, "value").cast(pa.float64()).to_numpy(zero_copy_only=False)
+        scores_col = _column(batch, "scores")
+        scores = scores_col.to_pylist() if scores_col is not None else [None] * n
+        drives = _drive_ids(path, batch, row)
         for i, s in enumerate(sensors):
             if s not in SENSORS:
                 raise LogError(f"{path}: row {row + i}: unknown sensor {s!r} in column 'sensor'; "
                                f"sensors are {', '.join(SENSORS)}")
         yield row, drives, times, sensors, values, scores
-        row += n
 
 
-# -- the estimate rows --------------------------------------------------------
-def row_of(drive: str, sensor: str, post: Posterior) -> tuple:
-    lo, hi = post.mu_interval(0.9)
-    return (drive, post.t, sensor, post.status, *post.R, *post.W, *post.T, *post.P, *post.mu,
-            post.mu_mean, lo, hi, post.log_evidence)
+def _grouped_batches(path: Path):
+    """The log's batches with each drive's rows together, or None when they already are.
+
+    The first pass reads only the ``drive`` column; only a log whose drives are interleaved is
+    then read whole, and reordered by drive (a stable sort: each drive keeps its input order).
+    """
+    schema, _, raw = _open(path)
+    if "drive" not in schema.names:
+        return None
+    codes: dict = {}
+    parts = []
+    finished: set = set()
+    current = None
+    interleaved = False
+    for row, batch in _batches(path, _drive_column(path, schema, raw)):
+        ids = _drive_ids(path, batch, row)
+        part = np.fromiter((codes.setdefault(d, len(codes)) for d in ids), np.int64, len(ids))
+        parts.append(part)
+        if len(part) == 0:
+            continue
+        starts = np.concatenate([[0], np.flatnonzero(np.diff(part)) + 1])
+        for code in part[starts]:
+            if code == current:
+                continue
+            if code in finished:
+                interleaved = True
+            if current is not None:
+                finished.add(current)
+            current = code
+    if not interleaved:
+        return None
+    order = np.argsort(np.concatenate(parts), kind="stable")
+    _, _, raw = _open(path)
+    table = pa.Table.from_batches([b for _, b in _batches(path, raw)], schema=schema).take(order)
+    return ((int(i), b) for i, b in zip(np.arange(0, table.num_rows, IN_BATCH),
+                                        table.to_batches(max_chunksize=IN_BATCH)))
 
 
+def _drive_column(path: Path, schema: pa.Schema, raw):
+    """The batches of the ``drive`` column alone (Parquet reads no other column)."""
+    if path.open("rb").read(4) == b"PAR1":
+        pf = pq.ParquetFile(path)
+        for i in range(pf.num_row_groups):
+            yield from pf.read_row_group(i, columns=["drive"], use_threads=False).to_batches()
+        return
+    for batch in raw:
+        yield batch.select(["drive"])
+
+
+# -- one drive: events in, rows out -----------------------------------------------
+class _DriveReplay:
+    """One drive's events in arrival order in, its estimate rows out, each event at its place in time.
+
+    Events wait (are held back) until no later event can still come before them: an event more
+    than the reorder window older than the latest valid event is rejected, so once the latest is
+    ``M``, everything placed before ``M - window`` is final. Final events are run in time order
+    (ties in arrival order) through the filter, which then never has to rewind; their rows are
+    written in arrival order. A refused reading, or one beyond the window, is placed at the latest
+    valid time before it and carries the belief there.
+    """
+
+    def __init__(self, drive: str, f, every: float | None, max_gap: float):
+        self.drive = drive
+        self.f = f
+        self.window = float(getattr(f, "reorder_window", 0.0))
+        self.every, self.max_gap = every, max_gap
+        self.latest = -math.inf   # the latest valid event time so far
+        self.floor = -math.inf    # everything placed before it has been run
+        self.seq = 0              # arrival number of the next event
+        # held back: place, arrival number, reading (or rejection text), came late
+        self.h_place = np.empty(0)
+        self.h_seq = np.empty(0, np.int64)
+        self.h_reading: list = []
+        self.h_late = np.empty(0, bool)
+        # rows run or waiting, in arrival order from arrival number self.emitted
+        self.emitted = 0
+        self.o_t = np.empty(0)
+        self.o_sensor: list = []
+        self.o_status: list = []
+        self.o_num = np.empty((0, 21))  # 20 probabilities, log-evidence
+        self.o_done = np.empty(0, bool)
+        # the time grid
+        self.g0 = math.nan
+        self.last_applied = -math.inf
+        self.grid_from = -math.inf  # grid points before it have been written
+
+    def push(self, times: np.ndarray, sensors: list, values, scores: list) -> list[pa.RecordBatch]:
+        readings = [self.f.parse(t, s, v, sc) for t, s, v, sc in zip(times.tolist(), sensors, values, scores)]
+        valid = np.fromiter((not isinstance(r, str) for r in readings), bool, len(readings))
+        vt = np.where(valid, times, -math.inf)
+        prev = np.maximum.accumulate(np.concatenate([[self.latest], vt]))
+        self.latest = float(prev[-1])
+        prev = prev[:-1]
+        beyond = valid & ((times < prev - self.window) | (times < self.floor))
+        for i in np.flatnonzero(beyond).tolist():
+            if times[i] < prev[i] - self.window:
+                readings[i] = (f"rejected: older than the reorder window ({prev[i] - times[i]:.3g} s before "
+                               f"the latest event; the window is {self.window:g} s)")
+            else:
+                readings[i] = (f"rejected: older than events already replayed (more than {HOLDBACK_ROWS:,} "
+                               "events waited for late ones)")
+        applied = valid & ~beyond
+        place = np.maximum(np.where(applied, times, prev), self.floor)
+        n = len(readings)
+        seq = np.arange(self.seq, self.seq + n)
+        self.seq += n
+        self.h_place = np.concatenate([self.h_place, place])
+        self.h_seq = np.concatenate([self.h_seq, seq])
+        self.h_reading += readings
+        self.h_late = np.concatenate([self.h_late, applied & (times < prev)])
+        if self.every is None:
+            self.o_t = np.concatenate([self.o_t, times])
+            self.o_sensor += list(sensors)
+            self.o_status += [""] * n
+            self.o_num = np.concatenate([self.o_num, np.empty((n, 21))])
+            self.o_done = np.concatenate([self.o_done, np.zeros(n, bool)])
+        cut = self.latest - self.window
+        if len(self.h_reading) > HOLDBACK_ROWS:
+            cut = max(cut, float(np.nextafter(self.h_place.max(), math.inf)))
+        return self._run(cut)
+
+    def finish(self) -> list[pa.RecordBatch]:
+        return self._run(math.inf)
+
+    def _run(self, cut: float) -> list[pa.RecordBatch]:
+        """Run every held event placed before ``cut``, in time order; return the rows now complete."""
+        final = self.h_place < cut
+        if not final.any():
+            return []
+        idx = np.flatnonzero(final)
+        idx = idx[np.lexsort((self.h_seq[idx], self.h_place[idx]))]
+        times = self.h_place[idx]
+        readings = [self.h_reading[i] for i in idx.tolist()]
+        seq, late = self.h_seq[idx], self.h_late[idx]
+        keep = np.flatnonzero(~final).tolist()
+        self.h_reading = [self.h_reading[i] for i in keep]
+        self.h_place, self.h_seq, self.h_late = self.h_place[keep], self.h_seq[keep], self.h_late[keep]
+        self.floor = max(self.floor, cut)
+        if self.every is not None:
+            return self._run_grid(times, readings, cut)
+        posts = self.f.run_final(times, readings)
+        pos = seq - self.emitted
+        self.o_num[pos, :20] = np.concatenate([posts.R, posts.W, posts.T, posts.P, posts.mu], axis=1)
+        self.o_num[pos, 20] = posts.log_evidence
+        for k, p in enumerate(pos.tolist()):
+            self.o_status[p] = "reordered: " + posts.status[k] if late[k] else posts.status[k]
+        self.o_done[pos] = True
+        return self._emit()
+
+    def _emit(self) -> list[pa.RecordBatch]:
+        """The rows whose earlier arrivals are all complete, as record batches."""
+        pending = np.flatnonzero(~self.o_done)
+        k = int(pending[0]) if pending.size else len(self.o_done)
+        if k == 0:
+            return []
+        batch = estimate_batch(self.drive, self.o_t[:k], self.o_sensor[:k], self.o_status[:k], self.o_num[:k])
+        self.emitted += k
+        self.o_t, self.o_num, self.o_done = self.o_t[k:], self.o_num[k:], self.o_done[k:]
+        del self.o_sensor[:k], self.o_status[:k]
+        return [batch]
+
+    def _run_grid(self, times: np.ndarray, readings: list, cut: float) -> list[pa.RecordBatch]:
+        """The grid points among the final events: a row every ``every`` seconds from the drive's first
+        valid event, while the latest event is at most ``max_gap`` old, up to the drive's last event.
+        Points come in pieces of at most ``GRID_PIECE``, so that memory stays bounded."""
+        valid = np.fromiter((not isinstance(r, str) for r in readings), bool, len(readings))
+        applied = np.unique(times[valid])
+        if applied.size and math.isnan(self.g0):
+            self.g0 = float(applied[0])
+        if math.isnan(self.g0):
+            self.f.run_final(times, readings)
+            return []
+        starts = np.concatenate([[self.last_applied], applied]) if self.last_applied > -math.inf else applied
+        if applied.size:
+            self.last_applied = float(applied[-1])
+        last_end = cut if cut < math.inf else float(np.nextafter(starts[-1], math.inf))
+        ends = np.minimum(np.append(starts[1:], last_end), starts + self.max_gap)
+        starts = np.maximum(starts, self.grid_from)
+        self.grid_from = cut
+        k_lo, k_hi = _grid_range(self.g0, self.every, starts), _grid_range(self.g0, self.every, ends)
+        counts = np.maximum(k_hi - k_lo, 0)
+        group = np.cumsum(counts) // GRID_PIECE
+        out = []
+        done = 0
+        for g in np.unique(group).tolist():
+            sel = np.flatnonzero(group == g)
+            until = starts[sel[-1] + 1] if sel[-1] + 1 < len(starts) else math.inf
+            upto = int(np.searchsorted(times, until, side="left"))
+            grid = self.g0 + np.concatenate([np.arange(a, b) for a, b in zip(k_lo[sel], k_hi[sel]) if b > a]
+                                            or [np.empty(0)]) * self.every
+            out += self._grid_rows(times[done:upto], readings[done:upto], grid)
+            done = upto
+        if done < len(times):
+            self.f.run_final(times[done:], readings[done:])
+        return out
+
+    def _grid_rows(self, times: np.ndarray, readings: list, grid: np.ndarray) -> list[pa.RecordBatch]:
+        """Events and grid points in time order through the filter (a point after the events at its
+        time); the points' rows."""
+        all_t = np.concatenate([times, grid])
+        order = np.lexsort((np.arange(len(all_t)) >= len(times), all_t))
+        steps = [readings[i] if i < len(times) else ("predict", None, None) for i in order.tolist()]
+        posts = self.f.run_final(all_t[order], steps)
+        is_grid = order >= len(times)
+        if not is_grid.any():
+            return []
+        num = np.concatenate([posts.R, posts.W, posts.T, posts.P, posts.mu, posts.log_evidence[:, None]],
+                             axis=1)[is_grid]
+        status = [posts.status[i] for i in np.flatnonzero(is_grid).tolist()]
+        return [estimate_batch(self.drive, all_t[order][is_grid], ["grid"] * len(status), status, num)]
+
+
+def _grid_range(g0: float, every: float, bound: np.ndarray) -> np.ndarray:
+    """Per bound, the smallest k >= 0 with ``g0 + k every >= bound`` (exact in floating point)."""
+    k = np.ceil((bound - g0) / every)
+    k = np.where(g0 + (k - 1) * every >= bound, k - 1, k)
+    k = np.where(g0 + k * every < bound, k + 1, k)
+    return np.maximum(k, 0).astype(np.int64)
+
+
+def estimate_batch(drive: str, t, sensors: list, status: list, num: np.ndarray) -> pa.RecordBatch:
+    """Estimate rows as a record batch: ``num`` holds the 20 probabilities and the log-evidence."""
+    mu = num[:, 12:20]
+    lo, hi = mu_intervals(mu, 0.9)
+    n = len(sensors)
+    cols = [pa.array([drive] * n, pa.string()), pa.array(np.asarray(t, dtype=np.float64)),
+            pa.array(sensors, pa.string()), pa.array(status, pa.string())]
+    cols += [pa.array(num[:, j]) for j in range(20)]
+    cols += [pa.array(mu_means(mu)), pa.array(lo), pa.array(hi), pa.array(num[:, 20])]
+    return pa.record_batch(cols, schema=ESTIMATE_SCHEMA)
+
+
+# -- writing -------------------------------------------------------------------
 class _Writer:
-    """Estimate rows, batched, to a temporary file renamed into place on success."""
+    """Estimate batches to a temporary file, renamed onto the output only when complete."""
 
     def __init__(self, out: Path):
         self.out = out
-        suffix = out.suffix.lower()
-        if suffix not in (".parquet", ".arrow", ".feather"):
-            raise LogError(f"{out}: the output must end in .parquet or .arrow")
-        if not out.parent.exists():
-            raise LogError(f"{out}: the folder {out.parent} does not exist")
         self.tmp = temp_beside(out)
-        self.writer = (pq.ParquetWriter(self.tmp, ESTIMATE_SCHEMA) if suffix == ".parquet"
-                       else ipc.new_file(self.tmp, ESTIMATE_SCHEMA))
-        self.rows: list = []      # single rows (the time grid), not yet a batch
-        self.batches: list = []   # record batches not yet written
+        try:
+            self.writer = (pq.ParquetWriter(self.tmp, ESTIMATE_SCHEMA) if out.suffix.lower() == ".parquet"
+                           else ipc.new_file(self.tmp, ESTIMATE_SCHEMA))
+        except BaseException:
+            self.tmp.unlink(missing_ok=True)
+            raise
+        self.batches: list = []
         self.pending = 0
         self.count = 0
 
-    def add(self, row):
-        self.rows.append(row)
-        if len(self.rows) >= OUT_ROWS:
-            self._batch_rows()
-
-    def add_many(self, drive: str, sensors: list, posts: Posteriors):
-        """The estimate rows of many events of one drive."""
-        lo, hi = posts.mu_interval(0.9)
-        n = len(posts)
-        cols = [pa.array([drive] * n, pa.string()), pa.array(posts.t), pa.array(sensors, pa.string()),
-                pa.array(posts.status, pa.string())]
-        for block in (posts.R, posts.W, posts.T, posts.P, posts.mu):
-            cols += [pa.array(block[:, j]) for j in range(block.shape[1])]
-        cols += [pa.array(posts.mu_mean), pa.array(lo), pa.array(hi), pa.array(posts.log_evidence)]
-        self._queue(pa.record_batch(cols, schema=ESTIMATE_SCHEMA))
-
-    def _batch_rows(self):
-        if self.rows:
-            cols = list(zip(*self.rows))
-            self.rows = []
-            self._queue(pa.record_batch([pa.array(c, type=f.type) for c, f in zip(cols, ESTIMATE_SCHEMA)],
-                                        schema=ESTIMATE_SCHEMA))
-
-    def _queue(self, batch):
+    def write(self, batch: pa.RecordBatch):
         self.batches.append(batch)
         self.pending += batch.num_rows
         if self.pending >= OUT_ROWS:
             self.flush()
 
     def flush(self):
-        self._batch_rows()
         if self.batches:
             self.writer.write_table(pa.Table.from_batches(self.batches, schema=ESTIMATE_SCHEMA))
             self.count += self.pending
             self.batches, self.pending = [], 0
 
     def close(self, ok: bool):
+        """Finish the file and rename it onto the output (``ok``), or remove it."""
         try:
             if ok:
                 self.flush()
             self.writer.close()
-        finally:
-            if ok:
-                self.tmp.replace(self.out)
-            else:
-                self.tmp.unlink(missing_ok=True)
+        except BaseException as err:
+            self.tmp.unlink(missing_ok=True)
+            if isinstance(err, OSError) and ok:
+                raise OutputError(f"{self.out}: cannot be written ({err.strerror or err})") from None
+            raise
+        if ok:
+            commit(self.tmp, self.out)
+        else:
+            self.tmp.unlink(missing_ok=True)
 
 
 class _Progress:
@@ -237,50 +527,66 @@ def _runs(drives: list):
     start = 0
     for i in range(1, len(drives) + 1):
         if i == len(drives) or drives[i] != drives[start]:
-            yield drives[start] or "", start, i
+            yield drives[start], start, i
             start = i
 
 
-def replay(log, out, every: float | None = None, make_filter=RoadFilter, progress: bool = True) -> int:
-    """Replay ``log`` into the estimate table ``out``; returns the number of rows written."""
-    log, out = Path(log), Path(out)
-    if every is not None and not every > 0:
-        raise LogError(f"--every must be > 0 seconds, got {every!r}")
-    _, total, _ = _open(log)
-    writer = _Writer(out)
-    bar = _Progress(total, progress)
-    filters: dict[str, RoadFilter] = {}
-    grid: dict[str, float] = {}
+def replay(log, out, every: float | None = None, make_filter=None, progress: bool = True,
+           time_unit: str | None = None, max_gap: float = MAX_GAP) -> int:
+    """Replay ``log`` into the estimate table ``out``; returns the number of rows written.
+
+    ``make_filter()`` makes each drive's filter (default: a :class:`RoadFilter` on one shared
+    ``dbn.road_model()``). ``every`` (seconds, at least ``MIN_EVERY``) writes a time grid per
+    drive instead of a row per event: from the drive's first valid event to its last, skipping
+    pauses of more than ``max_gap`` seconds without events. ``time_unit`` gives the unit of
+    numeric times (required for integer ones). Raises :class:`LogError` for a bad log or
+    argument and :class:`~streams.files.OutputError` for an output that cannot be written,
+    both before anything is written when they can be known then.
+    """
+    log = Path(log)
+    if every is not None and not (isinstance(every, (int, float)) and MIN_EVERY <= every < math.inf):
+        raise LogError(f"--every must be at least {MIN_EVERY:g} seconds and finite, got {every!r}")
+    if not (isinstance(max_gap, (int, float)) and 0 < max_gap < math.inf):
+        raise LogError(f"--max-gap must be > 0 seconds and finite, got {max_gap!r}")
+    if time_unit is not None and time_unit not in TIME_UNITS:
+        raise LogError(f"--time-unit must be one of {', '.join(TIME_UNITS)}, got {time_unit!r}")
+    if every is not None and max_gap / every > GRID_PIECE:
+        raise LogError(f"--max-gap / --every must be at most {GRID_PIECE:,} grid points per pause, "
+                       f"got {max_gap:g} / {every:g}")
+    out = check_output(out, OUTPUT_SUFFIXES, inputs=[log])
+    writer = _Writer(out)  # the output's folder is known to take a file before any input is read
     ok = False
     try:
+        schema, total, _ = _open(log)
+        _check_schema(schema, log, time_unit)
+        if make_filter is None:
+            model = dbn.road_model()
+
+            def make_filter():
+                return RoadFilter(model=model)
+
+        grouped = _grouped_batches(log)
+        bar = _Progress(total, progress)
+        drive = None
         done = 0
-        for _, drives, times, sensors, values, scores in read_events(log):
-            if every is None:
-                for drive, lo, hi in _runs(drives):
-                    f = filters.get(drive)
-                    if f is None:
-                        f = filters[drive] = make_filter()
-                    writer.add_many(drive, sensors[lo:hi], f.update_many(
-                        times[lo:hi], sensors[lo:hi], values[lo:hi].tolist(), scores[lo:hi]))
-                done += len(times)
-                bar.show(done)
-                continue
-            for drive, t, sensor, value, sc in zip(drives, times.tolist(), sensors, values.tolist(), scores):
-                drive = drive or ""
-                f = filters.get(drive)
-                if f is None:
-                    f = filters[drive] = make_filter()
-                g = grid.setdefault(drive, t)
-                while g <= t and math.isfinite(t):
-                    if g >= f.latest:
-                        writer.add(row_of(drive, "grid", f.predict(g)))
-                    g += every
-                grid[drive] = g
-                apply_event(f, t, sensor, value, sc)
+        for _, drives, times, sensors, values, scores in read_events(log, time_unit, grouped):
+            for d, lo, hi in _runs(drives):
+                if d != (drive.drive if drive else None):
+                    if drive is not None:
+                        for b in drive.finish():
+                            writer.write(b)
+                    drive = _DriveReplay(d, make_filter(), every, max_gap)
+                for b in drive.push(times[lo:hi], sensors[lo:hi], values[lo:hi].tolist(), scores[lo:hi]):
+                    writer.write(b)
             done += len(times)
             bar.show(done)
+        if drive is not None:
+            for b in drive.finish():
+                writer.write(b)
         bar.show(done, final=True)
         ok = True
+    except OSError as err:
+        raise OutputError(f"{out}: cannot be written ({err.strerror or err})") from None
     finally:
         writer.close(ok)
     return writer.count

@@ -7,7 +7,8 @@ import pytest
 
 from streams import RoadFilter
 from streams.cli import main
-from streams.replay import ESTIMATE_SCHEMA, apply_event, replay, row_of
+from streams.filter import apply_event
+from streams.replay import ESTIMATE_SCHEMA, replay
 
 SEED = 1414
 
@@ -29,6 +30,12 @@ def make_log(rng, n=400, drives=("a", "b")):
         rows.append((d, t[d], sensor, value, scores))
     rows.append(("a", t["a"] + 0.1, "rcs_left", float("nan"), None))  # an unusable reading
     return rows
+
+
+def row_of(drive, sensor, post):
+    lo, hi = post.mu_interval(0.9)
+    return (drive, post.t, sensor, post.status, *post.R, *post.W, *post.T, *post.P, *post.mu,
+            post.mu_mean, lo, hi, post.log_evidence)
 
 
 def write_log(path, rows, fmt="parquet"):
@@ -54,17 +61,19 @@ def test_streaming_equals_replay(tmp_path, fmt):
     table = pq.read_table(out)
     assert table.schema.equals(ESTIMATE_SCHEMA)
     filters = {}
-    expected = []
+    expected = {}
     for d, t, sensor, value, scores in rows:
         f = filters.setdefault(d, RoadFilter())
         sc = None if scores is None else np.asarray(scores, dtype=np.float32).astype(np.float64)
-        expected.append(row_of(d, sensor, apply_event(f, t, sensor, value, sc)))
+        expected.setdefault(d, []).append(row_of(d, sensor, apply_event(f, t, sensor, value, sc)))
     got = list(zip(*[table.column(c).to_pylist() for c in table.column_names]))
-    assert len(got) == len(expected)
-    for g, e in zip(got, expected):
+    # the drives come out one after another, in order of first appearance, each in input order
+    flat = [row for d in dict.fromkeys(r[0] for r in rows) for row in expected[d]]
+    assert len(got) == len(flat)
+    for g, e in zip(got, flat):
         assert g[:4] == e[:4]
         np.testing.assert_array_equal(np.array(g[4:], dtype=float), np.array(e[4:], dtype=float))
-    assert got[-1][3].startswith("rejected: rcs_left: the level nan is not finite")
+    assert [g for g in got if g[0] == "a"][-1][3].startswith("rejected: rcs_left: the level nan is not finite")
 
 
 def test_drives_are_independent(tmp_path):
