@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import os
 import signal
 import sys
 from pathlib import Path
@@ -227,6 +228,17 @@ def main(argv=None) -> int:
     finally:
         for sig, handler in handlers.items():
             signal.signal(sig, handler)
+
+
+def run() -> None:
+    """The program's entry point: :func:`main`, then its exit code. After a signal the process ends
+    at once with that code (its clean-up has run), so that nothing later can turn it into another."""
+    code = main()
+    if code > 128:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    raise SystemExit(code)
 
 
 def _fail(args, message, code: int) -> int:

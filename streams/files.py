@@ -35,10 +35,10 @@ def check_output(path, suffixes: tuple[str, ...], inputs=()) -> Path:
     """``path`` as an output file: its name ends in one of ``suffixes``, it is not a folder nor one of
     ``inputs``, and its folder exists and can be written. Raises :class:`OutputPathError` otherwise."""
     out = Path(path)
-    if out.suffix.lower() not in suffixes:
-        raise OutputPathError(f"{path}: the file name must end in {' or '.join(suffixes)}")
     if out.is_dir():
         raise OutputPathError(f"{path}: is a folder; give a file name inside it")
+    if out.suffix.lower() not in suffixes:
+        raise OutputPathError(f"{path}: the file name must end in {' or '.join(suffixes)}")
     folder = out.parent
     if not folder.exists():
         raise OutputPathError(f"{path}: the folder {folder} does not exist")

@@ -7,6 +7,7 @@ one CPT entry per node.
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 
@@ -55,3 +56,16 @@ def posterior(names, joint, query, evidence) -> np.ndarray:
     if z == 0.0:
         return None
     return keep / z
+
+
+def same_dynamic(a, b) -> bool:
+    """Two RoadFilter odometer-and-frame states alike, NaN equal to NaN, frames compared by value."""
+    def scalar(x, y):
+        return x == y or (math.isnan(x) and math.isnan(y))
+
+    if not all(scalar(getattr(a, k), getattr(b, k)) for k in ("last_t", "odo_t", "odo_s", "speed")):
+        return False
+    fa, fb = a.frames[a.head:a.tail], b.frames[b.head:b.tail]
+    return len(fa) == len(fb) and all(
+        x[0] == y[0] and x[1] == y[1] and (x[2] is None) == (y[2] is None)
+        and (x[2] is None or np.array_equal(x[2], y[2])) for x, y in zip(fa, fb))
