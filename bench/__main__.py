@@ -7,12 +7,12 @@ import json
 import sys
 from pathlib import Path
 
-from . import dynamic, observer, replay, static, streaming
+from . import dynamic, load, observer, replay, static, streaming
 from .common import machine
 
 HERE = Path(__file__).parent
 SUITES = {"static": static.run, "dynamic": dynamic.run, "observer": observer.run,
-          "streaming": streaming.run, "replay": replay.run}
+          "streaming": streaming.run, "replay": replay.run, "load": load.run}
 #: Largest disagreement with an exact peer that ``--check`` accepts.
 CHECK_TOL = 1e-9
 EXACT_PEERS = {"static": ("pyAgrum LazyPropagation", "numpy einsum"),
@@ -177,6 +177,8 @@ def render_readme(doc: dict) -> str:
                   f"cache {w['process_s']:.2f} s in all, {w['import_to_estimate_s']:.2f} s of it from the first "
                   f"import (target {tg['warm_first_estimate_s']:.0f} s); empty cache {c['process_s']:.1f} s "
                   "(every kernel compiled).", ""]
+    if "load" in doc["suites"]:
+        lines += load.render(doc["suites"]["load"])
     return "\n".join(lines)
 
 

@@ -309,14 +309,15 @@ class BusLimits:
     signals (a wrong scale, an overflowed counter, a decoding error) fall
     outside: steering 1 rad at the wheels (57 deg, past full lock), 10,000 N m
     per wheel (a strong electric drive is about 3,000 N m at the wheel),
-    1,000 rad/s of wheel speed (a wheel spinning free at 1,080 km/h on a 0.3 m
-    radius; wheelspin on ice passes 400 rad/s), 3 rad/s of yaw rate (a full
-    spin in two seconds), 30 m/s^2 (3 g) of acceleration.
+    3,000 rad/s of wheel speed (ten times a road car's top speed on a 0.3 m
+    radius; the simulator's unlimited wheelspin on ice passes 1,000 rad/s),
+    3 rad/s of yaw rate (a full spin in two seconds), 30 m/s^2 (3 g) of
+    acceleration.
     """
 
     steering: float = 1.0      # rad, |value|
     torque: float = 10000.0    # N m, |value|
-    omega: float = 1000.0      # rad/s, |value|
+    omega: float = 3000.0      # rad/s, |value|
     yaw_rate: float = 3.0      # rad/s, |value|
     accel: float = 30.0        # m/s^2, |value| of a_x and a_y
 

@@ -186,7 +186,7 @@ def test_bad_bus_samples():
         obs.step(0.0, 0.0, [60.0] * 4, 0.0, 0.0, 0.0)
     with pytest.raises(ValueError, match=r"bus sample: ax 1e\+300 must be finite and within \+-30"):
         obs.step(0.0, [0.0] * 4, [60.0] * 4, 0.0, 1e300, 0.0)
-    with pytest.raises(ValueError, match="bus sample: omegas .* within \\+-1000"):
+    with pytest.raises(ValueError, match="bus sample: omegas .* within \\+-3000"):
         obs.step(0.0, [0.0] * 4, [60.0, 1e200, 60.0, 60.0], 0.0, 0.0, 0.0)
     with pytest.raises(ValueError, match="bus sample: steering True is not a number"):
         obs.step(True, [0.0] * 4, [60.0] * 4, 0.0, 0.0, 0.0)
