@@ -39,7 +39,7 @@ import pyarrow.parquet as pq
 import dbn
 
 from .files import OutputError, check_output, commit, temp_beside
-from .filter import SENSORS, RoadFilter, mu_intervals, mu_means
+from .filter import SENSORS, RoadFilter, default_readers, mu_intervals, mu_means
 
 STATES = {"R": ("asphalt", "concrete", "cobblestone"), "W": ("dry", "wet", "snow"),
           "T": ("1", "2", "3", "4"), "P": ("yes", "no")}
@@ -561,9 +561,11 @@ def replay(log, out, every: float | None = None, make_filter=None, progress: boo
         _check_schema(schema, log, time_unit)
         if make_filter is None:
             model = dbn.road_model()
+            readers = default_readers()  # immutable: one set serves every drive
 
             def make_filter():
-                return RoadFilter(model=model)
+                return RoadFilter(model=model, camera=readers["camera"], air=readers["air_temperature"],
+                                  rcs=(readers["rcs_left"], readers["rcs_right"]), speed=readers["speed"])
 
         grouped = _grouped_batches(log)
         bar = _Progress(total, progress)
