@@ -262,7 +262,9 @@ def _grouped_batches(path: Path):
 
 def _drive_column(path: Path, schema: pa.Schema, raw):
     """The batches of the ``drive`` column alone (Parquet reads no other column)."""
-    if path.open("rb").read(4) == b"PAR1":
+    with path.open("rb") as fh:
+        parquet = fh.read(4) == b"PAR1"
+    if parquet:
         pf = pq.ParquetFile(path)
         for i in range(pf.num_row_groups):
             yield from pf.read_row_group(i, columns=["drive"], use_threads=False).to_batches()

@@ -238,7 +238,7 @@ def test_null_and_empty_values(tmp_path):
 
 def test_file_errors(tmp_path, capsys):
     out = tmp_path / "o.parquet"
-    log = write(tmp_path / "log.parquet", **GOOD)
+    write(tmp_path / "log.parquet", **GOOD)  # the folder holds a log, and is still not one
     assert "is a folder, not an event log" in one_line_error(["replay", str(tmp_path), "-o", str(out)], capsys)
     big = write(tmp_path / "ns.parquet", t=pa.array([1_700_000_000_000_000_000] * 4, pa.int64()),
                 sensor=GOOD["sensor"], value=GOOD["value"])
