@@ -200,14 +200,15 @@ def _drive_ids(path: Path, batch: pa.RecordBatch, row: int) -> list:
 def read_events(path, time_unit: str | None = None, batches=None) -> Iterator[tuple]:
     """Batches of (first row number, drives, times, sensors, values, scores) from an event log.
 
-    ``batches`` (``(row, record batch)`` pairs) replaces the file's own, for a log grouped by drive.
+    ``batches`` replaces the file's own, for a log grouped by drive: ``(row, record batch, the
+    input row number of each of its rows)``, so that an error names the row of the file.
     """
     path = Path(path)
     if batches is None:
         schema, _, raw = _open(path)
         _check_schema(schema, path, time_unit)
-        batches = _batches(path, raw)
-    for row, batch in batches:
+        batches = ((row, batch, None) for row, batch in _batches(path, raw))
+    for row, batch, rows in batches:
         n = batch.num_rows
         times = _seconds(_column(batch, "t"), time_unit)
         sensors = _column(batch, "sensor").cast(pa.string()).to_pylist()
@@ -217,7 +218,8 @@ def read_events(path, time_unit: str | None = None, batches=None) -> Iterator[tu
         drives = _drive_ids(path, batch, row)
         for i, s in enumerate(sensors):
             if s not in SENSORS:
-                raise LogError(f"{path}: row {row + i}: unknown sensor {s!r} in column 'sensor'; "
+                raise LogError(f"{path}: row {row + i if rows is None else rows[i]}: unknown sensor {s!r} "
+                               "in column 'sensor'; "
                                f"sensors are {', '.join(SENSORS)}")
         yield row, drives, times, sensors, values, scores
 
@@ -256,8 +258,9 @@ def _grouped_batches(path: Path):
     order = np.argsort(np.concatenate(parts), kind="stable")
     _, _, raw = _open(path)
     table = pa.Table.from_batches([b for _, b in _batches(path, raw)], schema=schema).take(order)
-    return ((int(i), b) for i, b in zip(np.arange(0, table.num_rows, IN_BATCH),
-                                        table.to_batches(max_chunksize=IN_BATCH)))
+    starts = np.cumsum([0] + [b.num_rows for b in table.to_batches(max_chunksize=IN_BATCH)])
+    return ((int(i), b, order[i:i + b.num_rows])
+            for i, b in zip(starts.tolist(), table.to_batches(max_chunksize=IN_BATCH)))
 
 
 def _drive_column(path: Path, schema: pa.Schema, raw):

@@ -351,3 +351,10 @@ def test_full_disk_keeps_the_previous_output(tmp_path):
     assert proc.returncode == 1, err
     assert "cannot be written" in err and "Traceback" not in err and err.count("\n") == 1, err
     assert out.read_bytes() == b"the previous output" and no_leftovers(tmp_path)
+
+
+def test_errors_in_an_interleaved_log_name_the_input_row(tmp_path, capsys):
+    log = write(tmp_path / "log.parquet", drive=["a", "b", "a", "b"], t=[0.0, 0.0, 0.1, 0.1],
+                sensor=["speed", "speed", "speed", "lidar"], value=[10.0] * 4)
+    err = one_line_error(["replay", str(log), "-o", str(tmp_path / "o.parquet")], capsys)
+    assert "row 3: unknown sensor 'lidar'" in err
