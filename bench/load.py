@@ -21,24 +21,13 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from streams.scenarios import simulate_scenario
-
-from .replay import REPLAY
+from .replay import REPLAY, laps
 
 
 def _base(events: int) -> pa.Table:
-    """``events`` rows of the test-track drive, lap after lap (t, sensor, value)."""
-    base, _ = simulate_scenario("test-track", seed=11)
-    base = base.select(["t", "sensor", "value"])
-    base = base.set_column(1, "sensor", base.column("sensor").cast(pa.string()))
-    span = float(np.max(base.column("t").to_numpy())) + 0.01
-    laps = []
-    done = 0
-    while done < events:
-        part = base.slice(0, min(base.num_rows, events - done))
-        laps.append(part.set_column(0, "t", pa.array(part.column("t").to_numpy() + len(laps) * span)))
-        done += part.num_rows
-    return pa.concat_tables(laps)
+    """``events`` rows of the test-track drive, lap after lap (t, sensor as strings, value)."""
+    table = pa.concat_tables(laps(events))
+    return table.set_column(1, "sensor", table.column("sensor").cast(pa.string()))
 
 
 def _with_drives(table: pa.Table, ids: np.ndarray) -> pa.Table:

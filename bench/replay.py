@@ -32,19 +32,27 @@ FIRST_ESTIMATE = ("import time; t0 = time.perf_counter(); from streams import Ro
                   "RoadFilter().update(0.0, 'camera', 0); print(time.perf_counter() - t0)")
 
 
-def make_log(path: Path, events: int, seed: int = 11):
-    """``events`` rows of the test-track drive, lap after lap, written in row groups."""
+def laps(events: int, seed: int = 11):
+    """``events`` rows (t, sensor, value) of the test-track drive, lap after lap, as one table a lap."""
     base, _ = simulate_scenario("test-track", seed=seed)
     base = base.drop_columns([c for c in base.column_names if c not in ("t", "sensor", "value")])
     span = float(pc.max(base.column("t")).as_py()) + 0.01
-    with pq.ParquetWriter(path, base.schema) as writer:
-        done, lap = 0, 0
-        while done < events:
-            part = base.slice(0, min(base.num_rows, events - done))
-            t = part.column("t").to_numpy() + lap * span
-            writer.write_table(part.set_column(0, "t", pa.array(t)))
-            done += part.num_rows
-            lap += 1
+    done, lap = 0, 0
+    while done < events:
+        part = base.slice(0, min(base.num_rows, events - done))
+        yield part.set_column(0, "t", pa.array(part.column("t").to_numpy() + lap * span))
+        done += part.num_rows
+        lap += 1
+
+
+def make_log(path: Path, events: int, seed: int = 11):
+    """``events`` rows of the test-track drive, lap after lap, written in row groups."""
+    parts = laps(events, seed)
+    first = next(parts)
+    with pq.ParquetWriter(path, first.schema) as writer:
+        writer.write_table(first)
+        for part in parts:
+            writer.write_table(part)
 
 
 def _spawn(args, env):

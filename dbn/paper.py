@@ -1,8 +1,8 @@
 """The paper's network, built from its data file ``data/paper_network.json``.
 
 The data file holds every table as printed (in percent) with its provenance,
-and the errata readings that make each printed row a distribution (SPEC
-section 1). The camera's confusion matrix is not printed in the paper; the
+and the errata readings that make each printed row a distribution (the README
+lists them). The camera's confusion matrix is not printed in the paper; the
 file ``data/camera_illustrative.json`` is an illustrative stand-in, and a
 user's own matrix can be loaded with :func:`load_confusion_matrix`.
 """
@@ -163,7 +163,7 @@ def load_network(path=PAPER_FILE, camera=None) -> BayesNet:
 
 
 def paper_network(camera=None) -> BayesNet:
-    """The paper's static network (SPEC section 1).
+    """The paper's static network.
 
     Without ``camera`` it uses the shipped illustrative confusion matrix, which
     is not the paper's (the paper prints its matrix only as a figure).

@@ -400,7 +400,10 @@ class FrictionObserver:
     def step(self, steering, torques, omegas, yaw_rate, ax, ay) -> Estimate | None:
         """One bus sample (steering [rad at the wheels], 4 torques [N m], 4 wheel speeds [rad/s],
         yaw rate [rad/s], a_x and a_y [m/s^2]); returns an estimate or None."""
-        values = self.limits.check(steering, torques, omegas, yaw_rate, ax, ay)  # raises before any change
+        return self.step_checked(self.limits.check(steering, torques, omegas, yaw_rate, ax, ay))
+
+    def step_checked(self, values: np.ndarray) -> Estimate | None:
+        """:meth:`step` on a sample already checked by ``limits.check`` (its 12 values)."""
         if not self.started:
             self._start(values[5:9], values[9], values[1:5])
         self._u[0] = values[0]

@@ -21,8 +21,9 @@ import numpy as np
 
 import dbn
 from dbn.paper import CAMERA_CLASSES
+from sensors import Evidence
 
-from .filter import Posterior, Posteriors, _value, apply_event, default_readers, event_time, rejected
+from .filter import Posterior, Posteriors, _value, apply_event, default_readers, event_time, read, rejected
 
 _PAVEMENT_OF = {"AD": 0, "AW": 0, "CD": 1, "CW": 1, "CbD": 2, "CbW": 2}
 _WEATHER_OF = {"AD": 0, "AW": 1, "CD": 0, "CW": 1, "CbD": 0, "CbW": 1, "S": 2}
@@ -42,15 +43,8 @@ class _Synchronised:
     def check(self, t, sensor, value, scores) -> tuple:
         """A reading as (sensor, speed or evidence), or ``ValueError``; nothing changes."""
         event_time(t)
-        if not isinstance(sensor, str) or sensor not in self.readers:
-            raise ValueError(f"unknown sensor {sensor!r}")
-        if scores is not None and sensor != "camera":
-            raise ValueError(f"{sensor}: scores are the camera's only; give the reading as the value")
-        if sensor == "speed":
-            return sensor, self.readers["speed"].value(value)
-        if sensor == "camera":
-            return sensor, self.readers["camera"].evidence(value, scores=scores)
-        return sensor, self.readers[sensor].evidence(value)
+        channel, state, lik = read(self.readers, sensor, value, scores)
+        return sensor, (state if channel == "speed" else Evidence(channel, state, lik))
 
     def take(self, t: float, reading: tuple):
         t = float(t)

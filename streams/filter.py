@@ -34,6 +34,7 @@ import copy
 import dataclasses
 import math
 from collections import deque
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from numbers import Real
 
@@ -63,6 +64,25 @@ def default_readers(camera: Camera | None = None, rcs=None, air: AirTemperature 
     return {"camera": camera or Camera(), "rcs_left": left, "rcs_right": right,
             "air_temperature": air or AirTemperature(), "friction_observer": FrictionClass(),
             "speed": speed or Speed()}
+
+
+def read(readers: dict, sensor, value, scores=None) -> tuple:
+    """A sensor's raw reading through its reading model (``readers``, as :func:`default_readers`):
+    (channel, state, likelihood), or ('speed', m/s, None); ``ValueError`` names what is wrong."""
+    if not isinstance(sensor, str) or sensor not in SENSORS:
+        raise ValueError(f"unknown sensor {sensor!r}; sensors are {list(SENSORS)}")
+    if scores is not None and sensor != "camera":
+        raise ValueError(f"{sensor}: scores are the camera's only; give the reading as the value")
+    if sensor == "speed":
+        return "speed", readers["speed"].value(value), None
+    reader = readers[sensor]
+    if sensor == "camera":
+        if scores is not None and value is not None:
+            raise ValueError(f"camera: give a label or scores, not both (label {value!r})")
+        ev = reader.evidence(value, scores=scores)
+    else:
+        ev = reader.evidence(value)
+    return ev.channel, ev.state, ev.likelihood
 
 
 def number(name: str, value, lo: float, hi: float) -> float:
@@ -283,7 +303,7 @@ class FilterStatus:
 
 
 class RoadFilter:
-    """The dynamic road filter of one drive (SPEC section 5)."""
+    """The dynamic road filter of one drive: raw sensor events in, :class:`Posterior` out (module docstring)."""
 
     def __init__(self, model: dbn.DynamicNetwork | None = None, reorder_window: float = 0.5,
                  look_ahead: float = 6.3, camera: Camera | None = None,
@@ -307,20 +327,7 @@ class RoadFilter:
         """Validate a reading: (channel, state, likelihood), ('speed', v, None) or ('predict', ...)."""
         if sensor == "predict":
             return "predict", None, None
-        if not isinstance(sensor, str) or sensor not in SENSORS:
-            raise ValueError(f"unknown sensor {sensor!r}; sensors are {list(SENSORS)}")
-        if scores is not None and sensor != "camera":
-            raise ValueError(f"{sensor}: scores are the camera's only; give the reading as the value")
-        if sensor == "speed":
-            return "speed", self.readers["speed"].value(value), None
-        reader = self.readers[sensor]
-        if sensor == "camera":
-            if scores is not None and value is not None:
-                raise ValueError(f"camera: give a label or scores, not both (label {value!r})")
-            ev = reader.evidence(value, scores=scores)
-        else:
-            ev = reader.evidence(value)
-        return ev.channel, ev.state, ev.likelihood
+        return read(self.readers, sensor, value, scores)
 
     # -- the core: apply one event in order -------------------------------------
     def _schedule(self, dyn: _Dynamic, t: float, reading, emit) -> str | None:
@@ -409,13 +416,13 @@ class RoadFilter:
 
             self.observer = FrictionObserver()
             self._bus_t = -math.inf
-        self.observer.limits.check(steering, torques, omegas, yaw_rate, ax, ay)  # raises before any change
+        values = self.observer.limits.check(steering, torques, omegas, yaw_rate, ax, ay)  # raises before any change
         if t <= self._bus_t:
             status = f"rejected: bus sample not after the previous one (at {t:.6g} s, previous {self._bus_t:.6g} s)"
             self._count(status)
             return rejected(self.current(), t, status)
         resets = self.observer.resets
-        estimate = self.observer.step(steering, torques, omegas, yaw_rate, ax, ay)
+        estimate = self.observer.step_checked(values)
         self._bus_t = t
         post = self.predict(t) if estimate is None else self.update(t, "friction_observer", estimate.mu)
         if self.observer.resets != resets:
@@ -443,8 +450,7 @@ class RoadFilter:
             if i == len(self._history):
                 return self._refuse(ev.t, "rejected: cannot be put back in its place (the filter keeps no "
                                           "state from before it: it came after a final batch or a restore)")
-            saved = self._save()
-            try:
+            with self._undone_on_error():
                 later = [h[0] for h in list(self._history)[i:]]
                 _, state, dyn = self._history[i]
                 for _ in range(len(self._history) - i):
@@ -456,9 +462,6 @@ class RoadFilter:
                 for e in later:
                     self._remember(e)
                     self._apply(e, self._reading(e.sensor, e.value, e.scores))
-            except BaseException:
-                self._load(saved)
-                raise
         self._count(status)
         self._forget()
         return self._posterior(self._dyn.last_t, status)
@@ -467,14 +470,16 @@ class RoadFilter:
         self._count(status)
         return rejected(self.current(), t, status)
 
-    def _save(self) -> tuple:
-        """Everything a call can change, to undo it if the call fails half-way."""
-        return (self._filter.state.copy(), self._dyn.copy(), deque(self._history), self.status.copy())
-
-    def _load(self, saved: tuple):
-        state, dyn, history, status = saved
-        self._filter.state[:] = state
-        self._dyn, self._history, self.status = dyn, history, status
+    @contextmanager
+    def _undone_on_error(self):
+        """Everything a call can change is put back as it was if the call fails half-way."""
+        saved = (self._filter.state.copy(), self._dyn.copy(), deque(self._history), self.status.copy())
+        try:
+            yield
+        except BaseException:
+            self._filter.state[:] = saved[0]
+            self._dyn, self._history, self.status = saved[1:]
+            raise
 
     def update_many(self, times, sensors, values, scores=None) -> Posteriors:
         """Many events at once: the same beliefs, statuses and final state as ``update`` on each in turn.
@@ -489,17 +494,15 @@ class RoadFilter:
         """
         times, sensors, values, scores = _event_columns(times, sensors, values, scores)
         n = times.shape[0]
-        r, w, tt, p, mu = (np.empty((n, k)) for k in (3, 3, 4, 2, 8))
-        logev = np.empty(n)
-        status: list = [""] * n
-        times_out = times.copy()  # each row at its event's own time
-        saved = self._save()
-        try:
+        out = _columns(times)  # each row at its event's own time
+        r, w, tt, p, mu, logev = out[1:7]
+        status = out[7]
+        with self._undone_on_error():
             for lo in range(0, n, BATCH_SPAN):
                 hi = min(lo + BATCH_SPAN, n)
                 readings = [self.parse(t, sensors[e], values[e], scores[e])
                             for e, t in enumerate(times[lo:hi].tolist(), start=lo)]
-                valid = np.fromiter((not isinstance(x, str) for x in readings), bool, len(readings))
+                valid = valid_mask(readings)
                 i = lo
                 while i < hi:
                     fast = self._fast_prefix(times[i:hi], valid[i - lo:])
@@ -510,12 +513,9 @@ class RoadFilter:
                         continue
                     post = apply_event(self, times[i], sensors[i], values[i], scores[i])
                     r[i], w[i], tt[i], p[i], mu[i] = post.R, post.W, post.T, post.P, post.mu
-                    logev[i], status[i], times_out[i] = post.log_evidence, post.status, post.t
+                    logev[i], status[i], out[0][i] = post.log_evidence, post.status, post.t
                     i += 1
-        except BaseException:
-            self._load(saved)
-            raise
-        return Posteriors(times_out, r, w, tt, p, mu, logev, status)
+        return Posteriors(*out)
 
     def run_final(self, times, readings: list) -> Posteriors:
         """Parsed events (:meth:`parse`) that are final: the valid ones in time order from the latest,
@@ -527,24 +527,16 @@ class RoadFilter:
         n = times.shape[0]
         if len(readings) != n:
             raise ValueError(f"times has {n} entries but readings has {len(readings)}")
-        valid = np.fromiter((not isinstance(x, str) for x in readings), bool, n)
-        vt = times[valid]
+        vt = times[valid_mask(readings)]
         if vt.size and not (np.all(np.isfinite(vt)) and vt[0] >= self._dyn.last_t and np.all(np.diff(vt) >= 0)):
             raise ValueError("run_final needs the valid events in time order, none before the latest event")
-        r, w, tt, p, mu = (np.empty((n, k)) for k in (3, 3, 4, 2, 8))
-        logev = np.empty(n)
-        status: list = [""] * n
-        saved = self._save()
-        try:
+        out = _columns(times)
+        with self._undone_on_error():
             for lo in range(0, n, BATCH_SPAN):
                 hi = min(lo + BATCH_SPAN, n)
-                self._run_batch(times[lo:hi], readings[lo:hi],
-                                tuple(c[lo:hi] for c in (r, w, tt, p, mu, logev)), status, lo)
+                self._run_batch(times[lo:hi], readings[lo:hi], tuple(c[lo:hi] for c in out[1:7]), out[7], lo)
             self._history.clear()
-        except BaseException:
-            self._load(saved)
-            raise
-        return Posteriors(times.copy(), r, w, tt, p, mu, logev, status)
+        return Posteriors(*out)
 
     def parse(self, t: float, sensor, value, scores=None):
         """An event's reading for :meth:`run_final`, or the text of its rejection (``update``'s
@@ -692,7 +684,7 @@ class RoadFilter:
         f = cls(model=snapshot["model"], reorder_window=snapshot["reorder_window"],
                 look_ahead=snapshot["look_ahead"])
         readers = snapshot["readers"]
-        if not isinstance(readers, dict) or set(readers) != set(f.readers):
+        if set(readers) != set(f.readers):
             raise ValueError(f"RoadFilter snapshot: readers must name {sorted(f.readers)}")
         f.readers = dict(readers)
         try:
@@ -725,6 +717,17 @@ _SNAPSHOT_TYPES = {"reorder_window": (Real,), "look_ahead": (Real,), "model": db
                    "status": FilterStatus, "bus_t": (Real,), "observer": object}
 
 
+def valid_mask(readings: list) -> np.ndarray:
+    """Which parsed readings (:meth:`RoadFilter.parse`) are readings, not the text of a rejection."""
+    return np.fromiter((not isinstance(x, str) for x in readings), bool, len(readings))
+
+
+def _columns(times: np.ndarray) -> tuple:
+    """The fields of :class:`Posteriors` for ``len(times)`` rows at ``times`` (a copy), to fill in."""
+    n = times.shape[0]
+    return (times.copy(), *(np.empty((n, k)) for k in (3, 3, 4, 2, 8)), np.empty(n), [""] * n)
+
+
 def _check_belief(belief: np.ndarray, what: str):
     if not (np.all(np.isfinite(belief)) and np.all(belief >= 0) and abs(belief.sum() - 1.0) < 1e-9):
         raise ValueError(f"RoadFilter snapshot: the belief in {what} is not finite, non-negative and "
@@ -733,7 +736,7 @@ def _check_belief(belief: np.ndarray, what: str):
 
 def _event_columns(times, sensors, values, scores):
     """``update_many``'s arguments checked: times as a 1-d float64 array, the rest one entry per event."""
-    raw = np.asarray(times) if not isinstance(times, np.ndarray) else times
+    raw = np.asarray(times)
     if raw.ndim != 1 or raw.dtype.kind not in "fiu":
         raise ValueError(f"times must be a 1-d sequence of numbers (seconds), got {type(times).__name__} "
                          f"of dtype {raw.dtype} and shape {raw.shape}")

@@ -39,7 +39,7 @@ import pyarrow.parquet as pq
 import dbn
 
 from .files import OutputError, check_output, commit, temp_beside
-from .filter import SENSORS, RoadFilter, default_readers, mu_intervals, mu_means
+from .filter import SENSORS, RoadFilter, default_readers, mu_intervals, mu_means, valid_mask
 
 STATES = {"R": ("asphalt", "concrete", "cobblestone"), "W": ("dry", "wet", "snow"),
           "T": ("1", "2", "3", "4"), "P": ("yes", "no")}
@@ -72,8 +72,8 @@ class LogError(ValueError):
 
 
 # -- reading -------------------------------------------------------------------
-def _open(path: Path):
-    """(schema, number of rows or None, iterator of record batches)."""
+def _open(path: Path, columns: list | None = None):
+    """(schema, number of rows or None, iterator of record batches of ``columns``, default all)."""
     if path.is_dir():
         raise LogError(f"{path}: is a folder, not an event log file")
     if not path.is_file():
@@ -83,12 +83,14 @@ def _open(path: Path):
             head = fh.read(8)
         if head[:4] == b"PAR1":
             pf = pq.ParquetFile(path)
-            return pf.schema_arrow, pf.metadata.num_rows, _row_groups(pf)
+            return pf.schema_arrow, pf.metadata.num_rows, _row_groups(pf, columns)
         if head[:6] == b"ARROW1":
             reader = ipc.open_file(path)
-            return reader.schema, None, (reader.get_batch(i) for i in range(reader.num_record_batches))
-        reader = ipc.open_stream(path)
-        return reader.schema, None, iter(reader)
+            batches = (reader.get_batch(i) for i in range(reader.num_record_batches))
+        else:
+            reader = ipc.open_stream(path)
+            batches = iter(reader)
+        return reader.schema, None, (b.select(columns) for b in batches) if columns else batches
     except (pa.ArrowException, OSError) as err:
         raise LogError(f"{path}: not a Parquet or Arrow IPC file, or its footer is damaged "
                        f"({_first_line(err)})") from None
@@ -99,11 +101,11 @@ def _first_line(err: BaseException) -> str:
     return text[0] if text else type(err).__name__
 
 
-def _row_groups(pf: pq.ParquetFile):
+def _row_groups(pf: pq.ParquetFile, columns: list | None):
     """The batches of a Parquet file, one row group read at a time (``iter_batches`` keeps growing
     native buffers over millions of rows; this stays flat)."""
     for i in range(pf.num_row_groups):
-        yield from pf.read_row_group(i, use_threads=False).to_batches(max_chunksize=IN_BATCH)
+        yield from pf.read_row_group(i, columns=columns, use_threads=False).to_batches(max_chunksize=IN_BATCH)
 
 
 def _batches(path: Path, batches) -> Iterator[tuple[int, pa.RecordBatch]]:
@@ -230,7 +232,7 @@ def _grouped_batches(path: Path):
     The first pass reads only the ``drive`` column; only a log whose drives are interleaved is
     then read whole, and reordered by drive (a stable sort: each drive keeps its input order).
     """
-    schema, _, raw = _open(path)
+    schema, _, raw = _open(path, columns=["drive"])
     if "drive" not in schema.names:
         return None
     codes: dict = {}
@@ -238,7 +240,7 @@ def _grouped_batches(path: Path):
     finished: set = set()
     current = None
     interleaved = False
-    for row, batch in _batches(path, _drive_column(path, schema, raw)):
+    for row, batch in _batches(path, raw):
         ids = _drive_ids(path, batch, row)
         part = np.fromiter((codes.setdefault(d, len(codes)) for d in ids), np.int64, len(ids))
         parts.append(part)
@@ -258,22 +260,9 @@ def _grouped_batches(path: Path):
     order = np.argsort(np.concatenate(parts), kind="stable")
     _, _, raw = _open(path)
     table = pa.Table.from_batches([b for _, b in _batches(path, raw)], schema=schema).take(order)
-    starts = np.cumsum([0] + [b.num_rows for b in table.to_batches(max_chunksize=IN_BATCH)])
-    return ((int(i), b, order[i:i + b.num_rows])
-            for i, b in zip(starts.tolist(), table.to_batches(max_chunksize=IN_BATCH)))
-
-
-def _drive_column(path: Path, schema: pa.Schema, raw):
-    """The batches of the ``drive`` column alone (Parquet reads no other column)."""
-    with path.open("rb") as fh:
-        parquet = fh.read(4) == b"PAR1"
-    if parquet:
-        pf = pq.ParquetFile(path)
-        for i in range(pf.num_row_groups):
-            yield from pf.read_row_group(i, columns=["drive"], use_threads=False).to_batches()
-        return
-    for batch in raw:
-        yield batch.select(["drive"])
+    batches = table.to_batches(max_chunksize=IN_BATCH)
+    starts = np.cumsum([0] + [b.num_rows for b in batches])
+    return ((int(i), b, order[i:i + b.num_rows]) for i, b in zip(starts.tolist(), batches))
 
 
 # -- one drive: events in, rows out -----------------------------------------------
@@ -311,11 +300,10 @@ class _DriveReplay:
         # the time grid
         self.g0 = math.nan
         self.last_applied = -math.inf
-        self.grid_from = -math.inf  # grid points before it have been written
 
     def push(self, times: np.ndarray, sensors: list, values, scores: list) -> list[pa.RecordBatch]:
         readings = [self.f.parse(t, s, v, sc) for t, s, v, sc in zip(times.tolist(), sensors, values, scores)]
-        valid = np.fromiter((not isinstance(r, str) for r in readings), bool, len(readings))
+        valid = valid_mask(readings)
         vt = np.where(valid, times, -math.inf)
         prev = np.maximum.accumulate(np.concatenate([[self.latest], vt]))
         self.latest = float(prev[-1])
@@ -364,9 +352,9 @@ class _DriveReplay:
         keep = np.flatnonzero(~final).tolist()
         self.h_reading = [self.h_reading[i] for i in keep]
         self.h_place, self.h_seq, self.h_late = self.h_place[keep], self.h_seq[keep], self.h_late[keep]
-        self.floor = max(self.floor, cut)
+        previous, self.floor = self.floor, max(self.floor, cut)
         if self.every is not None:
-            return self._run_grid(times, readings, cut)
+            return self._run_grid(times, readings, previous, cut)
         posts = self.f.run_final(times, readings)
         pos = seq - self.emitted
         self.o_num[pos, :20] = np.concatenate([posts.R, posts.W, posts.T, posts.P, posts.mu], axis=1)
@@ -388,12 +376,11 @@ class _DriveReplay:
         del self.o_sensor[:k], self.o_status[:k]
         return [batch]
 
-    def _run_grid(self, times: np.ndarray, readings: list, cut: float) -> list[pa.RecordBatch]:
-        """The grid points among the final events: a row every ``every`` seconds from the drive's first
-        valid event, while the latest event is at most ``max_gap`` old, up to the drive's last event.
-        Points come in pieces of at most ``GRID_PIECE``, so that memory stays bounded."""
-        valid = np.fromiter((not isinstance(r, str) for r in readings), bool, len(readings))
-        applied = np.unique(times[valid])
+    def _run_grid(self, times: np.ndarray, readings: list, since: float, cut: float) -> list[pa.RecordBatch]:
+        """The grid points in [since, cut) among the final events: a row every ``every`` seconds from the
+        drive's first valid event, while the latest event is at most ``max_gap`` old, up to the drive's
+        last event. Points come in pieces of at most ``GRID_PIECE``, so that memory stays bounded."""
+        applied = np.unique(times[valid_mask(readings)])
         if applied.size and math.isnan(self.g0):
             self.g0 = float(applied[0])
         if math.isnan(self.g0):
@@ -404,8 +391,7 @@ class _DriveReplay:
             self.last_applied = float(applied[-1])
         last_end = cut if cut < math.inf else float(np.nextafter(starts[-1], math.inf))
         ends = np.minimum(np.append(starts[1:], last_end), starts + self.max_gap)
-        starts = np.maximum(starts, self.grid_from)
-        self.grid_from = cut
+        starts = np.maximum(starts, since)
         k_lo, k_hi = _grid_range(self.g0, self.every, starts), _grid_range(self.g0, self.every, ends)
         counts = np.maximum(k_hi - k_lo, 0)
         group = np.cumsum(counts) // GRID_PIECE

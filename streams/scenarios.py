@@ -9,8 +9,9 @@ degraded matrix, or always one label, with a probability); the acoustic
 sensors' mean latency; sensor drop-outs (a sensor silent between two times).
 ``simulate_scenario`` runs the vehicle simulator on it, draws every sensor's
 readings through the models of ``sensors/`` at their rates, runs the friction
-observer on the bus signals, and returns the event log and the truth
-(SPEC section 4).
+observer on the bus signals, and returns the event log (columns drive, t,
+sensor, value, scores) and the truth (drive, t, R, W, mu_max: state names and
+the true mu value).
 """
 from __future__ import annotations
 
@@ -100,7 +101,7 @@ def _silent(dropouts, sensor: str, t: np.ndarray) -> np.ndarray:
 
 
 def simulate_scenario(name: str, seed: int = 0, drive: str | None = None):
-    """(event log, truth table) of a scenario, as pyarrow Tables (SPEC section 4)."""
+    """(event log, truth table) of a scenario, as pyarrow Tables (columns as in the module docstring)."""
     sc = scenario(name)
     rng = np.random.default_rng(seed)
     segs = sc["segments"]
