@@ -59,13 +59,35 @@ def _per_channel(value, defaults: Mapping[str, float], what: str) -> dict[str, f
     return {k: float(value) for k in defaults}
 
 
+#: The paper's tables that ``road_model(tables=...)`` may replace (the camera's matrices are set
+#: through ``camera`` and ``degraded_camera``).
+REPLACEABLE_TABLES = ("R", "P", "S_T", "T", "W", "mu_max", "S_FO", "S_RCS1", "S_RCS2")
+
+
+def paper_slice(camera=None, tables=None) -> BayesNet:
+    """The paper's static network with the camera matrix ``camera`` and the CPTs in ``tables``
+    (node -> array, :data:`REPLACEABLE_TABLES`) in place of the paper's."""
+    cpts = dict(paper_network(camera=camera).cpts)
+    for name, table in (tables or {}).items():
+        if name not in REPLACEABLE_TABLES:
+            raise ValueError(f"tables: {name!r} is not a replaceable table; they are {list(REPLACEABLE_TABLES)}")
+        old = cpts[name]
+        cpts[name] = CPT(old.variable, old.parents, table, source="replaced by the configuration")
+    return BayesNet(cpts.values())
+
+
 def road_model(rcs_lag: bool = True, camera_mode: bool = True, tempering: bool = True,
-               outlier=None, camera=None, decorrelation=None, **params) -> DynamicNetwork:
+               outlier=None, camera=None, decorrelation=None, degraded_camera=None, tables=None,
+               **params) -> DynamicNetwork:
     """The dynamic road model.
 
     ``outlier``: one probability for every channel or a mapping channel ->
     probability (defaults in ``road_model.json``); 0.0 removes the floor.
-    ``camera``: the nominal confusion matrix (as for ``dbn.paper_network``).
+    ``camera``: the nominal confusion matrix (as for ``dbn.paper_network``);
+    ``degraded_camera``: the matrix of the degraded mode (7x7 probabilities,
+    by default the documented one in ``road_model.json``).
+    ``tables``: replacements of the paper's CPTs (:data:`REPLACEABLE_TABLES`),
+    node name -> array of the CPT's shape (parents' axes, then the node's).
     ``decorrelation``: seconds per channel (or one value). ``params``
     override the defaults in :data:`DEFAULTS` (segment_length, ..., in s and m).
     """
@@ -79,8 +101,8 @@ def road_model(rcs_lag: bool = True, camera_mode: bool = True, tempering: bool =
     outliers = _per_channel(outlier, DEFAULT_OUTLIER, "outlier")
     decor = _per_channel(decorrelation, DEFAULT_DECORRELATION, "decorrelation")
 
-    paper = paper_network(camera=camera)
-    cpts = {n: c for n, c in paper.cpts.items()}
+    paper = paper_slice(camera, tables)
+    cpts = dict(paper.cpts)
     v = paper.variables
     if rcs_lag:
         w_rcs = Variable("W_RCS", v["W"].states)
@@ -103,7 +125,8 @@ def road_model(rcs_lag: bool = True, camera_mode: bool = True, tempering: bool =
         cpts["M"] = CPT(mode, (), mode_chain.stationary(), source="stationary law of the camera-mode chain")
         transitions["M"] = mode_chain
         nominal = cpts["S_C"].table
-        degraded_m = degraded_camera_matrix()
+        degraded_m = (degraded_camera_matrix() if degraded_camera is None
+                      else camera_matrix(degraded_camera, name="degraded camera matrix"))
         degraded = np.array([[degraded_m[camera_row(r, w)] for w in v["W"].states] for r in v["R"].states])
         cpts["S_C"] = CPT(v["S_C"], (v["R"], v["W"], mode), np.stack([nominal, degraded], axis=2),
                           source=cpts["S_C"].source + "; degraded matrix in mode M = degraded")

@@ -27,7 +27,7 @@ from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter, unsce
 
 from dbn._numba import jit
 
-from .vehicle import AUX_AX, AUX_AY, AUX_SX, AUX_SY, N_AUX, VehicleParams, dynamics, step
+from .vehicle import AUX_AX, AUX_AY, AUX_SX, AUX_SY, N_AUX, VehicleParams, check_fields, dynamics, param, step
 
 MU_RANGE = (0.05, 1.5)
 
@@ -281,24 +281,36 @@ def measure(sigmas, u, p, out, sens):
 
 @dataclass(frozen=True)
 class ObserverSettings:
-    """Tuning of the friction observer (standard deviations per 10 ms step unless said otherwise)."""
+    """Tuning of the friction observer. The process noises are standard deviations per 10 ms of
+    bus time (a step of another length scales their variances with it); every field states its
+    unit, meaning and plausible range, and a value outside raises ``ValueError``."""
 
-    mu0: float = 0.7            # initial estimate: the middle of the range of dry and wet roads
-    mu0_std: float = 0.3
-    mu_walk: float = 0.004      # random walk of mu_max per step (0.04 per second)
-    threshold: float = 0.02     # sensitivity |S_mu| above which an estimate is emitted ...
-    max_std: float = 0.1        # ... once its standard deviation is below this
-    q_yaw: float = 0.005        # rad/s
-    q_beta: float = 0.001       # rad
-    q_omega: float = 0.1        # rad/s
-    q_speed: float = 0.01       # m/s
-    q_torque: float = 10.0      # N m: how far a wheel torque moves in one step (1,000 N m/s)
-    r_omega: float = 0.03       # rad/s, wheel-speed sensors
-    r_yaw: float = 0.002        # rad/s
-    r_accel: float = 0.3        # m/s^2: the sensors' 0.05 plus the model's remaining error (load transfer, substeps)
-    r_torque: tuple = (0.02, 5.0)   # the torque signals' noise: 2 % of the value plus 5 N m
-    min_speed: float = 3.0      # m/s: below it the observer only follows and emits nothing
-    substeps: int = 5          # model steps per 10 ms: the wheels' backward-Euler lag is one substep
+    mu0: float = param(0.7, "", "initial estimate: the middle of the range of dry and wet roads", 0.05, 1.5)
+    mu0_std: float = param(0.3, "", "standard deviation of the initial estimate", 0.01, 2.0)
+    mu_walk: float = param(0.004, "per 10 ms", "random walk of mu_max (0.04 per second)", 0.0, 0.1)
+    threshold: float = param(0.02, "", "sensitivity |S_mu| (paper eq. 2) above which an estimate is emitted ...", 0.0, 1.0)
+    max_std: float = param(0.1, "", "... once its standard deviation is below this", 0.001, 1.0)
+    q_yaw: float = param(0.005, "rad/s per 10 ms", "process noise of the yaw rate", 1e-6, 1.0)
+    q_beta: float = param(0.001, "rad per 10 ms", "process noise of the side-slip angle", 1e-6, 1.0)
+    q_omega: float = param(0.1, "rad/s per 10 ms", "process noise of the wheel speeds", 1e-6, 10.0)
+    q_speed: float = param(0.01, "m/s per 10 ms", "process noise of the speed", 1e-6, 1.0)
+    q_torque: float = param(10.0, "N m per 10 ms", "how far a wheel torque moves in one step (1,000 N m/s)", 1e-3, 1e4)
+    r_omega: float = param(0.03, "rad/s", "noise of the wheel-speed signals", 1e-4, 10.0)
+    r_yaw: float = param(0.002, "rad/s", "noise of the yaw-rate signal", 1e-5, 1.0)
+    r_accel: float = param(0.3, "m/s^2", "noise of a_x and a_y: the sensors' 0.05 plus the model's remaining error "
+                           "(load transfer, substeps)", 1e-3, 10.0)
+    r_torque_share: float = param(0.02, "", "noise of the torque signals: this share of the value ...", 0.0, 0.5)
+    r_torque_floor: float = param(5.0, "N m", "... plus this", 0.01, 1000.0)
+    min_speed: float = param(3.0, "m/s", "below this speed the observer only follows and emits nothing", 0.5, 50.0)
+    substeps: int = param(5, "per 10 ms", "model steps per 10 ms of bus time: the wheels' backward-Euler lag is one "
+                          "substep", 1, 100)
+    max_dt: float = param(0.1, "s", "a longer gap between two bus samples restarts the observer from the later one",
+                          0.005, 10.0)
+
+    def __post_init__(self):
+        check_fields(self, "observer")
+        if not isinstance(self.substeps, int):
+            raise ValueError(f"observer.substeps = {self.substeps!r} must be an integer")
 
 
 @dataclass(frozen=True)
@@ -353,21 +365,34 @@ class Estimate:
 
 
 class FrictionObserver:
-    """The friction observer, fed one 100 Hz bus sample at a time by :meth:`step`."""
+    """The friction observer, fed one bus sample at a time by :meth:`step`.
+
+    Each sample carries its own time step ``dt`` (by default ``dt`` of the
+    constructor, 10 ms): the model runs in substeps of at most
+    10 ms / ``settings.substeps`` and the process noise grows with the step.
+    A step longer than ``settings.max_dt`` (a gap in the bus) restarts the
+    observer from that sample, as does a state that stops being finite
+    (counted in ``restarts`` and ``resets``).
+    """
 
     def __init__(self, params: VehicleParams | None = None, settings: ObserverSettings | None = None,
                  dt: float = 0.01, limits: BusLimits | None = None):
         self.params = params or VehicleParams()
         self.settings = s = settings or ObserverSettings()
         self.limits = limits or BusLimits()
+        if not 0.0 < dt <= s.max_dt:
+            raise ValueError(f"observer: dt {dt!r} s must be > 0 and at most max_dt = {s.max_dt:g} s")
         self.dt = dt
-        self.resets = 0  # how often the filter's state stopped being finite and it started afresh
+        self.resets = 0    # how often the filter's state stopped being finite and it started afresh
+        self.restarts = 0  # how often a gap in the bus longer than max_dt made it start afresh
         self._p = self.params.array()
         points = CompiledSigmaPoints(12, alpha=0.5, beta=2.0, kappa=0.0)
         self.ukf = GuardedUKF(dim_x=12, dim_z=11, dt=dt, fx=None, hx=None, points=points,
                               fx_batch=self._fx_batch, hx_batch=self._hx_batch)
-        self.ukf.Q = np.diag(np.array([s.q_yaw, s.q_beta] + [s.q_omega] * 4 + [s.q_speed, s.mu_walk]
-                                      + [s.q_torque] * 4) ** 2)
+        # process noise per 10 ms, scaled by each step's length
+        self._q10 = np.diag(np.array([s.q_yaw, s.q_beta] + [s.q_omega] * 4 + [s.q_speed, s.mu_walk]
+                                     + [s.q_torque] * 4) ** 2)
+        self._q_dt = None
         # measurement noise in the order of measure(); the torques' part follows their values
         self.ukf.R = np.diag(np.array([0.0] * 4 + [s.r_omega] * 4 + [s.r_yaw, s.r_accel, s.r_accel]) ** 2)
         self.started = False
@@ -376,7 +401,8 @@ class FrictionObserver:
 
     def _fx_batch(self, sigmas, dt, u):
         out = np.empty_like(sigmas)
-        propagate(np.ascontiguousarray(sigmas), u, self._p, dt, self.settings.substeps, self._acc, out)
+        substeps = max(1, math.ceil(dt / 0.01 * self.settings.substeps - 1e-9))
+        propagate(np.ascontiguousarray(sigmas), u, self._p, dt, substeps, self._acc, out)
         return out
 
     def _hx_batch(self, sigmas, u):
@@ -386,8 +412,7 @@ class FrictionObserver:
         return out
 
     def _torque_std(self, torques):
-        share, floor = self.settings.r_torque
-        return share * np.abs(torques) + floor
+        return self.settings.r_torque_share * np.abs(torques) + self.settings.r_torque_floor
 
     def _start(self, omegas, yaw_rate, torques):
         s = self.settings
@@ -397,20 +422,32 @@ class FrictionObserver:
                                              self._torque_std(torques)]) ** 2)
         self.started = True
 
-    def step(self, steering, torques, omegas, yaw_rate, ax, ay) -> Estimate | None:
+    def step(self, steering, torques, omegas, yaw_rate, ax, ay, dt: float | None = None) -> Estimate | None:
         """One bus sample (steering [rad at the wheels], 4 torques [N m], 4 wheel speeds [rad/s],
-        yaw rate [rad/s], a_x and a_y [m/s^2]); returns an estimate or None."""
-        return self.step_checked(self.limits.check(steering, torques, omegas, yaw_rate, ax, ay))
+        yaw rate [rad/s], a_x and a_y [m/s^2]) ``dt`` seconds after the previous one; returns an
+        estimate or None."""
+        return self.step_checked(self.limits.check(steering, torques, omegas, yaw_rate, ax, ay), dt)
 
-    def step_checked(self, values: np.ndarray) -> Estimate | None:
+    def step_checked(self, values: np.ndarray, dt: float | None = None) -> Estimate | None:
         """:meth:`step` on a sample already checked by ``limits.check`` (its 12 values)."""
+        dt = self.dt if dt is None else float(dt)
+        if not dt > 0.0:
+            raise ValueError(f"observer: the time step {dt!r} s must be > 0")
+        if dt > self.settings.max_dt:  # a gap: start afresh from this sample, as from the first
+            if self.started:
+                self.restarts += 1
+            self.started = False
+            dt = self.dt
         if not self.started:
             self._start(values[5:9], values[9], values[1:5])
+        if self._q_dt != dt:
+            self.ukf.Q = self._q10 * (dt / 0.01)
+            self._q_dt = dt
         self._u[0] = values[0]
         self._acc[:] = values[10:12]
         r = self.ukf.R
         r[range(4), range(4)] = self._torque_std(values[1:5]) ** 2
-        self.ukf.predict(u=self._u)
+        self.ukf.predict(dt=dt, u=self._u)
         self.ukf.update(values[1:], u=self._u)
         if not (np.all(np.isfinite(self.ukf.x)) and np.all(np.isfinite(self.ukf.P))):
             # a state that is not finite never recovers: start afresh from the next sample

@@ -13,6 +13,9 @@ resultant force is F = mu F_z g(s / mu), g(y) = sin(C atan(B y - E (B y -
 atan(B y)))) with B = 1 / C, directed along (s_x, s_y). So the slope at zero
 slip is the stiffness (c_x F_z, c_y F_z) and the peak is mu F_z, whatever mu.
 The sensitivity of paper eq. 2 is dF/dmu / F_z = (g(y) - y g'(y)) (s_x, s_y) / s.
+The longitudinal and the lateral direction each have their own g (shape and
+curvature factors). The lateral load transfer m a_y h / track is shared
+between the axles by ``roll_share_front`` (the roll stiffness distribution).
 
 Integration: the wheel speeds are stiff (a wheel's slip settles within
 milliseconds), so every step is semi-implicit in each wheel's own slip
@@ -21,7 +24,7 @@ stiffness and explicit in the rest.
 from __future__ import annotations
 
 import math
-from dataclasses import astuple, dataclass
+from dataclasses import astuple, dataclass, field, fields
 
 import numpy as np
 
@@ -35,6 +38,23 @@ AUX_AX, AUX_AY, AUX_SX, AUX_SY, AUX_FZ, AUX_FX, AUX_FY = 0, 1, 2, 6, 10, 14, 18
 N_AUX = 22
 
 
+def param(default, unit: str, doc: str, lo: float, hi: float):
+    """A dataclass field with its unit, meaning and plausible range (closed), as the configuration shows them."""
+    return field(default=default, metadata={"unit": unit, "doc": doc, "range": (lo, hi)})
+
+
+def check_fields(obj, name: str):
+    """``ValueError`` naming the first field of dataclass ``obj`` that is not a number in its range."""
+    for f in fields(obj):
+        lo, hi = f.metadata.get("range", (-math.inf, math.inf))
+        value = getattr(obj, f.name)
+        values = value if isinstance(value, tuple) else (value,)
+        for v in values:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
+                unit = f.metadata.get("unit", "")
+                raise ValueError(f"{name}.{f.name} = {value!r} must be a number within {lo:g}..{hi:g} {unit}".rstrip())
+
+
 @dataclass(frozen=True)
 class VehicleParams:
     """A compact car of the Golf class (the paper's test vehicle is a VW Golf GTE).
@@ -45,34 +65,45 @@ class VehicleParams:
     on the front axle, 0.55 m high) and the yaw inertia (m * 0.98 * l_f * l_r)
     are typical of front-engined hatchbacks; the drag area is c_d 0.30 times
     2.2 m^2; the tire numbers are typical of a summer tire (slip stiffness 18
-    and cornering stiffness 12 per unit load, shape factor 1.6).
+    and cornering stiffness 12 per unit load, shape factor 1.6). Every field
+    states its unit, meaning and plausible range; a value outside the range
+    raises ``ValueError``.
     """
 
-    mass: float = 1615.0              # kg
-    lf: float = 1.052                 # m, centre of gravity to front axle
-    lr: float = 1.578                 # m, to rear axle
-    track_front: float = 1.54         # m
-    track_rear: float = 1.51          # m
-    cg_height: float = 0.55           # m
-    yaw_inertia: float = 2627.0       # kg m^2
-    wheel_radius: float = 0.316       # m
-    wheel_inertia: float = 1.2        # kg m^2, wheel, tire and brake disc
-    drag_area: float = 0.66           # m^2, c_d * A
-    air_density: float = 1.2          # kg/m^3
-    rolling_resistance: float = 0.012
-    slip_stiffness: float = 18.0      # c_x, per unit slip and unit load
-    cornering_stiffness: float = 12.0  # c_y, per radian and unit load
-    shape: float = 1.6                # C of the magic formula
-    curvature: float = 0.0            # E of the magic formula
-    v_min: float = 1.0                # m/s, floor of the speeds that slips divide by
+    mass: float = param(1615.0, "kg", "vehicle mass with driver", 100.0, 1e5)
+    lf: float = param(1.052, "m", "centre of gravity to the front axle", 0.1, 10.0)
+    lr: float = param(1.578, "m", "centre of gravity to the rear axle", 0.1, 10.0)
+    track_front: float = param(1.54, "m", "front track width", 0.5, 5.0)
+    track_rear: float = param(1.51, "m", "rear track width", 0.5, 5.0)
+    cg_height: float = param(0.55, "m", "height of the centre of gravity", 0.05, 5.0)
+    yaw_inertia: float = param(2627.0, "kg m^2", "moment of inertia about the vertical axis", 10.0, 1e6)
+    wheel_radius: float = param(0.316, "m", "effective rolling radius of the tires", 0.1, 2.0)
+    wheel_inertia: float = param(1.2, "kg m^2", "inertia of one wheel with tire and brake disc", 0.05, 100.0)
+    drag_area: float = param(0.66, "m^2", "drag coefficient times frontal area, c_d A", 0.0, 20.0)
+    air_density: float = param(1.2, "kg/m^3", "density of the air", 0.5, 2.0)
+    rolling_resistance: float = param(0.012, "", "rolling resistance coefficient", 0.0, 0.1)
+    slip_stiffness: float = param(18.0, "1", "longitudinal slip stiffness c_x, per unit slip and unit load", 1.0, 100.0)
+    cornering_stiffness: float = param(12.0, "1/rad", "cornering stiffness c_y, per radian and unit load", 1.0, 100.0)
+    shape_x: float = param(1.6, "", "shape factor C of the longitudinal magic-formula curve", 1.0, 2.0)
+    curvature_x: float = param(0.0, "", "curvature factor E of the longitudinal curve", -10.0, 1.0)
+    shape_y: float = param(1.6, "", "shape factor C of the lateral magic-formula curve", 1.0, 2.0)
+    curvature_y: float = param(0.0, "", "curvature factor E of the lateral curve", -10.0, 1.0)
+    roll_share_front: float = param(0.6, "", "the front axle's share of the lateral load transfer (roll stiffness distribution)", 0.0, 1.0)
+    steering_ratio: float = param(14.0, "", "steering-wheel angle per angle at the front wheels (a bus steering_wheel signal is divided by it)", 1.0, 50.0)
+    roll_gradient: float = param(0.0065, "rad per m/s^2", "body roll per unit lateral acceleration (0.064 rad per g)", 0.0, 0.05)
+    pitch_gradient: float = param(0.0045, "rad per m/s^2", "body pitch per unit longitudinal acceleration (0.044 rad per g)", 0.0, 0.05)
+    v_min: float = param(1.0, "m/s", "floor of the speeds that the slips divide by", 0.1, 10.0)
+
+    def __post_init__(self):
+        check_fields(self, "vehicle")
 
     def array(self) -> np.ndarray:
         return np.array(astuple(self), dtype=np.float64)
 
 
 # indices into VehicleParams.array()
-(P_M, P_LF, P_LR, P_BF, P_BR, P_H, P_IZ, P_R, P_J, P_CDA, P_RHO, P_FR, P_CX, P_CY, P_C, P_E,
- P_VMIN) = range(17)
+(P_M, P_LF, P_LR, P_BF, P_BR, P_H, P_IZ, P_R, P_J, P_CDA, P_RHO, P_FR, P_CX, P_CY, P_CXS, P_EX, P_CYS, P_EY,
+ P_ROLL_F, P_STEER, P_ROLL, P_PITCH, P_VMIN) = range(23)
 
 
 @jit
@@ -91,16 +122,23 @@ def magic(y, c, e):
 
 
 @jit
-def tire(sx, sy, mu, c, e):
-    """Normalised forces (F_x, F_y) / F_z and sensitivities d/dmu of them."""
+def tire(sx, sy, mu, cx, ex, cy, ey):
+    """Normalised forces (F_x, F_y) / F_z and sensitivities d/dmu of them.
+
+    The longitudinal and the lateral curve each have their own shape and
+    curvature factors (``cx``, ``ex`` and ``cy``, ``ey``), both at the
+    combined normalised slip.
+    """
     s = math.sqrt(sx * sx + sy * sy)
     if s < 1e-12:
         return sx, sy, 0.0, 0.0
     y = s / mu
-    g, dg = magic(y, c, e)
-    f = mu * g
-    sens = g - y * dg
-    return f * sx / s, f * sy / s, sens * sx / s, sens * sy / s
+    gx, dgx = magic(y, cx, ex)
+    if cy == cx and ey == ex:
+        gy, dgy = gx, dgx
+    else:
+        gy, dgy = magic(y, cy, ey)
+    return mu * gx * sx / s, mu * gy * sy / s, (gx - y * dgx) * sx / s, (gy - y * dgy) * sy / s
 
 
 @jit
@@ -139,7 +177,7 @@ def dynamics(x, u, mu, p, dx, aux, sweeps=2):
             yi = (p[P_BF] if front else p[P_BR]) * (0.5 if i % 2 == 0 else -0.5)
             static = m * G * (lr if front else lf) / wb * 0.5
             long_shift = -m * ax * p[P_H] / wb * 0.5 if front else m * ax * p[P_H] / wb * 0.5
-            axle_share = lr / wb if front else lf / wb
+            axle_share = p[P_ROLL_F] if front else 1.0 - p[P_ROLL_F]
             lat_shift = m * ay * p[P_H] / (p[P_BF] if front else p[P_BR]) * axle_share
             fz = static + long_shift + (-lat_shift if i % 2 == 0 else lat_shift)
             fz = max(fz, 50.0)
@@ -153,7 +191,8 @@ def dynamics(x, u, mu, p, dx, aux, sweeps=2):
             kappa = (x[2 + i] * rad - ul) / den
             kappa = min(max(kappa, -1.0), 1.0)
             tan_a = -wl / den
-            fxn, fyn, sxn, syn = tire(p[P_CX] * kappa, p[P_CY] * tan_a, mu[i], p[P_C], p[P_E])
+            fxn, fyn, sxn, syn = tire(p[P_CX] * kappa, p[P_CY] * tan_a, mu[i], p[P_CXS], p[P_EX], p[P_CYS],
+                                      p[P_EY])
             fxw = fxn * fz
             fyw = fyn * fz
             fxb = fxw * cd - fyw * sd

@@ -20,10 +20,12 @@ from collections import deque
 import numpy as np
 
 import dbn
+import dbn.road
 from dbn.paper import CAMERA_CLASSES
 from sensors import Evidence
 
-from .filter import Posterior, Posteriors, _value, apply_event, default_readers, event_time, read, rejected
+from .config import load_config
+from .filter import Posterior, Posteriors, _value, apply_event, event_time, read, rejected
 
 _PAVEMENT_OF = {"AD": 0, "AW": 0, "CD": 1, "CW": 1, "CbD": 2, "CbW": 2}
 _WEATHER_OF = {"AD": 0, "AW": 1, "CD": 0, "CW": 1, "CbD": 0, "CbW": 1, "S": 2}
@@ -32,9 +34,9 @@ _WEATHER_OF = {"AD": 0, "AW": 1, "CD": 0, "CW": 1, "CbD": 0, "CbW": 1, "S": 2}
 class _Synchronised:
     """The latest reading of every sensor, and the camera frame delayed by d_t = s / v_t."""
 
-    def __init__(self, look_ahead: float = 6.3):
-        self.look_ahead = look_ahead
-        self.readers = default_readers()
+    def __init__(self, config):
+        self.look_ahead = config.look_ahead
+        self.readers = config.readers()
         self.frames: deque = deque()  # (t, evidence)
         self.latest: dict = {}
         self.speed = math.nan
@@ -120,9 +122,12 @@ class StaticBaseline(_PerSample):
     NODES = {"camera": "S_C", "rcs_left": "S_RCS1", "rcs_right": "S_RCS2", "air_temperature": "S_T",
              "friction_observer": "S_FO"}
 
-    def __init__(self, camera=None, fo_hold: float = 0.1):
-        self.net = dbn.paper_network(camera=camera)
-        self.sync = _Synchronised()
+    def __init__(self, config=None, fo_hold: float = 0.1):
+        """``config``: a car's configuration (as for ``RoadFilter``): its camera matrix, tables,
+        sensors and look-ahead."""
+        self.config = cfg = load_config(config)
+        self.net = dbn.road.paper_slice(cfg.camera_matrix, cfg.tables)
+        self.sync = _Synchronised(cfg)
         self.fo_hold = fo_hold
 
     def _evidence(self) -> dict:
@@ -149,9 +154,10 @@ class StaticBaseline(_PerSample):
 class CameraOnly(_PerSample):
     """The camera alone: its delayed label as pavement and weather (mu_max from Table 4 given them)."""
 
-    def __init__(self):
-        self.sync = _Synchronised()
-        self.mu_table = dbn.paper_network().cpts["mu_max"].table
+    def __init__(self, config=None):
+        self.config = cfg = load_config(config)
+        self.sync = _Synchronised(cfg)
+        self.mu_table = dbn.road.paper_slice(tables=cfg.tables).cpts["mu_max"].table
 
     def _posterior(self, status="ok") -> Posterior:
         cam = self.sync.camera()

@@ -44,6 +44,8 @@ import dbn
 from dbn.dynamic import STATUS_TEXT
 from sensors import AcousticSensor, AirTemperature, Camera, FrictionClass, Speed, readings
 
+from .config import MAX_LOOK_AHEAD, MAX_REORDER_WINDOW, Config, load_config
+
 #: Events per call of the batch kernel in ``update_many``.
 BATCH_SPAN = 16384
 SENSORS = ("camera", "rcs_left", "rcs_right", "air_temperature", "friction_observer", "speed")
@@ -51,10 +53,6 @@ MU_EDGES = np.array(readings.MU_EDGES)
 #: Event times beyond +-1e10 s (about 317 years from the epoch) are refused: the odometer and
 #: the time steps stay finite, and a time that large is a unit error (nanoseconds read as seconds).
 MAX_TIME = 1e10
-#: Upper bounds of the filter's settings: a longer reorder window keeps unbounded history,
-#: a longer look-ahead is no camera's.
-MAX_REORDER_WINDOW = 60.0
-MAX_LOOK_AHEAD = 1000.0
 
 
 def default_readers(camera: Camera | None = None, rcs=None, air: AirTemperature | None = None,
@@ -305,21 +303,31 @@ class FilterStatus:
 class RoadFilter:
     """The dynamic road filter of one drive: raw sensor events in, :class:`Posterior` out (module docstring)."""
 
-    def __init__(self, model: dbn.DynamicNetwork | None = None, reorder_window: float = 0.5,
-                 look_ahead: float = 6.3, camera: Camera | None = None,
+    def __init__(self, model: dbn.DynamicNetwork | None = None, reorder_window: float | None = None,
+                 look_ahead: float | None = None, camera: Camera | None = None,
                  rcs: tuple[AcousticSensor, AcousticSensor] | None = None,
-                 air: AirTemperature | None = None, speed: Speed | None = None):
-        self.reorder_window = number("reorder_window [s]", reorder_window, 0.0, MAX_REORDER_WINDOW)
-        self.look_ahead = number("look_ahead [m]", look_ahead, 0.0, MAX_LOOK_AHEAD)
+                 air: AirTemperature | None = None, speed: Speed | None = None, config=None):
+        """``config``: a car's configuration (a TOML file's path, a mapping of its tables or a
+        ``streams.Config``; default: the defaults). It sets the model, the sensors' reading models,
+        the friction observer, ``reorder_window`` (s) and ``look_ahead`` (m); an argument given
+        here wins over it."""
+        self.config = cfg = load_config(config)
+        self.reorder_window = number("reorder_window [s]", cfg.reorder_window if reorder_window is None
+                                     else reorder_window, 0.0, MAX_REORDER_WINDOW)
+        self.look_ahead = number("look_ahead [m]", cfg.look_ahead if look_ahead is None else look_ahead,
+                                 0.0, MAX_LOOK_AHEAD)
         if model is not None and not isinstance(model, dbn.DynamicNetwork):
             raise ValueError(f"model must be a dbn.DynamicNetwork (dbn.road_model()), got {type(model).__name__}")
-        self.model = model or dbn.road_model()
-        self.readers = default_readers(camera, rcs, air, speed)
+        self.model = model or cfg.road_model()
+        readers = cfg.readers()
+        self.readers = default_readers(camera or readers["camera"],
+                                       rcs or (readers["rcs_left"], readers["rcs_right"]),
+                                       air or readers["air_temperature"], speed or readers["speed"])
         self._filter = self.model.filter()
         self._dyn = _Dynamic()
         self._history: deque = deque()  # (event, filter state before it, dynamic state before it)
         self.status = FilterStatus()
-        self.observer = None  # the friction observer, made by the first update_bus
+        self.observer = None  # the friction observer of the configured car, made by the first update_bus
         self._bus_t = -math.inf
 
     # -- readings ------------------------------------------------------------
@@ -412,9 +420,7 @@ class RoadFilter:
         """
         t = event_time(t)
         if self.observer is None:
-            from sensors.observer import FrictionObserver  # filterpy only for bus signals
-
-            self.observer = FrictionObserver()
+            self.observer = self.config.friction_observer()
             self._bus_t = -math.inf
         values = self.observer.limits.check(steering, torques, omegas, yaw_rate, ax, ay)  # raises before any change
         if t <= self._bus_t:
@@ -657,8 +663,8 @@ class RoadFilter:
     def snapshot(self) -> dict:
         """Everything needed to resume exactly: a dict of plain values and arrays (picklable)."""
         return {
-            "version": 1, "reorder_window": self.reorder_window, "look_ahead": self.look_ahead,
-            "model": self.model, "readers": self.readers, "state": self._filter.state.copy(),
+            "version": 2, "reorder_window": self.reorder_window, "look_ahead": self.look_ahead,
+            "config": self.config, "model": self.model, "readers": self.readers, "state": self._filter.state.copy(),
             "dynamic": self._dyn.copy(),
             "history": [(e, s.copy(), d.copy()) for e, s, d in self._history],
             "status": self.status.copy(),
@@ -672,8 +678,8 @@ class RoadFilter:
         A snapshot with a missing or mistyped entry, or whose belief is not
         finite, non-negative and normalised, raises ``ValueError``.
         """
-        if not isinstance(snapshot, dict) or snapshot.get("version") != 1:
-            raise ValueError("not a RoadFilter snapshot (version 1)")
+        if not isinstance(snapshot, dict) or snapshot.get("version") != 2:
+            raise ValueError("not a RoadFilter snapshot of this roadbn (version 2)")
         missing = sorted(set(_SNAPSHOT_TYPES) - set(snapshot))
         if missing:
             raise ValueError(f"RoadFilter snapshot: missing {', '.join(missing)}")
@@ -682,7 +688,7 @@ class RoadFilter:
                 raise ValueError(f"RoadFilter snapshot: {key} is a {type(snapshot[key]).__name__}, "
                                  f"not a {kind.__name__ if isinstance(kind, type) else kind[0].__name__}")
         f = cls(model=snapshot["model"], reorder_window=snapshot["reorder_window"],
-                look_ahead=snapshot["look_ahead"])
+                look_ahead=snapshot["look_ahead"], config=snapshot["config"])
         readers = snapshot["readers"]
         if set(readers) != set(f.readers):
             raise ValueError(f"RoadFilter snapshot: readers must name {sorted(f.readers)}")
@@ -712,7 +718,7 @@ class RoadFilter:
         return f
 
 
-_SNAPSHOT_TYPES = {"reorder_window": (Real,), "look_ahead": (Real,), "model": dbn.DynamicNetwork,
+_SNAPSHOT_TYPES = {"reorder_window": (Real,), "look_ahead": (Real,), "config": Config, "model": dbn.DynamicNetwork,
                    "readers": dict, "state": np.ndarray, "dynamic": _Dynamic, "history": list,
                    "status": FilterStatus, "bus_t": (Real,), "observer": object}
 

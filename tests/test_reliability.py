@@ -147,7 +147,7 @@ def test_restore_refuses_broken_snapshots():
     f = RoadFilter()
     f.update(0.0, "speed", 10.0)
     snap = f.snapshot()
-    for key in ("state", "dynamic", "model", "history"):
+    for key in ("state", "dynamic", "model", "history", "config"):
         broken = dict(snap)
         del broken[key]
         with pytest.raises(ValueError, match=f"missing {key}"):
@@ -158,7 +158,7 @@ def test_restore_refuses_broken_snapshots():
     with pytest.raises(ValueError, match="state is a list"):
         RoadFilter.restore(dict(snap, state=[0.0]))
     with pytest.raises(ValueError, match="not a RoadFilter snapshot"):
-        RoadFilter.restore({"version": 2})
+        RoadFilter.restore({"version": 1})
     g = RoadFilter.restore(pickle.loads(pickle.dumps(snap)))
     np.testing.assert_array_equal(g._filter.state, f._filter.state)
 

@@ -13,30 +13,48 @@ from sensors.vehicle import VehicleParams, tire
 COL = {n: i for i, n in enumerate(SIGNALS)}
 
 
+CURVES = {"default": VehicleParams(), "own curves": VehicleParams(shape_x=1.65, curvature_x=0.3, shape_y=1.3,
+                                                               curvature_y=-0.8)}
+
+
+@pytest.mark.parametrize("curves", CURVES)
 @pytest.mark.parametrize("mu", [0.3, 0.6, 1.0])
-def test_magic_formula_peak_and_slope(mu):
-    p = VehicleParams()
+def test_magic_formula_peak_and_slope(mu, curves):
+    p = CURVES[curves]
+    c = (p.shape_x, p.curvature_x, p.shape_y, p.curvature_y)
     fz = 4000.0
     kappas = np.linspace(0, 1, 20001)
-    fx = np.array([tire(p.slip_stiffness * k, 0.0, mu, p.shape, p.curvature)[0] for k in kappas]) * fz
+    fx = np.array([tire(p.slip_stiffness * k, 0.0, mu, *c)[0] for k in kappas]) * fz
     assert fx.max() == pytest.approx(mu * fz, rel=1e-6)
+    fy = np.array([tire(0.0, p.cornering_stiffness * math.tan(a), mu, *c)[1] for a in kappas * 0.5]) * fz
+    assert fy.max() == pytest.approx(mu * fz, rel=1e-6)
     h = 1e-7
-    slope = tire(p.slip_stiffness * h, 0.0, mu, p.shape, p.curvature)[0] * fz / h
+    slope = tire(p.slip_stiffness * h, 0.0, mu, *c)[0] * fz / h
     assert slope == pytest.approx(p.slip_stiffness * fz, rel=1e-6)
-    alpha = 1e-7
-    lateral = tire(0.0, p.cornering_stiffness * math.tan(alpha), mu, p.shape, p.curvature)[1] * fz / alpha
+    lateral = tire(0.0, p.cornering_stiffness * math.tan(h), mu, *c)[1] * fz / h
     assert lateral == pytest.approx(p.cornering_stiffness * fz, rel=1e-6)
 
 
-def test_sensitivity_is_the_derivative_in_mu():
-    p = VehicleParams()
+@pytest.mark.parametrize("curves", CURVES)
+def test_sensitivity_is_the_derivative_in_mu(curves):
+    p = CURVES[curves]
+    c = (p.shape_x, p.curvature_x, p.shape_y, p.curvature_y)
     for sx, sy, mu in ((0.3, 0.1, 0.8), (2.0, -1.0, 0.5), (0.05, 0.0, 1.0)):
-        _, _, dx, dy = tire(sx, sy, mu, p.shape, p.curvature)
+        _, _, dx, dy = tire(sx, sy, mu, *c)
         h = 1e-6
-        up = tire(sx, sy, mu + h, p.shape, p.curvature)
-        down = tire(sx, sy, mu - h, p.shape, p.curvature)
+        up = tire(sx, sy, mu + h, *c)
+        down = tire(sx, sy, mu - h, *c)
         assert dx == pytest.approx((up[0] - down[0]) / (2 * h), rel=1e-5, abs=1e-9)
         assert dy == pytest.approx((up[1] - down[1]) / (2 * h), rel=1e-5, abs=1e-9)
+
+
+def test_vehicle_parameters_out_of_range_are_refused():
+    with pytest.raises(ValueError, match=r"vehicle.mass = -5.0 must be a number within 100..100000 kg"):
+        VehicleParams(mass=-5.0)
+    with pytest.raises(ValueError, match="vehicle.roll_share_front"):
+        VehicleParams(roll_share_front=1.2)
+    with pytest.raises(ValueError, match="vehicle.lf"):
+        VehicleParams(lf=float("nan"))
 
 
 def test_coasting_loses_speed_only_to_the_resistances():
