@@ -106,15 +106,43 @@ def cmd_replay(args) -> int:
     pa.set_memory_pool(pa.system_memory_pool())
     try:
         n = replay(args.log, args.out, every=args.every, progress=not args.quiet, time_unit=args.time_unit,
-                   max_gap=args.max_gap)
+                   max_gap=args.max_gap, bus=args.bus, config=args.config)
     except LogError as err:
         raise UsageError(str(err)) from None
     print(f"wrote {n:,} rows to {args.out}")
     return 0
 
 
+def _config(path):
+    from .config import ConfigError, load_config
+
+    try:
+        return load_config(path)
+    except ConfigError as err:
+        raise UsageError(str(err)) from None
+
+
+def cmd_config(args) -> int:
+    from .config import default_toml, to_toml
+
+    if args.check:
+        config = _config(args.check)
+        print(f"{args.check}: valid (digest {config.digest()})")
+        return 0
+    text = default_toml() if args.config is None else to_toml(_config(args.config), header=(
+        f"roadbn configuration resolved from {args.config}: every key, the file's values and the defaults."))
+    if args.out:
+        out = check_output(args.out, (".toml",))
+        with atomic_file(out) as tmp:
+            tmp.write_text(text)
+        print(f"wrote {out}")
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
 def cmd_simulate(args) -> int:
-    from .scenarios import describe, simulate_scenario
+    from .scenarios import describe, simulate_drive
 
     if args.list:
         print(describe())
@@ -123,28 +151,36 @@ def cmd_simulate(args) -> int:
         raise UsageError("give --scenario NAME and -o LOG (or --list)")
     out = _check_output(args.out, ".parquet")
     truth = _check_output(args.truth, ".parquet")
+    bus = _check_output(args.bus, ".parquet")
+    config = _config(args.config)
     try:
-        log, table = simulate_scenario(args.scenario, seed=args.seed)
+        sim = simulate_drive(args.scenario, seed=args.seed, config=config, observer_events=bus is None)
     except ValueError as err:
         raise UsageError(str(err)) from None
-    write_table_atomic(log, out)
-    print(f"wrote {log.num_rows:,} events to {out}")
+    write_table_atomic(sim.log, out)
+    print(f"wrote {sim.log.num_rows:,} events to {out}"
+          + (" (no friction-observer events: replay it with --bus)" if bus else ""))
     if truth:
-        write_table_atomic(table, truth)
-        print(f"wrote {table.num_rows:,} truth rows to {truth}")
+        write_table_atomic(sim.truth, truth)
+        print(f"wrote {sim.truth.num_rows:,} truth rows to {truth}")
+    if bus:
+        write_table_atomic(sim.bus, bus)
+        print(f"wrote {sim.bus.num_rows:,} bus samples to {bus}")
     return 0
 
 
 def cmd_demo(args) -> int:
     from .demo import format_table, run_demo
 
+    config = _config(args.config)
     try:
-        result = run_demo(args.out, seed=args.seed, plot=not args.no_plot, scenario=args.scenario)
+        result = run_demo(args.out, seed=args.seed, plot=not args.no_plot, scenario=args.scenario, config=config)
     except ValueError as err:
         raise UsageError(str(err)) from None
     what = "The paper's test-track drive" if args.scenario == "test-track" else f"The {args.scenario} drive"
-    print(f"{what}, simulated (seed {args.seed}), replayed three ways; "
-          "the camera matrix is the illustrative one")
+    camera = "the configured" if args.config else "the illustrative"
+    print(f"{what}, simulated (seed {args.seed}) with its bus signals, the friction observer run inside the "
+          f"replay; replayed three ways; {camera} camera matrix")
     print(format_table(result["metrics"]))
     for f in result["files"]:
         print(f"wrote {f}")
@@ -177,6 +213,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --every: no grid rows more than SECONDS after the latest event (default 60)")
     p.add_argument("--time-unit", choices=["s", "ms", "us", "ns"],
                    help="the unit of numeric times in column t (required for integer times)")
+    p.add_argument("--bus", metavar="BUS", help="a bus table (.parquet or Arrow IPC): run the car's friction "
+                                               "observer on it inside the replay, one per drive")
+    p.add_argument("--config", metavar="CAR.toml", help="the car's configuration (see roadbn config)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_replay)
 
@@ -187,6 +226,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--out", metavar="LOG.parquet", help="the event log to write")
     p.add_argument("--truth", metavar="TRUTH.parquet", help="also write the truth table")
     p.add_argument("--seed", type=int, default=0, help="the random seed (default 0)")
+    p.add_argument("--bus", metavar="BUS.parquet", help="also write the bus table; the event log then holds no "
+                                                       "friction-observer events (replay runs the observer)")
+    p.add_argument("--config", metavar="CAR.toml", help="simulate this car and its sensors (see roadbn config)")
     p.add_argument("--list", action="store_true", help="name and describe the scenarios")
     p.set_defaults(func=cmd_simulate)
 
@@ -198,7 +240,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="the random seed (default 0)")
     p.add_argument("--no-plot", action="store_true", help="skip the picture (no matplotlib needed)")
     p.add_argument("--scenario", default="test-track", help="another scenario (see roadbn simulate --list)")
+    p.add_argument("--config", metavar="CAR.toml", help="simulate and replay this car and its sensors")
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("config", help="print the complete default configuration file (or check one)",
+                       description="Print the configuration file of a car: every table and key with its unit, "
+                                   "meaning and allowed range. With --config, the file's values resolved "
+                                   "(the rest at their defaults); with --check, only validate it.")
+    p.add_argument("--config", metavar="CAR.toml", help="resolve this file instead of the defaults")
+    p.add_argument("--check", metavar="CAR.toml", help="validate this file and print its digest")
+    p.add_argument("-o", "--out", metavar="FILE.toml", help="write the file instead of printing it")
+    p.set_defaults(func=cmd_config)
     return parser
 
 

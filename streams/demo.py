@@ -1,8 +1,10 @@
 """``roadbn demo``: the paper's experiment, reproduced on the simulated test-track drive
 (or, with ``--scenario``, on another scenario).
 
-It simulates the test-track drive, replays it with the camera alone, the
-paper's static network and the dynamic filter, and prints the paper's Table 7
+It simulates the test-track drive (sensor events and the vehicle's bus
+signals), replays it with the camera alone, the paper's static network and
+the dynamic filter, the friction observer running on the bus signals inside
+each replay, and prints the paper's Table 7
 for all three (accuracy and average Hellinger distance for pavement and
 weather) with, for mu_max, the average Wasserstein distance to the true class
 and the coverage and mean width of the 90 % credible interval. It writes the
@@ -21,10 +23,11 @@ from dbn.domain import hellinger_to_truth
 from sensors.readings import PAVEMENTS, WEATHERS
 
 from .baseline import CameraOnly, StaticBaseline
+from .config import load_config
 from .files import write_table_atomic
 from .filter import RoadFilter
 from .replay import replay
-from .scenarios import simulate_scenario
+from .scenarios import simulate_drive
 
 METHODS = {"camera": CameraOnly, "static": StaticBaseline, "dynamic": RoadFilter}
 LABELS = {"camera": "Camera alone", "static": "Static BN (paper)", "dynamic": "Dynamic BN (roadbn)"}
@@ -83,17 +86,24 @@ def format_table(metrics: dict) -> str:
 
 
 def run_demo(out_dir, seed: int = 0, plot: bool = True, progress: bool = False,
-             scenario: str = "test-track") -> dict:
+             scenario: str = "test-track", config=None) -> dict:
+    """Simulate ``scenario`` with the car of ``config`` (its event log without observer events,
+    and its bus table), replay it three ways with the friction observer running on the bus table
+    inside each replay, and score them; returns the metrics and the files written."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    log, truth = simulate_scenario(scenario, seed=seed)
+    cfg = load_config(config)
+    sim = simulate_drive(scenario, seed=seed, config=cfg, observer_events=False)
+    truth = sim.truth
     log_path, truth_path = out / f"{scenario}.parquet", out / f"{scenario}-truth.parquet"
-    write_table_atomic(log, log_path)
-    write_table_atomic(truth, truth_path)
+    bus_path = out / f"{scenario}-bus.parquet"
+    for table, path in ((sim.log, log_path), (truth, truth_path), (sim.bus, bus_path)):
+        write_table_atomic(table, path)
     estimates = {}
     for method, factory in METHODS.items():
         path = out / f"estimates-{method}.parquet"
-        replay(log_path, path, make_filter=factory, progress=progress)
+        replay(log_path, path, make_filter=lambda: factory(config=cfg), progress=progress, bus=bus_path,
+               config=cfg)
         estimates[method] = pq.read_table(path)
     metrics = evaluate(truth, estimates)
     if plot:

@@ -408,16 +408,20 @@ class RoadFilter:
 
     def update_bus(self, t: float, steering: float, torques, omegas, yaw_rate: float, ax: float,
                    ay: float) -> Posterior:
-        """A 100 Hz sample of the vehicle bus (units and signs in :mod:`sensors.vehicle`).
+        """A sample of the vehicle bus (units and signs in :mod:`sensors.vehicle`; steering at the wheels).
 
-        The friction observer of ``sensors`` runs inside on these samples; while
-        it emits, its estimate enters as a ``friction_observer`` event at ``t``.
+        The friction observer of the configured car runs inside on these
+        samples, each with the time step since the previous one; while it
+        emits, its estimate enters as a ``friction_observer`` event at ``t``.
         The observer is itself a filter, so bus samples must come in order: a
         late one is rejected. A signal that is missing, not a number or outside
         its plausible range (``sensors.observer.BusLimits``) raises
         ``ValueError`` and changes nothing; an observer whose state stops being
-        finite starts afresh, and the sample's status says so.
+        finite starts afresh, and the sample's status says so. Replay with a bus
+        table (``streams.bus``) does the same.
         """
+        from .bus import OBSERVER_RESET
+
         t = event_time(t)
         if self.observer is None:
             self.observer = self.config.friction_observer()
@@ -428,14 +432,12 @@ class RoadFilter:
             self._count(status)
             return rejected(self.current(), t, status)
         resets = self.observer.resets
-        estimate = self.observer.step_checked(values)
+        estimate = self.observer.step_checked(values, None if self._bus_t == -math.inf else t - self._bus_t)
         self._bus_t = t
-        post = self.predict(t) if estimate is None else self.update(t, "friction_observer", estimate.mu)
         if self.observer.resets != resets:
             self.status.observer_resets += 1
-            post = dataclasses.replace(post, status="friction observer reset: its state stopped being finite; "
-                                                    "it starts afresh from the next sample")
-        return post
+            return dataclasses.replace(self.predict(t), status=OBSERVER_RESET)
+        return self.predict(t) if estimate is None else self.update(t, "friction_observer", estimate.mu)
 
     def predict(self, t: float) -> Posterior:
         """The belief at ``t`` without new evidence (deferred frames due by then are applied)."""

@@ -36,10 +36,9 @@ import pyarrow as pa
 import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
-import dbn
-
+from .bus import OBSERVER_RESET, SILENT
 from .files import OutputError, check_output, commit, temp_beside
-from .filter import SENSORS, RoadFilter, default_readers, mu_intervals, mu_means, valid_mask
+from .filter import SENSORS, RoadFilter, mu_intervals, mu_means, valid_mask
 
 STATES = {"R": ("asphalt", "concrete", "cobblestone"), "W": ("dry", "wet", "snow"),
           "T": ("1", "2", "3", "4"), "P": ("yes", "no")}
@@ -295,14 +294,21 @@ class _DriveReplay:
         self.o_t = np.empty(0)
         self.o_sensor: list = []
         self.o_status: list = []
+        self.o_row: list = []   # None: an ordinary row; False: no row; text: the row's status
         self.o_num = np.empty((0, 21))  # 20 probabilities, log-evidence
         self.o_done = np.empty(0, bool)
         # the time grid
         self.g0 = math.nan
         self.last_applied = -math.inf
 
-    def push(self, times: np.ndarray, sensors: list, values, scores: list) -> list[pa.RecordBatch]:
-        readings = [self.f.parse(t, s, v, sc) for t, s, v, sc in zip(times.tolist(), sensors, values, scores)]
+    def push(self, times: np.ndarray, sensors: list, values, scores: list, given: list | None = None,
+             rows: list | None = None) -> list[pa.RecordBatch]:
+        """Events in arrival order. ``given`` holds, per event, a reading decided already (a
+        rejection text, or ``PREDICT``) or None (the reading is parsed here); ``rows`` per event,
+        None for an ordinary row, False for none (a step without evidence that writes nothing), or
+        the text that replaces the row's status."""
+        readings = [self.f.parse(t, s, v, sc) if given is None or given[i] is None else given[i]
+                    for i, (t, s, v, sc) in enumerate(zip(times.tolist(), sensors, values, scores))]
         valid = valid_mask(readings)
         vt = np.where(valid, times, -math.inf)
         prev = np.maximum.accumulate(np.concatenate([[self.latest], vt]))
@@ -329,6 +335,7 @@ class _DriveReplay:
             self.o_t = np.concatenate([self.o_t, times])
             self.o_sensor += list(sensors)
             self.o_status += [""] * n
+            self.o_row += [None] * n if rows is None else rows
             self.o_num = np.concatenate([self.o_num, np.empty((n, 21))])
             self.o_done = np.concatenate([self.o_done, np.zeros(n, bool)])
         cut = self.latest - self.window
@@ -360,7 +367,9 @@ class _DriveReplay:
         self.o_num[pos, :20] = np.concatenate([posts.R, posts.W, posts.T, posts.P, posts.mu], axis=1)
         self.o_num[pos, 20] = posts.log_evidence
         for k, p in enumerate(pos.tolist()):
-            self.o_status[p] = "reordered: " + posts.status[k] if late[k] else posts.status[k]
+            given = self.o_row[p]
+            self.o_status[p] = (given if isinstance(given, str) else
+                                "reordered: " + posts.status[k] if late[k] else posts.status[k])
         self.o_done[pos] = True
         return self._emit()
 
@@ -370,11 +379,13 @@ class _DriveReplay:
         k = int(pending[0]) if pending.size else len(self.o_done)
         if k == 0:
             return []
-        batch = estimate_batch(self.drive, self.o_t[:k], self.o_sensor[:k], self.o_status[:k], self.o_num[:k])
+        keep = [i for i, r in enumerate(self.o_row[:k]) if r is not False]
+        batch = estimate_batch(self.drive, self.o_t[keep], [self.o_sensor[i] for i in keep],
+                               [self.o_status[i] for i in keep], self.o_num[keep])
         self.emitted += k
         self.o_t, self.o_num, self.o_done = self.o_t[k:], self.o_num[k:], self.o_done[k:]
-        del self.o_sensor[:k], self.o_status[:k]
-        return [batch]
+        del self.o_sensor[:k], self.o_status[:k], self.o_row[:k]
+        return [batch] if keep else []
 
     def _run_grid(self, times: np.ndarray, readings: list, since: float, cut: float) -> list[pa.RecordBatch]:
         """The grid points in [since, cut) among the final events: a row every ``every`` seconds from the
@@ -522,18 +533,101 @@ def _runs(drives: list):
             start = i
 
 
+class _BusRows:
+    """The rows that one drive's bus samples add to its events, merged into them by time: a bus row
+    goes before the first event later than it (by the running latest time of the events so far,
+    so that a late event does not pull bus rows after it)."""
+
+    def __init__(self, times: np.ndarray, sensors: list, readings: list):
+        self.t, self.sensors, self.readings = times, sensors, readings
+        self.k = 0
+        self.latest = -math.inf
+
+    def merge(self, times, sensors, values, scores):
+        """The events of a batch with the bus rows due before them, and the ``given`` list of push."""
+        prefix = np.fmax.accumulate(np.concatenate([[self.latest], times]))[1:]
+        self.latest = float(prefix[-1]) if len(prefix) else self.latest
+        # before the first event later than the row (bus rows keep their order: by their running latest time)
+        rest = np.fmax.accumulate(np.concatenate([[-math.inf], self.t[self.k:]]))[1:]
+        pos = np.searchsorted(prefix, rest, side="right")
+        n_bus = int(np.searchsorted(pos, len(times), side="left"))  # rows due within this batch
+        return self._merged(times, sensors, values, scores, pos[:n_bus])
+
+    def rest(self):
+        return self._merged(np.empty(0), [], [], [], np.zeros(len(self.t) - self.k, np.int64))
+
+    def _merged(self, times, sensors, values, scores, pos):
+        n, m = len(times), len(pos)
+        if m == 0:
+            return times, sensors, values, scores, None, None
+        k = self.k
+        self.k += m
+        order = np.argsort(np.concatenate([np.arange(n, dtype=np.float64), pos - 0.5]), kind="stable").tolist()
+        bus_given, bus_rows = [], []
+        for r in self.readings[k:k + m]:
+            if isinstance(r, float) or r is OBSERVER_RESET or r is SILENT:
+                bus_given.append(None if isinstance(r, float) else PREDICT)
+                bus_rows.append(OBSERVER_RESET if r is OBSERVER_RESET else (False if r is SILENT else None))
+            else:   # the text of a rejected sample
+                bus_given.append(r)
+                bus_rows.append(None)
+        merged = (np.concatenate([times, self.t[k:k + m]]), list(sensors) + self.sensors[k:k + m],
+                  list(values) + [r if isinstance(r, float) else math.nan for r in self.readings[k:k + m]],
+                  list(scores) + [None] * m, [None] * n + bus_given, [None] * n + bus_rows)
+        return (merged[0][order], *([col[i] for i in order] for col in merged[1:]))
+
+
+PREDICT = ("predict", None, None)
+
+
+def read_bus(path, config, time_unit: str | None = None) -> dict:
+    """A bus table (``streams.bus``) by drive: drive id -> :class:`~streams.bus.DriveBus` ('' without
+    a drive column). Raises :class:`LogError` naming the file and the column."""
+    from .bus import DriveBus, bus_values, check_bus_schema
+
+    path = Path(path)
+    schema, _, raw = _open(path)
+    check_bus_schema(schema, path, LogError)
+    t_kind = schema.field("t").type
+    if pa.types.is_integer(t_kind) and time_unit is None:
+        raise LogError(f"{path}: bus column 't' holds integers ({t_kind}); say their unit with --time-unit")
+    if not (pa.types.is_floating(t_kind) or pa.types.is_integer(t_kind) or pa.types.is_timestamp(t_kind)):
+        raise LogError(f"{path}: bus column 't' has type {t_kind}; it must be float64 seconds or a timestamp")
+    if "drive" in schema.names and not _is_string(schema.field("drive").type):
+        raise LogError(f"{path}: bus column 'drive' has type {schema.field('drive').type}; it must be string")
+    batches = [b for _, b in _batches(path, raw)]
+    table = pa.Table.from_batches(batches, schema=schema)
+    drives = np.array(_drive_ids(path, table.combine_chunks().to_batches()[0], 0) if table.num_rows
+                      and "drive" in schema.names else [""] * table.num_rows, dtype=object)
+    t = _seconds(table.column("t").combine_chunks(), time_unit) if table.num_rows else np.empty(0)
+    values = bus_values(table, config)
+    out = {}
+    for d in dict.fromkeys(drives.tolist()):
+        rows = np.flatnonzero(drives == d)
+        out[d] = DriveBus(rows, t[rows], values[rows])
+    return out
+
+
 def replay(log, out, every: float | None = None, make_filter=None, progress: bool = True,
-           time_unit: str | None = None, max_gap: float = MAX_GAP) -> int:
+           time_unit: str | None = None, max_gap: float = MAX_GAP, bus=None, config=None) -> int:
     """Replay ``log`` into the estimate table ``out``; returns the number of rows written.
 
-    ``make_filter()`` makes each drive's filter (default: a :class:`RoadFilter` on one shared
-    ``dbn.road_model()``). ``every`` (seconds, at least ``MIN_EVERY``) writes a time grid per
-    drive instead of a row per event: from the drive's first valid event to its last, skipping
-    pauses of more than ``max_gap`` seconds without events. ``time_unit`` gives the unit of
-    numeric times (required for integer ones). Raises :class:`LogError` for a bad log or
-    argument and :class:`~streams.files.OutputError` for an output that cannot be written,
-    both before anything is written when they can be known then.
+    ``config`` is the car's configuration (``streams.config``: a TOML path, a mapping or a
+    Config). ``make_filter()`` makes each drive's filter (default: a :class:`RoadFilter` of
+    ``config``, the model and reading models shared by every drive). ``bus`` is a bus table
+    (``streams.bus``): the configured car's friction observer runs on each drive's samples,
+    one observer per drive, and its estimates enter as ``friction_observer`` rows; rejected
+    samples get rows of sensor ``bus``. ``every`` (seconds, at least ``MIN_EVERY``) writes a
+    time grid per drive instead of a row per event: from the drive's first valid event to its
+    last, skipping pauses of more than ``max_gap`` seconds without events. ``time_unit`` gives
+    the unit of numeric times (required for integer ones). Raises :class:`LogError` for a bad
+    log or argument and :class:`~streams.files.OutputError` for an output that cannot be
+    written, both before anything is written when they can be known then.
     """
+    from .bus import observe
+    from .config import ConfigError, load_config
+    from .filter import MAX_TIME
+
     log = Path(log)
     if every is not None and not (isinstance(every, (int, float)) and MIN_EVERY <= every < math.inf):
         raise LogError(f"--every must be at least {MIN_EVERY:g} seconds and finite, got {every!r}")
@@ -544,38 +638,65 @@ def replay(log, out, every: float | None = None, make_filter=None, progress: boo
     if every is not None and max_gap / every > GRID_PIECE:
         raise LogError(f"--max-gap / --every must be at most {GRID_PIECE:,} grid points per pause, "
                        f"got {max_gap:g} / {every:g}")
-    out = check_output(out, OUTPUT_SUFFIXES, inputs=[log])
+    try:
+        cfg = load_config(config)
+    except ConfigError as err:
+        raise LogError(str(err)) from None
+    inputs = [log] + ([Path(bus)] if bus is not None else [])
+    out = check_output(out, OUTPUT_SUFFIXES, inputs=inputs)
     writer = _Writer(out)  # the output's folder is known to take a file before any input is read
     ok = False
     try:
         schema, total, _ = _open(log)
         _check_schema(schema, log, time_unit)
+        buses = read_bus(bus, cfg, time_unit) if bus is not None else {}
         if make_filter is None:
-            model = dbn.road_model()
-            readers = default_readers()  # immutable: one set serves every drive
-
             def make_filter():
-                return RoadFilter(model=model, camera=readers["camera"], air=readers["air_temperature"],
-                                  rcs=(readers["rcs_left"], readers["rcs_right"]), speed=readers["speed"])
+                return RoadFilter(config=cfg)
+
+        unnamed = "" in buses   # a bus table without drive ids serves a log of one drive
+
+        def bus_rows(d):
+            key = d if d in buses else ("" if "" in buses else None)
+            if key is None and d == "" and len(buses) == 1:
+                key = next(iter(buses))  # a log without drive ids and a bus table of one drive
+            if key is None:
+                if unnamed and d != "":
+                    raise LogError(f"{bus}: the bus table has no 'drive' column, but the log has more than "
+                                   "one drive; give the bus rows their drive ids")
+                return None
+            return _BusRows(*observe(buses.pop(key), cfg.friction_observer(), MAX_TIME))
 
         grouped = _grouped_batches(log)
         bar = _Progress(total, progress)
-        drive = None
+        drive = rows = None
         done = 0
+
+        def finish():
+            if rows is not None:
+                for b in drive.push(*rows.rest()):
+                    writer.write(b)
+            for b in drive.finish():
+                writer.write(b)
+
         for _, drives, times, sensors, values, scores in read_events(log, time_unit, grouped):
             for d, lo, hi in _runs(drives):
                 if d != (drive.drive if drive else None):
                     if drive is not None:
-                        for b in drive.finish():
-                            writer.write(b)
+                        finish()
                     drive = _DriveReplay(d, make_filter(), every, max_gap)
-                for b in drive.push(times[lo:hi], sensors[lo:hi], values[lo:hi].tolist(), scores[lo:hi]):
+                    rows = bus_rows(d)
+                batch = (times[lo:hi], sensors[lo:hi], values[lo:hi].tolist(), scores[lo:hi])
+                for b in drive.push(*(rows.merge(*batch) if rows is not None else batch)):
                     writer.write(b)
             done += len(times)
             bar.show(done)
         if drive is not None:
-            for b in drive.finish():
-                writer.write(b)
+            finish()
+        for d in list(buses):  # drives with bus samples only
+            drive = _DriveReplay(d, make_filter(), every, max_gap)
+            rows = bus_rows(d)
+            finish()
         bar.show(done, final=True)
         ok = True
     except OSError as err:

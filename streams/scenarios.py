@@ -16,14 +16,16 @@ the true mu value).
 from __future__ import annotations
 
 import copy
+from dataclasses import dataclass
 
 import numpy as np
 import pyarrow as pa
 
 from dbn.paper import CAMERA_CLASSES
-from sensors import AcousticSensor, AirTemperature, Camera
-from sensors.observer import FrictionObserver
 from sensors.simulator import SIGNALS, Manoeuvre, simulate
+
+from .bus import WHEELS
+from .config import load_config
 
 LOOK_AHEAD = 6.3
 RATES = {"camera": 15.0, "rcs": 10.0, "air_temperature": 1.0, "speed": 50.0}
@@ -100,8 +102,28 @@ def _silent(dropouts, sensor: str, t: np.ndarray) -> np.ndarray:
     return quiet
 
 
-def simulate_scenario(name: str, seed: int = 0, drive: str | None = None):
+@dataclass(frozen=True)
+class Simulated:
+    """A simulated drive: its event log, its truth table and its bus table (``streams.bus``)."""
+
+    log: pa.Table
+    truth: pa.Table
+    bus: pa.Table
+
+
+def simulate_scenario(name: str, seed: int = 0, drive: str | None = None, config=None):
     """(event log, truth table) of a scenario, as pyarrow Tables (columns as in the module docstring)."""
+    sim = simulate_drive(name, seed, drive, config)
+    return sim.log, sim.truth
+
+
+def simulate_drive(name: str, seed: int = 0, drive: str | None = None, config=None,
+                   observer_events: bool = True) -> Simulated:
+    """A scenario simulated with the car and sensors of ``config`` (``streams.config``; default: the
+    defaults). With ``observer_events`` the event log holds the friction observer's estimates (at
+    50 Hz, the observer run on the bus signals); without, it has none and the bus table is the
+    observer's input (``roadbn replay --bus``)."""
+    cfg = load_config(config)
     sc = scenario(name)
     rng = np.random.default_rng(seed)
     segs = sc["segments"]
@@ -114,7 +136,7 @@ def simulate_scenario(name: str, seed: int = 0, drive: str | None = None):
             road.append((start, mu))
             start += length
     manoeuvres = [Manoeuvre(*m) for m in sc["manoeuvres"]]
-    bus = simulate(duration, sc["speed"], road, manoeuvres, seed=seed)
+    bus = simulate(duration, sc["speed"], road, manoeuvres, params=cfg.vehicle, seed=seed)
     t_bus = bus.signal("t")
     drive = drive or f"{name}-{seed}"
 
@@ -130,9 +152,10 @@ def simulate_scenario(name: str, seed: int = 0, drive: str | None = None):
         k = min(int(round(t * 100)), len(t_bus) - 1)
         events.append((t, "speed", float(bus.signal("speed")[k]), None))
     # camera: the road 6.3 m ahead, faults on their stretches
-    cam = Camera()
+    readers = cfg.readers()
+    cam = readers["camera"]
     for t in np.arange(0.02, duration, 1.0 / RATES["camera"]):
-        seg = segs[int(truth_at(at_time(t) + LOOK_AHEAD))]
+        seg = segs[int(truth_at(at_time(t) + cfg.look_ahead))]
         label = cam.sample(seg[1], seg[2], rng)
         for fault in sc["camera_faults"]:
             if (seg[1], seg[2]) == (fault["pavement"], fault["weather"]) and rng.random() < fault["probability"]:
@@ -140,7 +163,7 @@ def simulate_scenario(name: str, seed: int = 0, drive: str | None = None):
         events.append((t, "camera", float(label), None))
     # acoustic sensors: the wetness they report lags W by a random delay at each change
     for side, offset in (("rcs_left", 0.03), ("rcs_right", 0.07)):
-        rcs = AcousticSensor(side)
+        rcs = readers[side]
         times = np.arange(offset, duration, 1.0 / RATES["rcs"])
         weather_now = np.array([segs[int(i)][2] for i in truth_at(at_time(times))])
         pavement = np.array([segs[int(i)][1] for i in truth_at(at_time(times))])
@@ -154,17 +177,18 @@ def simulate_scenario(name: str, seed: int = 0, drive: str | None = None):
         for t, w, r in zip(times, reported, pavement):
             events.append((t, side, float(rcs.sample(str(w), str(r), rng)), None))
     # air temperature
-    air = AirTemperature()
+    air = readers["air_temperature"]
     for t in np.arange(0.5, duration, 1.0 / RATES["air_temperature"]):
         events.append((t, "air_temperature", air.sample(sc["air_temperature"], rng), None))
     # the friction observer on the bus signals
-    obs = FrictionObserver()
     col = {n: i for i, n in enumerate(SIGNALS)}
-    for k, row in enumerate(bus.signals):
-        est = obs.step(row[col["steering"]], row[2:6], row[6:10], row[col["yaw_rate"]], row[col["ax"]],
-                       row[col["ay"]])
-        if est is not None and k % 2 == 0:  # 50 Hz
-            events.append((float(row[0]), "friction_observer", min(est.mu, 2.0), None))
+    if observer_events:
+        obs = cfg.friction_observer()
+        for k, row in enumerate(bus.signals):
+            est = obs.step(row[col["steering"]], row[2:6], row[6:10], row[col["yaw_rate"]], row[col["ax"]],
+                           row[col["ay"]])
+            if est is not None and k % 2 == 0:  # 50 Hz
+                events.append((float(row[0]), "friction_observer", min(est.mu, 2.0), None))
     events.sort(key=lambda e: e[0])
     ts = np.array([e[0] for e in events])
     keep = np.ones(len(events), bool)
@@ -185,7 +209,12 @@ def simulate_scenario(name: str, seed: int = 0, drive: str | None = None):
         "R": pa.array([segs[int(i)][1] for i in idx]), "W": pa.array([segs[int(i)][2] for i in idx]),
         "mu_max": pa.array(bus.mu, type=pa.float64()), "distance": pa.array(bus.distance, type=pa.float64()),
     })
-    return log, truth
+    names = {"t": "t", "steering": "steering", "yaw_rate": "yaw_rate", "ax": "ax", "ay": "ay",
+             **{f"torque_{i + 1}": f"torque_{w}" for i, w in enumerate(WHEELS)},
+             **{f"omega_{i + 1}": f"omega_{w}" for i, w in enumerate(WHEELS)}}
+    bus_table = pa.table({"drive": pa.array([drive] * len(t_bus)),
+                          **{ours: pa.array(bus.signal(theirs), type=pa.float64()) for theirs, ours in names.items()}})
+    return Simulated(log, truth, bus_table)
 
 
 def describe() -> str:

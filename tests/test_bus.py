@@ -1,0 +1,165 @@
+"""Bus tables in replay: the friction observer inside, equal to streaming through update_bus, and bad input."""
+import math
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+import pytest
+
+from streams import RoadFilter
+from streams.bus import SIGNALS, WHEELS
+from streams.cli import main
+from streams.replay import LogError, replay
+from streams.scenarios import simulate_drive
+
+PROBS = [f"p_R_{s}" for s in ("asphalt", "concrete", "cobblestone")] + [f"p_W_{s}" for s in ("dry", "wet", "snow")] \
+    + [f"p_mu_{i}" for i in range(1, 9)]
+
+
+@pytest.fixture(scope="module")
+def drive():
+    """The first 25 s of the test track (braking at 12 s): events without observer rows, and the bus."""
+    sim = simulate_drive("test-track", seed=21, drive="track", observer_events=False)
+    cut = lambda table: table.filter(pc.less(table.column("t"), 25.0))  # noqa: E731
+    return cut(sim.log), cut(sim.bus)
+
+
+def streamed(log: pa.Table, bus: pa.Table, config=None):
+    """Events and bus samples through one RoadFilter in time order (an event before a bus sample at
+    its time): the posterior of every event, and of every bus sample by its time."""
+    f = RoadFilter(config=config)
+    ev, samples = log.to_pylist(), bus.to_pylist()
+    i = j = 0
+    events, by_time = [], {}
+    while i < len(ev) or j < len(samples):
+        if j == len(samples) or (i < len(ev) and ev[i]["t"] <= samples[j]["t"]):
+            e = ev[i]
+            i += 1
+            events.append(f.update(e["t"], e["sensor"], e["value"] if e["scores"] is None else None, e["scores"]))
+        else:
+            b = samples[j]
+            j += 1
+            by_time[b["t"]] = f.update_bus(b["t"], b["steering"], [b[f"torque_{w}"] for w in WHEELS],
+                                           [b[f"omega_{w}"] for w in WHEELS], b["yaw_rate"], b["ax"], b["ay"])
+    return events, by_time, f
+
+
+def test_replay_with_a_bus_table_equals_update_bus(drive, tmp_path):
+    log, bus = drive
+    pq.write_table(log, tmp_path / "log.parquet")
+    pq.write_table(bus, tmp_path / "bus.parquet")
+    n = replay(tmp_path / "log.parquet", tmp_path / "est.parquet", bus=tmp_path / "bus.parquet", progress=False)
+    est = pq.read_table(tmp_path / "est.parquet")
+    assert n == est.num_rows
+    fo = est.filter(pc.equal(est.column("sensor"), "friction_observer"))
+    assert fo.num_rows > 100   # the braking at 12 s excites the observer
+    assert est.num_rows == log.num_rows + fo.num_rows   # silent bus samples write no row
+    events, by_time, f = streamed(log, bus)
+    k = 0
+    for row in est.to_pylist():
+        post = by_time[row["t"]] if row["sensor"] == "friction_observer" else events[k]
+        k += row["sensor"] != "friction_observer"
+        got = np.array([row[c] for c in PROBS])
+        np.testing.assert_array_equal(got, np.concatenate([post.R, post.W, post.mu]))
+        assert row["status"] == post.status
+    assert k == len(events)
+
+
+def test_steering_wheel_angle_through_the_steering_ratio(drive, tmp_path):
+    log, bus = drive
+    ratio = 15.5
+    wheel = bus.drop_columns(["steering"]).append_column("steering_wheel", pc.multiply(bus.column("steering"), ratio))
+    pq.write_table(log, tmp_path / "log.parquet")
+    pq.write_table(bus, tmp_path / "bus.parquet")
+    pq.write_table(wheel, tmp_path / "wheel.parquet")
+    (tmp_path / "car.toml").write_text(f"[vehicle]\nsteering_ratio = {ratio}\n")
+    replay(tmp_path / "log.parquet", tmp_path / "a.parquet", bus=tmp_path / "bus.parquet", progress=False)
+    replay(tmp_path / "log.parquet", tmp_path / "b.parquet", bus=tmp_path / "wheel.parquet", progress=False,
+           config=tmp_path / "car.toml")
+    a, b = pq.read_table(tmp_path / "a.parquet"), pq.read_table(tmp_path / "b.parquet")
+    assert a.num_rows == b.num_rows
+    np.testing.assert_allclose(np.array([a.column(c).to_numpy() for c in PROBS]),
+                               np.array([b.column(c).to_numpy() for c in PROBS]), atol=1e-9)
+
+
+def test_many_drives_one_observer_each(drive, tmp_path):
+    log, bus = drive
+    tables = {}
+    for name, shift in (("x", 0.0), ("y", 1000.0)):
+        tables[name] = tuple(t.set_column(t.schema.get_field_index("drive"), "drive", pa.array([name] * t.num_rows))
+                             .set_column(t.schema.get_field_index("t"), "t", pc.add(t.column("t"), shift))
+                             for t in (log, bus))
+        pq.write_table(tables[name][0], tmp_path / f"log-{name}.parquet")
+        pq.write_table(tables[name][1], tmp_path / f"bus-{name}.parquet")
+        replay(tmp_path / f"log-{name}.parquet", tmp_path / f"est-{name}.parquet",
+               bus=tmp_path / f"bus-{name}.parquet", progress=False)
+    pq.write_table(pa.concat_tables([tables["x"][0], tables["y"][0]]), tmp_path / "log.parquet")
+    # bus rows of the two drives interleaved: each drive's observer still sees only its own, in order
+    both = pa.concat_tables([tables["x"][1], tables["y"][1]])
+    pq.write_table(both.take(np.argsort(np.tile(np.arange(bus.num_rows), 2), kind="stable")), tmp_path / "bus.parquet")
+    replay(tmp_path / "log.parquet", tmp_path / "est.parquet", bus=tmp_path / "bus.parquet", progress=False)
+    together = pq.read_table(tmp_path / "est.parquet")
+    apart = pa.concat_tables([pq.read_table(tmp_path / f"est-{n}.parquet") for n in "xy"])
+    assert together.equals(apart)
+
+
+def test_bad_bus_samples_become_rejected_rows_and_the_observer_goes_on(drive, tmp_path):
+    log, bus = drive
+    cols = {name: bus.column(name).to_numpy().copy() for name in bus.column_names if name != "drive"}
+    cols["omega_rl"][1300] = math.nan          # a NaN signal
+    cols["ax"][1310] = 1e300                   # an overflowing one
+    cols["t"][1320] = cols["t"][1300]          # time going backwards
+    broken = pa.table({"drive": bus.column("drive"), **cols})
+    pq.write_table(log, tmp_path / "log.parquet")
+    pq.write_table(broken, tmp_path / "bus.parquet")
+    replay(tmp_path / "log.parquet", tmp_path / "est.parquet", bus=tmp_path / "bus.parquet", progress=False)
+    est = pq.read_table(tmp_path / "est.parquet")
+    bad = est.filter(pc.equal(est.column("sensor"), "bus")).to_pylist()
+    assert [r["status"] for r in bad] == [
+        "rejected: bus row 1300: omega_rl nan must be finite and within +-3000",
+        "rejected: bus row 1310: ax 1e+300 must be finite and within +-30",
+        "rejected: bus row 1320: not after the previous sample (at 13 s, previous 13.19 s)"]
+    assert [r["t"] for r in bad] == [cols["t"][1300], cols["t"][1310], cols["t"][1300]]
+    fo = est.filter(pc.equal(est.column("sensor"), "friction_observer")).column("t").to_numpy()
+    assert (fo > 13.3).sum() > 50   # the observer kept going after the bad samples
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda t: t.drop_columns(["yaw_rate"]), "bus column 'yaw_rate' is missing"),
+    (lambda t: t.drop_columns(["steering"]), "bus column 'steering' is missing"),
+    (lambda t: t.set_column(t.schema.get_field_index("ax"), "ax", pa.array(["1"] * t.num_rows)),
+     "bus column 'ax' has type string; it must be a number"),
+    (lambda t: t.set_column(t.schema.get_field_index("t"), "t", pa.array(["0"] * t.num_rows)),
+     "bus column 't' has type string"),
+])
+def test_bus_tables_with_bad_columns_are_refused(drive, tmp_path, capsys, change, message):
+    log, bus = drive
+    pq.write_table(log, tmp_path / "log.parquet")
+    pq.write_table(change(bus), tmp_path / "bus.parquet")
+    out = tmp_path / "est.parquet"
+    with pytest.raises(LogError, match=message):
+        replay(tmp_path / "log.parquet", out, bus=tmp_path / "bus.parquet", progress=False)
+    assert main(["replay", str(tmp_path / "log.parquet"), "--bus", str(tmp_path / "bus.parquet"), "-o", str(out),
+                 "-q"]) == 2
+    assert message in capsys.readouterr().err and not out.exists()
+
+
+def test_a_bus_table_without_drive_ids_serves_one_drive_only(drive, tmp_path):
+    log, bus = drive
+    two = pa.concat_tables([log, log.set_column(0, "drive", pa.array(["other"] * log.num_rows))])
+    pq.write_table(two, tmp_path / "log.parquet")
+    pq.write_table(bus.drop_columns(["drive"]), tmp_path / "bus.parquet")
+    with pytest.raises(LogError, match="the bus table has no 'drive' column, but the log has more than one drive"):
+        replay(tmp_path / "log.parquet", tmp_path / "est.parquet", bus=tmp_path / "bus.parquet", progress=False)
+
+
+def test_simulate_writes_the_bus_table_and_replay_runs_the_observer(tmp_path, capsys):
+    log, bus, out = tmp_path / "log.parquet", tmp_path / "bus.parquet", tmp_path / "est.parquet"
+    assert main(["simulate", "--scenario", "winter", "--seed", "4", "-o", str(log), "--bus", str(bus)]) == 0
+    events = pq.read_table(log)
+    assert "friction_observer" not in events.column("sensor").to_pylist()
+    assert set(SIGNALS) <= set(pq.read_table(bus).column_names)
+    assert main(["replay", str(log), "--bus", str(bus), "-o", str(out), "-q"]) == 0
+    est = pq.read_table(out)
+    assert est.filter(pc.equal(est.column("sensor"), "friction_observer")).num_rows > 100
