@@ -20,14 +20,15 @@ definite (filterpy's own UKF can lose it and then fails in a Cholesky).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter, unscented_transform
 
 from dbn._numba import jit
 
-from .vehicle import AUX_AX, AUX_AY, AUX_SX, AUX_SY, N_AUX, VehicleParams, check_fields, dynamics, param, step
+from .vehicle import (AUX_AX, AUX_AY, AUX_SX, AUX_SY, G, N_AUX, P_PITCH, P_ROLL, VehicleParams, check_fields,
+                      dynamics, param, step)
 
 MU_RANGE = (0.05, 1.5)
 
@@ -251,11 +252,14 @@ def propagate(sigmas, u, p, dt, substeps, acc, out):
 
 
 @jit
-def measure(sigmas, u, p, out, sens):
+def measure(sigmas, u, p, out, sens, body=False):
     """The measurement model for every sigma point: the 4 wheel torques, the 4 wheel speeds, yaw rate,
     a_x, a_y (the order of the bus sample after the steering angle).
 
-    ``sens`` gets, per point, the largest |S_mu| over the four wheels and both directions.
+    ``sens`` gets, per point, the largest |S_mu| over the four wheels and both directions. With
+    ``body`` the accelerations are those of a sensor fixed to the body: the body pitches by
+    ``pitch_gradient * a_x`` and rolls by ``roll_gradient * a_y`` (nose down in braking, leaning
+    out of a turn), which tilts gravity into the sensor's axes.
     """
     aux = np.zeros(N_AUX)
     dx = np.zeros(7)
@@ -271,8 +275,12 @@ def measure(sigmas, u, p, out, sens):
             out[k, i] = sigmas[k, 8 + i]
             out[k, 4 + i] = sigmas[k, 2 + i]
         out[k, 8] = sigmas[k, 0]
-        out[k, 9] = aux[AUX_AX]
-        out[k, 10] = aux[AUX_AY]
+        ax, ay = aux[AUX_AX], aux[AUX_AY]
+        if body:
+            pitch, roll = -p[P_PITCH] * ax, p[P_ROLL] * ay   # ISO 8855: pitch nose down, roll right side down
+            ax, ay = ax * math.cos(pitch) - G * math.sin(pitch), ay * math.cos(roll) + G * math.sin(roll)
+        out[k, 9] = ax
+        out[k, 10] = ay
         best = 0.0
         for i in range(4):
             best = max(best, abs(aux[AUX_SX + i]), abs(aux[AUX_SY + i]))
@@ -307,10 +315,17 @@ class ObserverSettings:
     max_dt: float = param(0.1, "s", "a longer gap between two bus samples restarts the observer from the later one",
                           0.005, 10.0)
 
+    body_accelerometer: bool = field(default=False, metadata={
+        "doc": "false: the bus a_x, a_y are level (roll and pitch compensated); true: they come from a sensor "
+               "fixed to the body, and the observer adds the gravity that vehicle.roll_gradient and "
+               "vehicle.pitch_gradient tilt into its axes"})
+
     def __post_init__(self):
         check_fields(self, "observer")
         if not isinstance(self.substeps, int):
             raise ValueError(f"observer.substeps = {self.substeps!r} must be an integer")
+        if not isinstance(self.body_accelerometer, bool):
+            raise ValueError(f"observer.body_accelerometer = {self.body_accelerometer!r} must be true or false")
 
 
 @dataclass(frozen=True)
@@ -408,7 +423,7 @@ class FrictionObserver:
     def _hx_batch(self, sigmas, u):
         out = np.empty((sigmas.shape[0], 11))
         sens = np.empty(sigmas.shape[0])
-        measure(np.ascontiguousarray(sigmas), u, self._p, out, sens)
+        measure(np.ascontiguousarray(sigmas), u, self._p, out, sens, self.settings.body_accelerometer)
         return out
 
     def _torque_std(self, torques):
@@ -458,7 +473,7 @@ class FrictionObserver:
         x[7] = min(max(x[7], MU_RANGE[0]), MU_RANGE[1])
         sens = np.empty(1)
         out = np.empty((1, 11))
-        measure(x[None, :].copy(), self._u, self._p, out, sens)
+        measure(x[None, :].copy(), self._u, self._p, out, sens, self.settings.body_accelerometer)
         std = math.sqrt(max(self.ukf.P[7, 7], 0.0))
         s = self.settings
         if x[6] < s.min_speed or sens[0] < s.threshold or std > s.max_std:

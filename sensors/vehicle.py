@@ -46,7 +46,9 @@ def param(default, unit: str, doc: str, lo: float, hi: float):
 def check_fields(obj, name: str):
     """``ValueError`` naming the first field of dataclass ``obj`` that is not a number in its range."""
     for f in fields(obj):
-        lo, hi = f.metadata.get("range", (-math.inf, math.inf))
+        if "range" not in f.metadata:
+            continue
+        lo, hi = f.metadata["range"]
         value = getattr(obj, f.name)
         values = value if isinstance(value, tuple) else (value,)
         for v in values:
@@ -83,7 +85,12 @@ class VehicleParams:
     air_density: float = param(1.2, "kg/m^3", "density of the air", 0.5, 2.0)
     rolling_resistance: float = param(0.012, "", "rolling resistance coefficient", 0.0, 0.1)
     slip_stiffness: float = param(18.0, "1", "longitudinal slip stiffness c_x, per unit slip and unit load", 1.0, 100.0)
-    cornering_stiffness: float = param(12.0, "1/rad", "cornering stiffness c_y, per radian and unit load", 1.0, 100.0)
+    cornering_stiffness: float = param(12.0, "1/rad", "cornering stiffness c_y of the front tires, per radian and unit "
+                                       "load (of the axle as a whole: with its camber, compliance and roll steer)",
+                                       1.0, 100.0)
+    cornering_stiffness_rear: float = param(12.0, "1/rad", "the same of the rear tires; front and rear per unit load "
+                                            "alike make the car neutral in steering, a lower front one understeer",
+                                            1.0, 100.0)
     shape_x: float = param(1.6, "", "shape factor C of the longitudinal magic-formula curve", 1.0, 2.0)
     curvature_x: float = param(0.0, "", "curvature factor E of the longitudinal curve", -10.0, 1.0)
     shape_y: float = param(1.6, "", "shape factor C of the lateral magic-formula curve", 1.0, 2.0)
@@ -102,8 +109,8 @@ class VehicleParams:
 
 
 # indices into VehicleParams.array()
-(P_M, P_LF, P_LR, P_BF, P_BR, P_H, P_IZ, P_R, P_J, P_CDA, P_RHO, P_FR, P_CX, P_CY, P_CXS, P_EX, P_CYS, P_EY,
- P_ROLL_F, P_STEER, P_ROLL, P_PITCH, P_VMIN) = range(23)
+(P_M, P_LF, P_LR, P_BF, P_BR, P_H, P_IZ, P_R, P_J, P_CDA, P_RHO, P_FR, P_CX, P_CY, P_CYR, P_CXS, P_EX, P_CYS,
+ P_EY, P_ROLL_F, P_STEER, P_ROLL, P_PITCH, P_VMIN) = range(24)
 
 
 @jit
@@ -191,8 +198,8 @@ def dynamics(x, u, mu, p, dx, aux, sweeps=2):
             kappa = (x[2 + i] * rad - ul) / den
             kappa = min(max(kappa, -1.0), 1.0)
             tan_a = -wl / den
-            fxn, fyn, sxn, syn = tire(p[P_CX] * kappa, p[P_CY] * tan_a, mu[i], p[P_CXS], p[P_EX], p[P_CYS],
-                                      p[P_EY])
+            fxn, fyn, sxn, syn = tire(p[P_CX] * kappa, (p[P_CY] if front else p[P_CYR]) * tan_a, mu[i], p[P_CXS],
+                                      p[P_EX], p[P_CYS], p[P_EY])
             fxw = fxn * fz
             fyw = fyn * fz
             fxb = fxw * cd - fyw * sd

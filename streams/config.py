@@ -240,7 +240,10 @@ def _dataclass_section(cls, section: dict, name: str):
         if f.name not in section:
             continue
         value = section[f.name]
-        if f.type in ("int", int):
+        if f.type in ("bool", bool):
+            if not isinstance(value, bool):
+                raise ValueError(f"{name}.{f.name} = {value!r} must be true or false")
+        elif f.type in ("int", int):
             if isinstance(value, bool) or not isinstance(value, int):
                 raise ValueError(f"{name}.{f.name} = {value!r} must be an integer")
         elif isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -376,9 +379,8 @@ def _field_docs(cls) -> dict:
     out = {}
     for f in dataclasses.fields(cls):
         m = f.metadata
-        lo, hi = m["range"]
         unit = f" [{m['unit']}]" if m.get("unit") else ""
-        out[f.name] = f"{m['doc']}{unit}; {lo:g}..{hi:g}"
+        out[f.name] = f"{m['doc']}{unit}" + ("; {:g}..{:g}".format(*m["range"]) if "range" in m else "")
     return out
 
 
