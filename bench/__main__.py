@@ -143,6 +143,21 @@ def render_readme(doc: dict) -> str:
                   f"target {o['target_us']:.0f} µs ({r['median_us'] / o['target_us']:.1f}x the target).",
                   "", f"Simulator: a 10-minute drive (60,000 bus samples, 600,000 plant steps) in "
                   f"{o['simulate_10_min_s']:.1f} s.", ""]
+        if "replay" in o:
+            rb = o["replay"]
+            lines += ["The observer inside `replay` (the test-track drive, "
+                      f"{rb['drive_s']:.0f} s: {rb['events']:,} events and {rb['bus_samples']:,} bus samples, best "
+                      f"of runs): {rb['events_s']:.2f} s without the bus table, {rb['events_and_bus_s']:.2f} s with "
+                      f"it, so {rb['bus_samples_per_s']:,.0f} bus samples per second "
+                      f"({rb['bus_samples_per_s'] / 100:.0f}x real time on a 100 Hz bus; target "
+                      f"{rb['target_bus_samples_per_s']:,}, {rb['target_bus_samples_per_s'] / rb['bus_samples_per_s']:.2f}x "
+                      "short)." if rb['bus_samples_per_s'] < rb['target_bus_samples_per_s'] else
+                      "The observer inside `replay` (the test-track drive, "
+                      f"{rb['drive_s']:.0f} s: {rb['events']:,} events and {rb['bus_samples']:,} bus samples, best "
+                      f"of runs): {rb['events_s']:.2f} s without the bus table, {rb['events_and_bus_s']:.2f} s with "
+                      f"it, so {rb['bus_samples_per_s']:,.0f} bus samples per second "
+                      f"({rb['bus_samples_per_s'] / 100:.0f}x real time on a 100 Hz bus; target "
+                      f"{rb['target_bus_samples_per_s']:,}).", ""]
     if "streaming" in doc["suites"]:
         st = doc["suites"]["streaming"]
         u, tg = st["update"], st["targets"]

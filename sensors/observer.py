@@ -328,6 +328,10 @@ class ObserverSettings:
             raise ValueError(f"observer.body_accelerometer = {self.body_accelerometer!r} must be true or false")
 
 
+_NUMBERS = (float, int, np.float64, np.float32, np.int64, np.int32)
+_BOOLS = (bool, np.bool_)
+
+
 @dataclass(frozen=True)
 class BusLimits:
     """The plausible range of each bus signal; a sample outside it is a fault and is refused.
@@ -348,9 +352,23 @@ class BusLimits:
     yaw_rate: float = 3.0      # rad/s, |value|
     accel: float = 30.0        # m/s^2, |value| of a_x and a_y
 
+    def bounds(self) -> np.ndarray:
+        """The bound of each of a checked sample's 12 values."""
+        return np.array([self.steering] + [self.torque] * 4 + [self.omega] * 4 + [self.yaw_rate] + [self.accel] * 2)
+
     def check(self, steering, torques, omegas, yaw_rate, ax, ay) -> np.ndarray:
         """The sample as 12 float64 values (steering, 4 torques, 4 wheel speeds, yaw rate, a_x, a_y),
         or ``ValueError`` naming the signal that is missing, not a number, or out of range."""
+        scalars = (steering, yaw_rate, ax, ay)
+        if (all(type(v) in _NUMBERS for v in scalars) and isinstance(torques, (np.ndarray, list, tuple))
+                and isinstance(omegas, (np.ndarray, list, tuple)) and len(torques) == 4 and len(omegas) == 4):
+            try:
+                out = np.array([steering, *torques, *omegas, yaw_rate, ax, ay], dtype=np.float64)
+            except (TypeError, ValueError):
+                out = None
+            if out is not None and out.shape == (12,) and not any(type(v) in _BOOLS for v in (*torques, *omegas)) \
+                    and bool(np.all(np.abs(out) <= self.bounds())):
+                return out   # the common case; anything else gets the checks below, which name the fault
         out = np.empty(12)
         for i, (name, value, limit, count) in enumerate((
                 ("steering", steering, self.steering, 1), ("torques", torques, self.torque, 4),

@@ -145,3 +145,10 @@ def test_a_mapping_is_a_configuration_too():
     assert cfg.vehicle.steering_ratio == 16.0 and "W_RCS" not in cfg.road_model().slice.variables
     with pytest.raises(ConfigError, match=r"^configuration: unknown key vehicle.steering"):
         load_config({"vehicle": {"steering": 16.0}})
+
+
+def test_the_documented_default_file_is_the_printed_one():
+    from pathlib import Path
+
+    page = (Path(__file__).parent.parent / "docs" / "configuration.md").read_text()
+    assert "```toml\n" + default_toml() + "```" in page, "regenerate docs/configuration.md from roadbn config"
