@@ -312,6 +312,8 @@ class ObserverSettings:
     min_speed: float = param(3.0, "m/s", "below this speed the observer only follows and emits nothing", 0.5, 50.0)
     substeps: int = param(5, "per 10 ms", "model steps per 10 ms of bus time: the wheels' backward-Euler lag is one "
                           "substep", 1, 100)
+    r_speed: float = param(0.05, "m/s", "noise of a speed-over-ground signal (GNSS), where the bus has one",
+                           0.001, 10.0)
     max_dt: float = param(0.1, "s", "a longer gap between two bus samples restarts the observer from the later one",
                           0.005, 10.0)
 
@@ -438,11 +440,11 @@ class FrictionObserver:
         propagate(np.ascontiguousarray(sigmas), u, self._p, dt, substeps, self._acc, out)
         return out
 
-    def _hx_batch(self, sigmas, u):
+    def _hx_batch(self, sigmas, u, speed=False):
         out = np.empty((sigmas.shape[0], 11))
         sens = np.empty(sigmas.shape[0])
         measure(np.ascontiguousarray(sigmas), u, self._p, out, sens, self.settings.body_accelerometer)
-        return out
+        return np.concatenate([out, sigmas[:, 6:7]], axis=1) if speed else out
 
     def _torque_std(self, torques):
         return self.settings.r_torque_share * np.abs(torques) + self.settings.r_torque_floor
@@ -461,8 +463,10 @@ class FrictionObserver:
         estimate or None."""
         return self.step_checked(self.limits.check(steering, torques, omegas, yaw_rate, ax, ay), dt)
 
-    def step_checked(self, values: np.ndarray, dt: float | None = None) -> Estimate | None:
-        """:meth:`step` on a sample already checked by ``limits.check`` (its 12 values)."""
+    def step_checked(self, values: np.ndarray, dt: float | None = None, speed: float | None = None
+                     ) -> Estimate | None:
+        """:meth:`step` on a sample already checked by ``limits.check`` (its 12 values); ``speed``, a
+        measurement of the speed over ground [m/s] with noise ``settings.r_speed``, where there is one."""
         dt = self.dt if dt is None else float(dt)
         if not dt > 0.0:
             raise ValueError(f"observer: the time step {dt!r} s must be > 0")
@@ -481,7 +485,13 @@ class FrictionObserver:
         r = self.ukf.R
         r[range(4), range(4)] = self._torque_std(values[1:5]) ** 2
         self.ukf.predict(dt=dt, u=self._u)
-        self.ukf.update(values[1:], u=self._u)
+        if speed is None:
+            self.ukf.update(values[1:], u=self._u)
+        else:
+            r12 = np.zeros((12, 12))
+            r12[:11, :11] = r
+            r12[11, 11] = self.settings.r_speed ** 2
+            self.ukf.update(np.append(values[1:], speed), R=r12, u=self._u, speed=True)
         if not (np.all(np.isfinite(self.ukf.x)) and np.all(np.isfinite(self.ukf.P))):
             # a state that is not finite never recovers: start afresh from the next sample
             self.started = False

@@ -12,7 +12,7 @@ A bus table (Parquet or Arrow IPC) has one row per bus sample:
 | omega_fl, omega_fr, omega_rl, omega_rr | float | wheel speeds [rad/s] |
 | yaw_rate | float | [rad/s], positive to the left |
 | ax, ay | float | accelerations [m/s^2], ISO 8855 (x forward, y left) |
-| speed | float, optional | vehicle speed over ground [m/s] (e.g. GNSS); read but not yet used |
+| speed | float, optional | speed over ground [m/s] (e.g. GNSS): a measurement of the observer's speed, where not null |
 
 :func:`observe` runs the configured car's friction observer over one drive's
 samples in time order, each with its own time step (the difference of the
@@ -35,6 +35,8 @@ import pyarrow as pa
 from .config import Config
 
 WHEELS = ("fl", "fr", "rl", "rr")
+#: The largest plausible speed over ground [m/s], as ``sensors.Speed``'s.
+MAX_SPEED = 100.0
 #: The bus sample's 12 values, in the order of ``FrictionObserver.step``.
 SIGNALS = ("steering", *(f"torque_{w}" for w in WHEELS), *(f"omega_{w}" for w in WHEELS), "yaw_rate", "ax", "ay")
 OPTIONAL = ("drive", "steering_wheel", "speed")
@@ -42,11 +44,13 @@ OPTIONAL = ("drive", "steering_wheel", "speed")
 
 @dataclass
 class DriveBus:
-    """One drive's bus samples: input row numbers, times [s] and the 12 values per sample (``SIGNALS``)."""
+    """One drive's bus samples: input row numbers, times [s], the 12 values per sample (``SIGNALS``) and
+    the speed over ground (NaN where the table has none)."""
 
     rows: np.ndarray
     t: np.ndarray
     values: np.ndarray
+    speed: np.ndarray
 
 
 def check_bus_schema(schema: pa.Schema, path: Path, error) -> None:
@@ -65,6 +69,13 @@ def check_bus_schema(schema: pa.Schema, path: Path, error) -> None:
     if "speed" in names and not (pa.types.is_floating(schema.field("speed").type)
                                  or pa.types.is_integer(schema.field("speed").type)):
         raise error(f"{path}: bus column 'speed' has type {schema.field('speed').type}; it must be float64 m/s")
+
+
+def bus_speed(table: pa.Table) -> np.ndarray:
+    """The bus table's speed over ground [m/s], NaN where it is null or the table has none."""
+    if "speed" not in table.column_names:
+        return np.full(table.num_rows, math.nan)
+    return table.column("speed").cast(pa.float64()).to_numpy()
 
 
 def bus_values(table: pa.Table, config: Config) -> np.ndarray:
@@ -111,6 +122,9 @@ def observe(bus: DriveBus, observer, max_time: float) -> tuple[np.ndarray, list,
     for i in range(len(bus.t)):
         t = float(bus.t[i])
         reason = reasons[i]
+        speed = float(bus.speed[i])
+        if reason is None and not (math.isnan(speed) or 0.0 <= speed <= MAX_SPEED):
+            reason = f"rejected: bus row {bus.rows[i]}: speed {speed:g} must be within 0..{MAX_SPEED:g} m/s"
         if reason is None and t <= last:
             reason = (f"rejected: bus row {bus.rows[i]}: not after the previous sample (at {t:.6g} s, previous "
                       f"{last:.6g} s)")
@@ -120,7 +134,8 @@ def observe(bus: DriveBus, observer, max_time: float) -> tuple[np.ndarray, list,
             readings.append(reason)
             continue
         resets = observer.resets
-        est = observer.step_checked(bus.values[i], None if last == -math.inf else t - last)
+        est = observer.step_checked(bus.values[i], None if last == -math.inf else t - last,
+                                    None if math.isnan(speed) else speed)
         last = t
         times.append(t)
         if observer.resets != resets:

@@ -108,8 +108,9 @@ class Config:
             degraded_camera=self.degraded_matrix, tables=self.tables, **self.parameters))
 
     def readers(self) -> dict:
-        """The reading model of every sensor (``streams.filter.default_readers``'s keys), built once
-        per process and shared (they are immutable)."""
+        """The reading model of every sensor by sensor name (camera, rcs_left, rcs_right,
+        air_temperature, friction_observer, speed), built once per process and shared (they are
+        immutable)."""
         return _cached(_READERS, self.digest(), self._build_readers)
 
     def _build_readers(self) -> dict:

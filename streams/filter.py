@@ -42,7 +42,7 @@ import numpy as np
 
 import dbn
 from dbn.dynamic import STATUS_TEXT
-from sensors import AcousticSensor, AirTemperature, Camera, FrictionClass, Speed, readings
+from sensors import AcousticSensor, AirTemperature, Camera, Speed, readings
 
 from .config import MAX_LOOK_AHEAD, MAX_REORDER_WINDOW, Config, load_config
 
@@ -55,17 +55,8 @@ MU_EDGES = np.array(readings.MU_EDGES)
 MAX_TIME = 1e10
 
 
-def default_readers(camera: Camera | None = None, rcs=None, air: AirTemperature | None = None,
-                    speed: Speed | None = None) -> dict:
-    """The reading model of every sensor, the given ones or the defaults of ``sensors``."""
-    left, right = rcs or (AcousticSensor("rcs_left"), AcousticSensor("rcs_right"))
-    return {"camera": camera or Camera(), "rcs_left": left, "rcs_right": right,
-            "air_temperature": air or AirTemperature(), "friction_observer": FrictionClass(),
-            "speed": speed or Speed()}
-
-
 def read(readers: dict, sensor, value, scores=None) -> tuple:
-    """A sensor's raw reading through its reading model (``readers``, as :func:`default_readers`):
+    """A sensor's raw reading through its reading model (``readers``, as ``Config.readers()``):
     (channel, state, likelihood), or ('speed', m/s, None); ``ValueError`` names what is wrong."""
     if not isinstance(sensor, str) or sensor not in SENSORS:
         raise ValueError(f"unknown sensor {sensor!r}; sensors are {list(SENSORS)}")
@@ -319,10 +310,11 @@ class RoadFilter:
         if model is not None and not isinstance(model, dbn.DynamicNetwork):
             raise ValueError(f"model must be a dbn.DynamicNetwork (dbn.road_model()), got {type(model).__name__}")
         self.model = model or cfg.road_model()
-        readers = cfg.readers()
-        self.readers = default_readers(camera or readers["camera"],
-                                       rcs or (readers["rcs_left"], readers["rcs_right"]),
-                                       air or readers["air_temperature"], speed or readers["speed"])
+        self.readers = dict(cfg.readers())
+        for name, reader in (("camera", camera), ("rcs_left", rcs and rcs[0]), ("rcs_right", rcs and rcs[1]),
+                             ("air_temperature", air), ("speed", speed)):
+            if reader is not None:
+                self.readers[name] = reader
         self._filter = self.model.filter()
         self._dyn = _Dynamic()
         self._history: deque = deque()  # (event, filter state before it, dynamic state before it)
@@ -407,7 +399,7 @@ class RoadFilter:
         return self._take(_Event(t, sensor, value, scores))
 
     def update_bus(self, t: float, steering: float, torques, omegas, yaw_rate: float, ax: float,
-                   ay: float) -> Posterior:
+                   ay: float, speed: float | None = None) -> Posterior:
         """A sample of the vehicle bus (units and signs in :mod:`sensors.vehicle`; steering at the wheels).
 
         The friction observer of the configured car runs inside on these
@@ -417,22 +409,27 @@ class RoadFilter:
         late one is rejected. A signal that is missing, not a number or outside
         its plausible range (``sensors.observer.BusLimits``) raises
         ``ValueError`` and changes nothing; an observer whose state stops being
-        finite starts afresh, and the sample's status says so. Replay with a bus
-        table (``streams.bus``) does the same.
+        finite starts afresh, and the sample's status says so. ``speed``, a
+        speed over ground (m/s, e.g. GNSS), is one more measurement for the
+        observer where there is one. Replay with a bus table (``streams.bus``)
+        does the same.
         """
-        from .bus import OBSERVER_RESET
+        from .bus import MAX_SPEED, OBSERVER_RESET
 
         t = event_time(t)
         if self.observer is None:
             self.observer = self.config.friction_observer()
             self._bus_t = -math.inf
         values = self.observer.limits.check(steering, torques, omegas, yaw_rate, ax, ay)  # raises before any change
+        if speed is not None:
+            speed = number("bus sample: speed [m/s]", speed, 0.0, MAX_SPEED)
         if t <= self._bus_t:
             status = f"rejected: bus sample not after the previous one (at {t:.6g} s, previous {self._bus_t:.6g} s)"
             self._count(status)
             return rejected(self.current(), t, status)
         resets = self.observer.resets
-        estimate = self.observer.step_checked(values, None if self._bus_t == -math.inf else t - self._bus_t)
+        estimate = self.observer.step_checked(values, None if self._bus_t == -math.inf else t - self._bus_t,
+                                              speed)
         self._bus_t = t
         if self.observer.resets != resets:
             self.status.observer_resets += 1

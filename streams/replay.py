@@ -583,7 +583,7 @@ PREDICT = ("predict", None, None)
 def read_bus(path, config, time_unit: str | None = None) -> dict:
     """A bus table (``streams.bus``) by drive: drive id -> :class:`~streams.bus.DriveBus` ('' without
     a drive column). Raises :class:`LogError` naming the file and the column."""
-    from .bus import DriveBus, bus_values, check_bus_schema
+    from .bus import DriveBus, bus_speed, bus_values, check_bus_schema
 
     path = Path(path)
     schema, _, raw = _open(path)
@@ -600,11 +600,11 @@ def read_bus(path, config, time_unit: str | None = None) -> dict:
     drives = np.array(_drive_ids(path, table.combine_chunks().to_batches()[0], 0) if table.num_rows
                       and "drive" in schema.names else [""] * table.num_rows, dtype=object)
     t = _seconds(table.column("t").combine_chunks(), time_unit) if table.num_rows else np.empty(0)
-    values = bus_values(table, config)
+    values, speed = bus_values(table, config), bus_speed(table)
     out = {}
     for d in dict.fromkeys(drives.tolist()):
         rows = np.flatnonzero(drives == d)
-        out[d] = DriveBus(rows, t[rows], values[rows])
+        out[d] = DriveBus(rows, t[rows], values[rows], speed[rows])
     return out
 
 

@@ -27,7 +27,6 @@ from sensors.simulator import SIGNALS, Manoeuvre, simulate
 from .bus import WHEELS
 from .config import load_config
 
-LOOK_AHEAD = 6.3
 RATES = {"camera": 15.0, "rcs": 10.0, "air_temperature": 1.0, "speed": 50.0}
 
 _TEST_TRACK_LAP = [

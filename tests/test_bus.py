@@ -41,12 +41,17 @@ def streamed(log: pa.Table, bus: pa.Table, config=None):
             b = samples[j]
             j += 1
             by_time[b["t"]] = f.update_bus(b["t"], b["steering"], [b[f"torque_{w}"] for w in WHEELS],
-                                           [b[f"omega_{w}"] for w in WHEELS], b["yaw_rate"], b["ax"], b["ay"])
+                                           [b[f"omega_{w}"] for w in WHEELS], b["yaw_rate"], b["ax"], b["ay"],
+                                           b.get("speed"))
     return events, by_time, f
 
 
-def test_replay_with_a_bus_table_equals_update_bus(drive, tmp_path):
+@pytest.mark.parametrize("gnss", [False, True])
+def test_replay_with_a_bus_table_equals_update_bus(drive, tmp_path, gnss):
     log, bus = drive
+    if gnss:   # a speed over ground, missing on every fifth sample
+        v = (bus.column("omega_rl").to_numpy() + bus.column("omega_rr").to_numpy()) * 0.158
+        bus = bus.append_column("speed", pa.array(v, mask=np.arange(len(v)) % 5 == 0))
     pq.write_table(log, tmp_path / "log.parquet")
     pq.write_table(bus, tmp_path / "bus.parquet")
     n = replay(tmp_path / "log.parquet", tmp_path / "est.parquet", bus=tmp_path / "bus.parquet", progress=False)
