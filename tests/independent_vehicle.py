@@ -14,7 +14,8 @@ model turns into wheel torques (brakes 66 % front, the engine on the rear
 axle). Every 10 ms the states become roadbn's bus signals, with the units and
 ISO 8855 signs of ``sensors.vehicle`` and the noise of roadbn's simulator:
 steering at the wheels, the four wheel torques the model applies, the wheel
-speeds, the yaw rate, and the accelerations of the sprung mass, either level
+speeds (the model's wheels named "left" are on the right in ISO 8855 axes, and
+are given as such), the yaw rate, and the accelerations of the sprung mass, either level
 (roll and pitch compensated) or as a body-fixed sensor reads them (with the
 components of gravity that roll and pitch tilt into its axes).
 """
@@ -56,7 +57,8 @@ def roadbn_params(tire: bool = True) -> VehicleParams:
                 yaw_inertia=p.I_z, wheel_radius=p.R_w, wheel_inertia=p.I_y_w, drag_area=0.0,
                 rolling_resistance=0.0, roll_share_front=0.68)
     if tire:
-        body.update(slip_stiffness=t.p_kx1, cornering_stiffness=abs(t.p_ky1), shape_x=t.p_cx1, curvature_x=t.p_ex1,
+        body.update(slip_stiffness=t.p_kx1, cornering_stiffness=abs(t.p_ky1), cornering_stiffness_rear=abs(t.p_ky1),
+                    shape_x=t.p_cx1, curvature_x=t.p_ex1,
                     shape_y=t.p_cy1, curvature_y=t.p_ey1)
     return VehicleParams(**body)
 
@@ -116,7 +118,9 @@ def drive(kind: str, amount: float, mu: float, speed: float = 20.0, duration: fl
         out["steering"][k], out["yaw_rate"][k], out["ax"][k], out["ay"][k] = x[2], x[5], ax, ay
         out["speed"][k] = math.hypot(x[3], x[10])
         torques[k] = (front, front, rear, rear)
-        omegas[k] = x[23:27]
+        # the model's "left" wheels sit at y = -T/2 (its yaw moment and wheel speeds say so): in ISO 8855,
+        # with y to the left, they are the right-hand ones
+        omegas[k] = x[24], x[23], x[26], x[25]
         sol = solve_ivp(lambda _, y: vehicle_dynamics_mb(list(y), u, p), (0.0, BUS_DT), x, method="LSODA",
                         rtol=1e-7, atol=1e-9)
         x = sol.y[:, -1]

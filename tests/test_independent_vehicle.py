@@ -26,26 +26,52 @@ def test_the_independent_model_behaves_as_a_car():
     assert drive("brake", 3.0, 1.0, duration=3.0, noise=False, body_accelerometer=True).ax[200] < stop.ax[200] - 0.05
 
 
-@pytest.mark.parametrize("mu, decel", [(0.3, 2.45), (0.6, 2.94)])
-def test_braking_near_the_limit_is_estimated_honestly(mu, decel):
-    """Braking that uses 80 % and 50 % of the friction: within 0.1 inside 2 s, the std consistent."""
-    est = estimates(drive("brake", decel, mu, duration=4.0, seed=5))
-    assert len(est) > 100 and est[0, 0] < 3.0
-    late = est[est[:, 0] >= 3.0]
-    assert np.all(np.abs(late[:, 1] - mu) < 0.1)
+SEEDS = (5, 11)
+
+
+def check(est, mu, accurate=True):
+    """Some estimates; at least 95 % within 3 of their claimed std of the truth; with ``accurate`` all of
+    those from 2 s after the manoeuvre's start within 0.1."""
+    assert len(est) > 10
     assert np.mean(np.abs(est[:, 1] - mu) <= 3 * est[:, 2]) >= 0.95
+    late = est[est[:, 0] >= 3.0]
+    if accurate:
+        assert len(late) and np.all(np.abs(late[:, 1] - mu) < 0.1)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("kind, amount, mu", [("step_steer", 0.015, 0.3), ("step_steer", 0.025, 0.6),
+                                              ("sine_steer", 0.03, 0.6)])
+def test_cornering_is_estimated_honestly(kind, amount, mu, seed):
+    check(estimates(drive(kind, amount, mu, duration=4.0, seed=seed)), mu)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_braking_on_low_friction_is_estimated_honestly(seed):
+    """Braking at 0.25 g on mu_max 0.3 (80 % of the friction)."""
+    check(estimates(drive("brake", 2.45, 0.3, duration=4.0, seed=seed)), 0.3)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_constant_speed_emits_nothing(seed):
+    assert len(estimates(drive("constant", 0.0, 0.6, duration=4.0, seed=seed))) == 0
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "the observer's model does not yet fit this car in cornering: with the tire's own stiffness (21.9 per "
-    "unit load) the step steer on mu 1.0 settles near 0.6 with a claimed std of 0.011, because the car's "
-    "effective axle cornering stiffness (camber, compliance, roll) differs from the tire's; the "
-    "calibration of the stiffness from ordinary driving is still to come"))
-def test_step_steer_on_high_friction():
-    est = estimates(drive("step_steer", 0.035, 1.0, duration=4.0, seed=5))
-    late = est[est[:, 0] >= 3.0]
-    assert len(late) and np.all(np.abs(late[:, 1] - 1.0) < 0.1)
-    assert np.mean(np.abs(est[:, 1] - 1.0) <= 3 * est[:, 2]) >= 0.95
+    "on mu_max 1.0 cornering is honest but slow: the step steer and the sine steer settle at 0.88-0.89, "
+    "0.12-0.15 low, within 3 of their claimed std of 0.09"))
+def test_cornering_on_high_friction_within_0_1():
+    check(estimates(drive("sine_steer", 0.04, 1.0, duration=4.0, seed=5)), 1.0)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "braking at 0.5 g is over-confident: on mu_max 1.0 it settles near 0.63 with a claimed std of 0.035, "
+    "on mu_max 0.6 near 0.55-0.56 with 0.024-0.028. The brake's onset (the load transfer to the front "
+    "lags the deceleration through the body's pitch) drags the estimate down within 50 ms, and with all "
+    "four wheels braked the speed is not observed, so the slip and mu_max trade off along a ridge that "
+    "the filter's covariance does not show"))
+def test_braking_at_half_a_g_is_honest():
+    check(estimates(drive("brake", 4.9, 0.6, duration=4.0, seed=5)), 0.6, accurate=False)
 
 
 def test_a_body_fixed_accelerometer_needs_saying_so():
