@@ -27,7 +27,8 @@ from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter, unsce
 
 from dbn._numba import jit
 
-from .vehicle import (AUX_AX, AUX_AY, AUX_SX, AUX_SY, G, N_AUX, P_PITCH, P_ROLL, VehicleParams, check_fields,
+from .vehicle import (AUX_AX, AUX_AY, AUX_LX, AUX_LYD, AUX_SX, AUX_SY, G, N_AUX, P_PITCH, P_ROLL, VehicleParams,
+                      body_loads, check_fields,
                       dynamics, param, step)
 
 MU_RANGE = (0.05, 1.5)
@@ -223,12 +224,13 @@ class GuardedUKF(UnscentedKalmanFilter):
 
 
 @jit
-def propagate(sigmas, u, p, dt, substeps, acc, out):
+def propagate(sigmas, u, p, dt, substeps, acc, out, kinematic=False):
     """The process model for every sigma point: ``substeps`` vehicle steps with the point's own mu.
 
     The load transfer of each substep comes from the accelerations of the one
-    before (the first from ``acc``, the filter's latest a_x, a_y), one sweep
-    per substep.
+    before (the first from ``acc``: the filter's latest a_x, a_y, and the
+    body's load accelerations and their rates, ``sensors.vehicle.body_loads``),
+    one sweep per substep.
     """
     aux = np.zeros(N_AUX)
     dx = np.zeros(7)
@@ -243,20 +245,25 @@ def propagate(sigmas, u, p, dt, substeps, acc, out):
         uk[1:] = sigmas[k, 8:12]
         aux[AUX_AX] = acc[0]
         aux[AUX_AY] = acc[1]
+        aux[AUX_LX:AUX_LYD + 1] = acc[2:6]
         cur[:] = sigmas[k, :7]
         for _ in range(substeps):
             step(cur, uk, mu, p, h, new, aux, dx, 1)
+            if kinematic:
+                cb, sb = math.cos(cur[1]), math.sin(cur[1])
+                new[6] = max(cur[6] + h * (acc[0] * cb + acc[1] * sb), 0.0)
             cur[:] = new
         out[k, :7] = cur
         out[k, 7:] = sigmas[k, 7:]
 
 
 @jit
-def measure(sigmas, u, p, out, sens, body=False):
+def measure(sigmas, u, p, out, sens, body=False, load=None):
     """The measurement model for every sigma point: the 4 wheel torques, the 4 wheel speeds, yaw rate,
     a_x, a_y (the order of the bus sample after the steering angle).
 
-    ``sens`` gets, per point, the largest |S_mu| over the four wheels and both directions. With
+    ``sens`` gets, per point, the largest |S_mu| over the four wheels and both directions. ``load``:
+    the body's load accelerations and their rates (``sensors.vehicle.body_loads``). With
     ``body`` the accelerations are those of a sensor fixed to the body: the body pitches by
     ``pitch_gradient * a_x`` and rolls by ``roll_gradient * a_y`` (nose down in braking, leaning
     out of a turn), which tilts gravity into the sensor's axes.
@@ -270,6 +277,8 @@ def measure(sigmas, u, p, out, sens, body=False):
         mu[:] = min(max(sigmas[k, 7], MU_RANGE[0]), MU_RANGE[1])
         uk[1:] = sigmas[k, 8:12]
         aux[:] = 0.0
+        if load is not None:
+            aux[AUX_LX:AUX_LYD + 1] = load
         dynamics(sigmas[k, :7], uk, mu, p, dx, aux)
         for i in range(4):
             out[k, i] = sigmas[k, 8 + i]
@@ -317,6 +326,11 @@ class ObserverSettings:
     max_dt: float = param(0.1, "s", "a longer gap between two bus samples restarts the observer from the later one",
                           0.005, 10.0)
 
+    speed_from_accelerometer: bool = field(default=True, metadata={
+        "doc": "true: the speed integrates the measured accelerations (their noise and the road's grade are "
+               "its process noise q_speed); false: it follows the model's tire forces. With every wheel braked "
+               "the speed is observed only through the tire model, and an error in it reads as a wrong slip "
+               "and so as a wrong mu_max"})
     body_accelerometer: bool = field(default=False, metadata={
         "doc": "false: the bus a_x, a_y are level (roll and pitch compensated); true: they come from a sensor "
                "fixed to the body, and the observer adds the gravity that vehicle.roll_gradient and "
@@ -326,8 +340,9 @@ class ObserverSettings:
         check_fields(self, "observer")
         if not isinstance(self.substeps, int):
             raise ValueError(f"observer.substeps = {self.substeps!r} must be an integer")
-        if not isinstance(self.body_accelerometer, bool):
-            raise ValueError(f"observer.body_accelerometer = {self.body_accelerometer!r} must be true or false")
+        for name in ("body_accelerometer", "speed_from_accelerometer"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"observer.{name} = {getattr(self, name)!r} must be true or false")
 
 
 _NUMBERS = (float, int, np.float64, np.float32, np.int64, np.int32)
@@ -432,18 +447,21 @@ class FrictionObserver:
         self.ukf.R = np.diag(np.array([0.0] * 4 + [s.r_omega] * 4 + [s.r_yaw, s.r_accel, s.r_accel]) ** 2)
         self.started = False
         self._u = np.zeros(1)    # the one input, the steering angle (the torques are states)
-        self._acc = np.zeros(2)  # the latest measured a_x, a_y: the load transfer of the next predict
+        # the latest measured a_x, a_y, and the body's load accelerations and their rates (the load transfer)
+        self._acc = np.zeros(6)
+        self._loads = np.zeros(N_AUX)
 
     def _fx_batch(self, sigmas, dt, u):
         out = np.empty_like(sigmas)
         substeps = max(1, math.ceil(dt / 0.01 * self.settings.substeps - 1e-9))
-        propagate(np.ascontiguousarray(sigmas), u, self._p, dt, substeps, self._acc, out)
+        propagate(np.ascontiguousarray(sigmas), u, self._p, dt, substeps, self._acc, out,
+                  self.settings.speed_from_accelerometer)
         return out
 
     def _hx_batch(self, sigmas, u, speed=False):
         out = np.empty((sigmas.shape[0], 11))
         sens = np.empty(sigmas.shape[0])
-        measure(np.ascontiguousarray(sigmas), u, self._p, out, sens, self.settings.body_accelerometer)
+        measure(np.ascontiguousarray(sigmas), u, self._p, out, sens, self.settings.body_accelerometer, self._acc[2:])
         return np.concatenate([out, sigmas[:, 6:7]], axis=1) if speed else out
 
     def _torque_std(self, torques):
@@ -475,13 +493,22 @@ class FrictionObserver:
                 self.restarts += 1
             self.started = False
             dt = self.dt
-        if not self.started:
+        fresh = not self.started
+        if fresh:
             self._start(values[5:9], values[9], values[1:5])
         if self._q_dt != dt:
             self.ukf.Q = self._q10 * (dt / 0.01)
             self._q_dt = dt
         self._u[0] = values[0]
-        self._acc[:] = values[10:12]
+        loads = self._loads
+        if fresh:   # the body at rest in its loads of the first sample
+            loads[AUX_LX:AUX_LYD + 1] = (values[10], values[11], 0.0, 0.0)
+        else:
+            n = max(1, math.ceil(dt / 0.002 - 1e-9))
+            for _ in range(n):
+                body_loads(loads, values[10], values[11], self._p, dt / n)
+        self._acc[:2] = values[10:12]
+        self._acc[2:] = loads[AUX_LX:AUX_LYD + 1]
         r = self.ukf.R
         r[range(4), range(4)] = self._torque_std(values[1:5]) ** 2
         self.ukf.predict(dt=dt, u=self._u)
@@ -501,7 +528,7 @@ class FrictionObserver:
         x[7] = min(max(x[7], MU_RANGE[0]), MU_RANGE[1])
         sens = np.empty(1)
         out = np.empty((1, 11))
-        measure(x[None, :].copy(), self._u, self._p, out, sens, self.settings.body_accelerometer)
+        measure(x[None, :].copy(), self._u, self._p, out, sens, self.settings.body_accelerometer, self._acc[2:])
         std = math.sqrt(max(self.ukf.P[7, 7], 0.0))
         s = self.settings
         if x[6] < s.min_speed or sens[0] < s.threshold or std > s.max_std:

@@ -15,7 +15,10 @@ slip is the stiffness (c_x F_z, c_y F_z) and the peak is mu F_z, whatever mu.
 The sensitivity of paper eq. 2 is dF/dmu / F_z = (g(y) - y g'(y)) (s_x, s_y) / s.
 The longitudinal and the lateral direction each have their own g (shape and
 curvature factors). The lateral load transfer m a_y h / track is shared
-between the axles by ``roll_share_front`` (the roll stiffness distribution).
+between the axles by ``roll_share_front`` (the roll stiffness distribution);
+the loads follow the accelerations as the body pitches and rolls on its
+suspension: each transfer a damped oscillator of the body's pitch or roll
+frequency driven by a_x or a_y (aux ``AUX_LX``, ``AUX_LY``).
 
 Integration: the wheel speeds are stiff (a wheel's slip settles within
 milliseconds), so every step is semi-implicit in each wheel's own slip
@@ -33,9 +36,11 @@ from dbn._numba import jit
 G = 9.81
 N_STATE = 7
 N_INPUT = 5
-#: aux outputs of ``dynamics``: a_x, a_y, then S_mu_x (4), S_mu_y (4), F_z (4), F_x wheel (4), F_y wheel (4)
-AUX_AX, AUX_AY, AUX_SX, AUX_SY, AUX_FZ, AUX_FX, AUX_FY = 0, 1, 2, 6, 10, 14, 18
-N_AUX = 22
+#: aux outputs of ``dynamics``: a_x, a_y, then S_mu_x (4), S_mu_y (4), F_z (4), F_x wheel (4), F_y wheel (4),
+#: and the body's load accelerations that the wheel loads follow, with their rates (pitch and roll)
+AUX_AX, AUX_AY, AUX_SX, AUX_SY, AUX_FZ, AUX_FX, AUX_FY, AUX_LX, AUX_LY, AUX_LXD, AUX_LYD = (
+    0, 1, 2, 6, 10, 14, 18, 22, 23, 24, 25)
+N_AUX = 26
 
 
 def param(default, unit: str, doc: str, lo: float, hi: float):
@@ -99,6 +104,12 @@ class VehicleParams:
     steering_ratio: float = param(14.0, "", "steering-wheel angle per angle at the front wheels (a bus steering_wheel signal is divided by it)", 1.0, 50.0)
     roll_gradient: float = param(0.0065, "rad per m/s^2", "body roll per unit lateral acceleration (0.064 rad per g)", 0.0, 0.05)
     pitch_gradient: float = param(0.0045, "rad per m/s^2", "body pitch per unit longitudinal acceleration (0.044 rad per g)", 0.0, 0.05)
+    pitch_frequency: float = param(1.5, "Hz", "natural frequency of the body's pitch on its suspension: the "
+                                   "longitudinal load transfer follows a_x as this oscillator (0: at once)", 0.0, 10.0)
+    pitch_damping: float = param(0.3, "", "damping ratio of the body's pitch", 0.05, 2.0)
+    roll_frequency: float = param(1.5, "Hz", "natural frequency of the body's roll: the lateral load transfer follows "
+                                  "a_y as this oscillator (0: at once)", 0.0, 10.0)
+    roll_damping: float = param(0.3, "", "damping ratio of the body's roll", 0.05, 2.0)
     v_min: float = param(1.0, "m/s", "floor of the speeds that the slips divide by", 0.1, 10.0)
 
     def __post_init__(self):
@@ -110,7 +121,7 @@ class VehicleParams:
 
 # indices into VehicleParams.array()
 (P_M, P_LF, P_LR, P_BF, P_BR, P_H, P_IZ, P_R, P_J, P_CDA, P_RHO, P_FR, P_CX, P_CY, P_CYR, P_CXS, P_EX, P_CYS,
- P_EY, P_ROLL_F, P_STEER, P_ROLL, P_PITCH, P_VMIN) = range(24)
+ P_EY, P_ROLL_F, P_STEER, P_ROLL, P_PITCH, P_PF, P_PD, P_RF, P_RD, P_VMIN) = range(28)
 
 
 @jit
@@ -174,6 +185,10 @@ def dynamics(x, u, mu, p, dx, aux, sweeps=2):
     sdf = math.sin(delta)
     ax = aux[AUX_AX]
     ay = aux[AUX_AY]
+    lag_x = p[P_PF] > 0.0
+    lag_y = p[P_RF] > 0.0
+    if lag_x and lag_y:  # the loads follow the body's load accelerations, which this call does not change
+        sweeps = 1
     for sweep in range(sweeps):  # loads from the accelerations of the previous sweep
         fx_tot = 0.0
         fy_tot = 0.0
@@ -183,9 +198,11 @@ def dynamics(x, u, mu, p, dx, aux, sweeps=2):
             xi = lf if front else -lr
             yi = (p[P_BF] if front else p[P_BR]) * (0.5 if i % 2 == 0 else -0.5)
             static = m * G * (lr if front else lf) / wb * 0.5
-            long_shift = -m * ax * p[P_H] / wb * 0.5 if front else m * ax * p[P_H] / wb * 0.5
+            lx = aux[AUX_LX] if lag_x else ax
+            ly = aux[AUX_LY] if lag_y else ay
+            long_shift = -m * lx * p[P_H] / wb * 0.5 if front else m * lx * p[P_H] / wb * 0.5
             axle_share = p[P_ROLL_F] if front else 1.0 - p[P_ROLL_F]
-            lat_shift = m * ay * p[P_H] / (p[P_BF] if front else p[P_BR]) * axle_share
+            lat_shift = m * ly * p[P_H] / (p[P_BF] if front else p[P_BR]) * axle_share
             fz = static + long_shift + (-lat_shift if i % 2 == 0 else lat_shift)
             fz = max(fz, 50.0)
             cd = cdf if front else 1.0
@@ -227,9 +244,27 @@ def dynamics(x, u, mu, p, dx, aux, sweeps=2):
 
 
 @jit
+def body_loads(aux, ax, ay, p, dt):
+    """Move the body's load accelerations (``aux[AUX_LX]``, ``aux[AUX_LY]`` and their rates) on by ``dt``
+    toward the accelerations ``ax``, ``ay``: each a damped oscillator of the body's pitch or roll
+    frequency, stepped semi-implicitly; a frequency of 0 follows at once."""
+    for i, a, f, z in ((0, ax, p[P_PF], p[P_PD]), (1, ay, p[P_RF], p[P_RD])):
+        if f <= 0.0:
+            aux[AUX_LX + i] = a
+            aux[AUX_LXD + i] = 0.0
+            continue
+        w = 2.0 * math.pi * f
+        rate = aux[AUX_LXD + i] + dt * (w * w * (a - aux[AUX_LX + i]) - 2.0 * z * w * aux[AUX_LXD + i])
+        aux[AUX_LXD + i] = rate
+        aux[AUX_LX + i] += dt * rate
+
+
+@jit
 def step(x, u, mu, p, dt, out, aux, dx, sweeps=2):
-    """One semi-implicit Euler step of ``dt``: ``out`` gets the new state, ``aux`` the outputs at x."""
+    """One semi-implicit Euler step of ``dt``: ``out`` gets the new state, ``aux`` the outputs at x and
+    the lagged accelerations moved on by ``dt``."""
     dynamics(x, u, mu, p, dx, aux, sweeps)
+    body_loads(aux, aux[AUX_AX], aux[AUX_AY], p, dt)
     rad = p[P_R]
     vx = x[6] * math.cos(x[1])
     vy = x[6] * math.sin(x[1])

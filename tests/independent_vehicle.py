@@ -49,13 +49,18 @@ def bmw_320i(mu: float):
 
 def roadbn_params(tire: bool = True) -> VehicleParams:
     """The BMW 320i as ``VehicleParams``: its body (mass, axle distances, tracks, height of the centre
-    of gravity, yaw and wheel inertia, rolling radius; the model has no drag or rolling resistance;
-    68 % of the lateral load transfer on the front axle, as its roll stiffnesses give), and with
-    ``tire`` also its tire's slip and cornering stiffness and curve factors (else roadbn's defaults)."""
+    of gravity, yaw and wheel inertia, rolling radius; the model has no drag or rolling resistance)
+    and what a user measures on a car with a few test manoeuvres, here on the model: the front
+    axle's share of the lateral load transfer in steady cornering (0.58), the body's pitch from the
+    front load after a brake step (first peak 0.28 s after the onset, 49 % overshoot: 1.8 Hz,
+    damping 0.22) and its roll from the lateral load transfer after a steering step (a least-squares
+    fit of the oscillator: 3.3 Hz, damping 0.35); with ``tire`` also its tire's slip and cornering
+    stiffness and curve factors (else roadbn's defaults)."""
     p, t = _BASE, _BASE.tire
     body = dict(mass=p.m, lf=p.a, lr=p.b, track_front=p.T_f, track_rear=p.T_r, cg_height=p.h_cg,
                 yaw_inertia=p.I_z, wheel_radius=p.R_w, wheel_inertia=p.I_y_w, drag_area=0.0,
-                rolling_resistance=0.0, roll_share_front=0.68)
+                rolling_resistance=0.0, roll_share_front=0.58, pitch_frequency=1.8, pitch_damping=0.22,
+                roll_frequency=3.3, roll_damping=0.35)
     if tire:
         body.update(slip_stiffness=t.p_kx1, cornering_stiffness=abs(t.p_ky1), cornering_stiffness_rear=abs(t.p_ky1),
                     shape_x=t.p_cx1, curvature_x=t.p_ex1,
@@ -83,10 +88,12 @@ class Bus:
 
 
 def drive(kind: str, amount: float, mu: float, speed: float = 20.0, duration: float = 6.0, start: float = 1.0,
-          frequency: float = 0.5, seed: int = 0, body_accelerometer: bool = False, noise: bool = True) -> Bus:
+          frequency: float = 0.5, seed: int = 0, body_accelerometer: bool = False, noise: bool = True,
+          ramp: float = 0.0) -> Bus:
     """One manoeuvre from ``start``: ``step_steer`` (``amount`` rad at the wheels), ``sine_steer``
-    (``amount`` rad at ``frequency`` Hz), ``brake`` (``amount`` m/s^2 of deceleration demand) or
-    ``constant`` (hold the speed). Outside braking the driver holds ``speed``."""
+    (``amount`` rad at ``frequency`` Hz), ``brake`` (``amount`` m/s^2 of deceleration demand, reached
+    linearly over ``ramp`` seconds) or ``constant`` (hold the speed). Outside braking the driver
+    holds ``speed``."""
     p = bmw_320i(mu)
     x = np.array(init_mb([0.0, 0.0, 0.0, speed, 0.0, 0.0, 0.0], p), dtype=float)
     n = int(round(duration / BUS_DT))
@@ -101,7 +108,10 @@ def drive(kind: str, amount: float, mu: float, speed: float = 20.0, duration: fl
         elif kind == "sine_steer" and active:
             target = amount * math.sin(2 * math.pi * frequency * (t - start))
         steer_rate = float(np.clip((target - x[2]) / BUS_DT, -0.4, 0.4))
-        accel = -amount if kind == "brake" and active else 1.0 * (speed - x[3])
+        if kind == "brake" and active:
+            accel = -amount * (min(1.0, (t - start) / ramp) if ramp > 0 else 1.0)
+        else:
+            accel = 1.0 * (speed - x[3])
         u = [steer_rate, accel]
         f = vehicle_dynamics_mb(list(x), u, p)
         a_eff = acceleration_constraints(x[3], accel, p.longitudinal)

@@ -47,9 +47,10 @@ def test_cornering_is_estimated_honestly(kind, amount, mu, seed):
 
 
 @pytest.mark.parametrize("seed", SEEDS)
-def test_braking_on_low_friction_is_estimated_honestly(seed):
-    """Braking at 0.25 g on mu_max 0.3 (80 % of the friction)."""
-    check(estimates(drive("brake", 2.45, 0.3, duration=4.0, seed=seed)), 0.3)
+@pytest.mark.parametrize("mu, decel", [(0.3, 2.45), (0.6, 4.9)])
+def test_braking_near_the_limit_is_estimated_honestly(mu, decel, seed):
+    """Braking at 0.25 g on mu_max 0.3 and at 0.5 g on 0.6 (80 % of the friction)."""
+    check(estimates(drive("brake", decel, mu, duration=4.0, seed=seed)), mu)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -58,20 +59,18 @@ def test_constant_speed_emits_nothing(seed):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "on mu_max 1.0 cornering is honest but slow: the step steer and the sine steer settle at 0.88-0.89, "
-    "0.12-0.15 low, within 3 of their claimed std of 0.09"))
+    "on mu_max 1.0 the estimates are honest but low: step steer and sine steer settle at 0.88-0.93, "
+    "0.12-0.14 low at worst, within 3 of their claimed std of 0.09: at half the friction the data "
+    "hardly move the estimate from the prior (0.7 +- 0.3)"))
 def test_cornering_on_high_friction_within_0_1():
     check(estimates(drive("sine_steer", 0.04, 1.0, duration=4.0, seed=5)), 1.0)
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "braking at 0.5 g is over-confident: on mu_max 1.0 it settles near 0.63 with a claimed std of 0.035, "
-    "on mu_max 0.6 near 0.55-0.56 with 0.024-0.028. The brake's onset (the load transfer to the front "
-    "lags the deceleration through the body's pitch) drags the estimate down within 50 ms, and with all "
-    "four wheels braked the speed is not observed, so the slip and mu_max trade off along a ridge that "
-    "the filter's covariance does not show"))
-def test_braking_at_half_a_g_is_honest():
-    check(estimates(drive("brake", 4.9, 0.6, duration=4.0, seed=5)), 0.6, accurate=False)
+    "braking at 0.5 g on mu_max 1.0 settles at 0.85-0.88 with a claimed std of 0.06-0.07: within 3 std "
+    "for 79-99 % of the estimates over three seeds, short of 95 % on two"))
+def test_braking_at_half_a_g_on_high_friction_is_honest():
+    check(estimates(drive("brake", 4.9, 1.0, duration=4.0, seed=11)), 1.0, accurate=False)
 
 
 def test_a_body_fixed_accelerometer_needs_saying_so():
