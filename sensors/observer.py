@@ -27,11 +27,13 @@ from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter, unsce
 
 from dbn._numba import jit
 
-from .vehicle import (AUX_AX, AUX_AY, AUX_LX, AUX_LYD, AUX_SX, AUX_SY, G, N_AUX, P_PITCH, P_ROLL, VehicleParams,
+from .vehicle import (AUX_AX, AUX_AY, AUX_LX, AUX_LYD, AUX_SX, AUX_SY, G, N_AUX, P_CX, P_PITCH, P_ROLL, VehicleParams,
                       body_loads, check_fields,
                       dynamics, param, step)
 
 MU_RANGE = (0.05, 1.5)
+#: The range of a calibrating observer's stiffness factor (against the configured slip stiffness).
+STIFFNESS_RANGE = (0.3, 3.0)
 
 
 def nearest_pd(p: np.ndarray, floor: float = 1e-12) -> np.ndarray:
@@ -224,6 +226,14 @@ class GuardedUKF(UnscentedKalmanFilter):
 
 
 @jit
+def _stiffness(p, x, out):
+    """``out``: the vehicle parameters ``p`` with the slip stiffness scaled by the state's factor x[12]
+    where it has one (a calibrating observer)."""
+    if x.shape[0] > 12:
+        out[P_CX] = p[P_CX] * min(max(x[12], STIFFNESS_RANGE[0]), STIFFNESS_RANGE[1])
+
+
+@jit
 def propagate(sigmas, u, p, dt, substeps, acc, out, kinematic=False):
     """The process model for every sigma point: ``substeps`` vehicle steps with the point's own mu.
 
@@ -239,16 +249,18 @@ def propagate(sigmas, u, p, dt, substeps, acc, out, kinematic=False):
     mu = np.empty(4)
     uk = np.empty(5)
     uk[0] = u[0]
+    pk = p.copy()
     h = dt / substeps
     for k in range(sigmas.shape[0]):
         mu[:] = min(max(sigmas[k, 7], MU_RANGE[0]), MU_RANGE[1])
         uk[1:] = sigmas[k, 8:12]
+        _stiffness(p, sigmas[k], pk)
         aux[AUX_AX] = acc[0]
         aux[AUX_AY] = acc[1]
         aux[AUX_LX:AUX_LYD + 1] = acc[2:6]
         cur[:] = sigmas[k, :7]
         for _ in range(substeps):
-            step(cur, uk, mu, p, h, new, aux, dx, 1)
+            step(cur, uk, mu, pk, h, new, aux, dx, 1)
             if kinematic:
                 cb, sb = math.cos(cur[1]), math.sin(cur[1])
                 new[6] = max(cur[6] + h * (acc[0] * cb + acc[1] * sb), 0.0)
@@ -273,13 +285,15 @@ def measure(sigmas, u, p, out, sens, body=False, load=None):
     mu = np.empty(4)
     uk = np.empty(5)
     uk[0] = u[0]
+    pk = p.copy()
     for k in range(sigmas.shape[0]):
         mu[:] = min(max(sigmas[k, 7], MU_RANGE[0]), MU_RANGE[1])
         uk[1:] = sigmas[k, 8:12]
+        _stiffness(p, sigmas[k], pk)
         aux[:] = 0.0
         if load is not None:
             aux[AUX_LX:AUX_LYD + 1] = load
-        dynamics(sigmas[k, :7], uk, mu, p, dx, aux)
+        dynamics(sigmas[k, :7], uk, mu, pk, dx, aux)
         for i in range(4):
             out[k, i] = sigmas[k, 8 + i]
             out[k, 4 + i] = sigmas[k, 2 + i]
@@ -414,6 +428,12 @@ class Estimate:
     sensitivity: float
 
 
+#: A calibration's prior on its stiffness factor (1 +- 0.5: a tire twice as stiff, or half, is
+#: within 2 standard deviations) and its random walk per 10 ms (slow: a drive's stiffness is one).
+CALIBRATION_STD = 0.5
+CALIBRATION_WALK = 1e-4
+
+
 class FrictionObserver:
     """The friction observer, fed one bus sample at a time by :meth:`step`.
 
@@ -423,10 +443,14 @@ class FrictionObserver:
     A step longer than ``settings.max_dt`` (a gap in the bus) restarts the
     observer from that sample, as does a state that stops being finite
     (counted in ``restarts`` and ``resets``).
+
+    ``calibrate``: None (the friction observer) or a known mu_max, at which
+    the observer instead estimates a factor on the configured slip stiffness
+    (:func:`stiffness_factor`), for ``streams.calibrate``.
     """
 
     def __init__(self, params: VehicleParams | None = None, settings: ObserverSettings | None = None,
-                 dt: float = 0.01, limits: BusLimits | None = None):
+                 dt: float = 0.01, limits: BusLimits | None = None, calibrate: float | None = None):
         self.params = params or VehicleParams()
         self.settings = s = settings or ObserverSettings()
         self.limits = limits or BusLimits()
@@ -436,16 +460,20 @@ class FrictionObserver:
         self.resets = 0    # how often the filter's state stopped being finite and it started afresh
         self.restarts = 0  # how often a gap in the bus longer than max_dt made it start afresh
         self._p = self.params.array()
-        points = CompiledSigmaPoints(12, alpha=0.5, beta=2.0, kappa=0.0)
-        self.ukf = GuardedUKF(dim_x=12, dim_z=11, dt=dt, fx=None, hx=None, points=points,
+        self.calibrate = calibrate
+        if calibrate is not None and not MU_RANGE[0] <= calibrate <= MU_RANGE[1]:
+            raise ValueError(f"observer: the calibration's mu_max {calibrate!r} must be within {MU_RANGE}")
+        n = 12 if calibrate is None else 13
+        points = CompiledSigmaPoints(n, alpha=0.5, beta=2.0, kappa=0.0)
+        self.ukf = GuardedUKF(dim_x=n, dim_z=11, dt=dt, fx=None, hx=None, points=points,
                               fx_batch=self._fx_batch, hx_batch=self._hx_batch)
-        # process noise per 10 ms, scaled by each step's length
-        self._q10 = np.diag(np.array([s.q_yaw, s.q_beta] + [s.q_omega] * 4 + [s.q_speed, s.mu_walk]
-                                     + [s.q_torque] * 4) ** 2)
+        # process noise per 10 ms, scaled by each step's length; a calibration holds mu_max
+        walk = [s.q_yaw, s.q_beta] + [s.q_omega] * 4 + [s.q_speed, s.mu_walk if calibrate is None else 0.0]
+        self._q10 = np.diag(np.array(walk + [s.q_torque] * 4 + [CALIBRATION_WALK] * (n - 12)) ** 2)
         self._q_dt = None
         # measurement noise in the order of measure(); the torques' part follows their values
         self.ukf.R = np.diag(np.array([0.0] * 4 + [s.r_omega] * 4 + [s.r_yaw, s.r_accel, s.r_accel]) ** 2)
-        self.started = False
+        self.started = None   # None before the first sample, False after a restart
         self._u = np.zeros(1)    # the one input, the steering angle (the torques are states)
         # the latest measured a_x, a_y, and the body's load accelerations and their rates (the load transfer)
         self._acc = np.zeros(6)
@@ -470,9 +498,21 @@ class FrictionObserver:
     def _start(self, omegas, yaw_rate, torques):
         s = self.settings
         v0 = float(np.mean(omegas[2:])) * self.params.wheel_radius
-        self.ukf.x = np.array([yaw_rate, 0.0, *omegas, v0, s.mu0, *torques])
-        self.ukf.P = np.diag(np.concatenate([[0.02, 0.01, 0.1, 0.1, 0.1, 0.1, 0.3, s.mu0_std],
-                                             self._torque_std(torques)]) ** 2)
+        if self.calibrate is None:
+            self.ukf.x = np.array([yaw_rate, 0.0, *omegas, v0, s.mu0, *torques])
+            self.ukf.P = np.diag(np.concatenate([[0.02, 0.01, 0.1, 0.1, 0.1, 0.1, 0.3, s.mu0_std],
+                                                 self._torque_std(torques)]) ** 2)
+        elif self.started is None:   # a calibration's first start; a restart keeps its factors
+            self.ukf.x = np.array([yaw_rate, 0.0, *omegas, v0, self.calibrate, *torques, 1.0])
+            self.ukf.P = np.diag(np.concatenate([[0.02, 0.01, 0.1, 0.1, 0.1, 0.1, 0.3, 1e-3],
+                                                 self._torque_std(torques), [CALIBRATION_STD]]) ** 2)
+        else:
+            x, p = self.ukf.x.copy(), self.ukf.P.copy()
+            x[:12] = (yaw_rate, 0.0, *omegas, v0, self.calibrate, *torques)
+            p[:12, :] = p[:, :12] = 0.0
+            p[range(12), range(12)] = np.concatenate([[0.02, 0.01, 0.1, 0.1, 0.1, 0.1, 0.3, 1e-3],
+                                                      self._torque_std(torques)]) ** 2
+            self.ukf.x, self.ukf.P = x, p
         self.started = True
 
     def step(self, steering, torques, omegas, yaw_rate, ax, ay, dt: float | None = None) -> Estimate | None:
@@ -521,11 +561,14 @@ class FrictionObserver:
             self.ukf.update(np.append(values[1:], speed), R=r12, u=self._u, speed=True)
         if not (np.all(np.isfinite(self.ukf.x)) and np.all(np.isfinite(self.ukf.P))):
             # a state that is not finite never recovers: start afresh from the next sample
-            self.started = False
+            self.started = None   # not finite: nothing of it is kept
             self.resets += 1
             return None
         x = self.ukf.x
         x[7] = min(max(x[7], MU_RANGE[0]), MU_RANGE[1])
+        if self.calibrate is not None:
+            x[12] = min(max(x[12], STIFFNESS_RANGE[0]), STIFFNESS_RANGE[1])
+            return None
         sens = np.empty(1)
         out = np.empty((1, 11))
         measure(x[None, :].copy(), self._u, self._p, out, sens, self.settings.body_accelerometer, self._acc[2:])
@@ -534,3 +577,10 @@ class FrictionObserver:
         if x[6] < s.min_speed or sens[0] < s.threshold or std > s.max_std:
             return None
         return Estimate(float(x[7]), std, float(sens[0]))
+
+
+def stiffness_factor(observer: FrictionObserver) -> tuple[float, float]:
+    """A calibrating observer's factor on the configured slip stiffness, and its standard deviation."""
+    if observer.calibrate is None:
+        raise ValueError("observer: not a calibrating observer (FrictionObserver(calibrate=mu_max))")
+    return float(observer.ukf.x[12]), math.sqrt(max(float(observer.ukf.P[12, 12]), 0.0))

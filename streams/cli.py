@@ -141,6 +141,32 @@ def cmd_config(args) -> int:
     return 0
 
 
+def cmd_calibrate(args) -> int:
+    from .calibration import calibrate
+    from .config import to_toml
+    from .replay import LogError, read_bus
+
+    out = check_output(args.out, (".toml",), inputs=[args.bus] + ([args.config] if args.config else []))
+    config = _config(args.config)
+    if not 0.05 <= args.mu <= 1.5:
+        raise UsageError(f"--mu {args.mu:g} must be within 0.05..1.5")
+    try:
+        result = calibrate(read_bus(args.bus, config, args.time_unit), config, mu=args.mu)
+    except (LogError, ValueError) as err:
+        raise UsageError(str(err)) from None
+    v = result.config.vehicle
+    note = (f"roadbn configuration: vehicle.slip_stiffness calibrated on {args.bus} ({result.samples:,} bus samples, "
+            f"{result.drives} drive{'s' if result.drives != 1 else ''}, mu_max taken as {args.mu:g}): "
+            f"{config.vehicle.slip_stiffness:g} x {result.factor:.4f} +- {result.std:.4f} = {v.slip_stiffness:.4g}; "
+            "every other key as " + (f"in {args.config}" if args.config else "the defaults") + ".")
+    with atomic_file(out) as tmp:
+        tmp.write_text(to_toml(result.config, header=note))
+    print(f"slip stiffness {config.vehicle.slip_stiffness:g} -> {v.slip_stiffness:.4g} per unit slip and load "
+          f"(factor {result.factor:.4f} +- {result.std:.4f}, {result.samples:,} samples)")
+    print(f"wrote {out}")
+    return 0
+
+
 def cmd_simulate(args) -> int:
     from .scenarios import describe, simulate_drive
 
@@ -242,6 +268,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default="test-track", help="another scenario (see roadbn simulate --list)")
     p.add_argument("--config", metavar="CAR.toml", help="simulate and replay this car and its sensors")
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("calibrate", help="calibrate a car's slip stiffness from its bus signals",
+                       description="Estimate the car's slip stiffness from a bus table of ordinary driving "
+                                   "(speeding up and braking gently on a dry road, far from the limit) and write "
+                                   "the configuration with it.")
+    p.add_argument("--bus", required=True, metavar="BUS", help="the bus table (.parquet or Arrow IPC)")
+    p.add_argument("-o", "--out", required=True, metavar="CAR.toml", help="the configuration to write")
+    p.add_argument("--config", metavar="START.toml", help="the car's configuration to start from")
+    p.add_argument("--mu", type=float, default=1.0, help="mu_max of the roads driven (default 1.0, dry)")
+    p.add_argument("--time-unit", choices=["s", "ms", "us", "ns"], help="the unit of integer times in column t")
+    p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("config", help="print the complete default configuration file (or check one)",
                        description="Print the configuration file of a car: every table and key with its unit, "

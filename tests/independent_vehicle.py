@@ -92,8 +92,10 @@ def drive(kind: str, amount: float, mu: float, speed: float = 20.0, duration: fl
           ramp: float = 0.0) -> Bus:
     """One manoeuvre from ``start``: ``step_steer`` (``amount`` rad at the wheels), ``sine_steer``
     (``amount`` rad at ``frequency`` Hz), ``brake`` (``amount`` m/s^2 of deceleration demand, reached
-    linearly over ``ramp`` seconds) or ``constant`` (hold the speed). Outside braking the driver
-    holds ``speed``."""
+    linearly over ``ramp`` seconds), ``constant`` (hold the speed) or ``ordinary`` (ordinary driving,
+    far from the limit: steering ``amount`` rad at ``frequency`` Hz while every 8 s the driver speeds
+    up at 1 m/s^2 for 2 s and brakes at 1.5 m/s^2 for 2 s). Outside braking the driver holds
+    ``speed``."""
     p = bmw_320i(mu)
     x = np.array(init_mb([0.0, 0.0, 0.0, speed, 0.0, 0.0, 0.0], p), dtype=float)
     n = int(round(duration / BUS_DT))
@@ -105,11 +107,16 @@ def drive(kind: str, amount: float, mu: float, speed: float = 20.0, duration: fl
         target = 0.0
         if kind == "step_steer" and active:
             target = amount
-        elif kind == "sine_steer" and active:
+        elif kind in ("sine_steer", "ordinary") and active:
             target = amount * math.sin(2 * math.pi * frequency * (t - start))
         steer_rate = float(np.clip((target - x[2]) / BUS_DT, -0.4, 0.4))
+        phase = (t - start) % 8.0
         if kind == "brake" and active:
             accel = -amount * (min(1.0, (t - start) / ramp) if ramp > 0 else 1.0)
+        elif kind == "ordinary" and active and phase < 2.0:
+            accel = 1.0
+        elif kind == "ordinary" and active and 4.0 <= phase < 6.0:
+            accel = -1.5
         else:
             accel = 1.0 * (speed - x[3])
         u = [steer_rate, accel]

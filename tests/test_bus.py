@@ -168,3 +168,14 @@ def test_simulate_writes_the_bus_table_and_replay_runs_the_observer(tmp_path, ca
     assert main(["replay", str(log), "--bus", str(bus), "-o", str(out), "-q"]) == 0
     est = pq.read_table(out)
     assert est.filter(pc.equal(est.column("sensor"), "friction_observer")).num_rows > 100
+
+
+def test_calibrate_refuses_a_bad_bus_table(drive, tmp_path, capsys):
+    log, bus = drive
+    pq.write_table(bus.drop_columns(["omega_rr"]), tmp_path / "bus.parquet")
+    out = tmp_path / "car.toml"
+    assert main(["calibrate", "--bus", str(tmp_path / "bus.parquet"), "-o", str(out)]) == 2
+    assert "bus column 'omega_rr' is missing" in capsys.readouterr().err and not out.exists()
+    pq.write_table(bus, tmp_path / "good.parquet")
+    assert main(["calibrate", "--bus", str(tmp_path / "good.parquet"), "-o", str(out), "--mu", "3"]) == 2
+    assert "--mu 3 must be within" in capsys.readouterr().err

@@ -94,3 +94,34 @@ def test_a_body_fixed_accelerometer_needs_saying_so():
     roll = params.roll_gradient * ay
     assert ay > 1.0 and body[0, 10] == pytest.approx(ay * math.cos(roll) + 9.81 * math.sin(roll), rel=1e-12)
     assert ObserverSettings(body_accelerometer=True).body_accelerometer
+
+
+def test_calibration_finds_a_slip_stiffness_half_the_cars_from_ordinary_driving(tmp_path):
+    """Configured with half the car's slip stiffness, braking on mu_max 0.3 reads 0.49 and on 0.6 emits
+    nothing; ``roadbn calibrate`` on 16 s of ordinary driving finds the stiffness, and with it both are
+    honest and within 0.1."""
+    import dataclasses
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from streams.cli import main
+    from streams.config import Config, load_config, to_toml
+
+    calm = drive("ordinary", 0.012, 1.0, duration=16.0, frequency=0.25, seed=7)
+    columns = {"t": calm.t, "steering": calm.steering, "yaw_rate": calm.yaw_rate, "ax": calm.ax, "ay": calm.ay}
+    for i, w in enumerate(("fl", "fr", "rl", "rr")):
+        columns[f"torque_{w}"], columns[f"omega_{w}"] = calm.torques[:, i], calm.omegas[:, i]
+    pq.write_table(pa.table(columns), tmp_path / "bus.parquet")
+    true = roadbn_params()
+    start = dataclasses.replace(true, slip_stiffness=true.slip_stiffness / 2)
+    (tmp_path / "start.toml").write_text(to_toml(Config(vehicle=start)))
+    low = estimates(drive("brake", 2.45, 0.3, duration=4.0, seed=5), params=start)
+    assert abs(np.median(low[:, 1]) - 0.3) > 0.1
+    assert main(["calibrate", "--bus", str(tmp_path / "bus.parquet"), "--config", str(tmp_path / "start.toml"),
+                 "-o", str(tmp_path / "car.toml")]) == 0
+    car = load_config(tmp_path / "car.toml").vehicle
+    assert car.slip_stiffness == pytest.approx(true.slip_stiffness, rel=0.05)
+    assert dataclasses.replace(car, slip_stiffness=true.slip_stiffness) == true   # nothing else moved
+    for mu, decel in ((0.3, 2.45), (0.6, 4.9)):
+        check(estimates(drive("brake", decel, mu, duration=4.0, seed=5), params=car), mu)
