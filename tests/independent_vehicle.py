@@ -54,13 +54,15 @@ def roadbn_params(tire: bool = True) -> VehicleParams:
     axle's share of the lateral load transfer in steady cornering (0.58), the body's pitch from the
     front load after a brake step (first peak 0.28 s after the onset, 49 % overshoot: 1.8 Hz,
     damping 0.22) and its roll from the lateral load transfer after a steering step (a least-squares
-    fit of the oscillator: 3.3 Hz, damping 0.35); with ``tire`` also its tire's slip and cornering
-    stiffness and curve factors (else roadbn's defaults)."""
+    fit of the oscillator: 3.3 Hz, damping 0.35), and the body's roll and pitch per unit acceleration
+    from what they add to a body-fixed accelerometer in steady cornering and braking (0.0157 and
+    0.0055 rad per m/s^2); with ``tire`` also its tire's slip and cornering stiffness and curve
+    factors (else roadbn's defaults)."""
     p, t = _BASE, _BASE.tire
     body = dict(mass=p.m, lf=p.a, lr=p.b, track_front=p.T_f, track_rear=p.T_r, cg_height=p.h_cg,
                 yaw_inertia=p.I_z, wheel_radius=p.R_w, wheel_inertia=p.I_y_w, drag_area=0.0,
                 rolling_resistance=0.0, roll_share_front=0.58, pitch_frequency=1.8, pitch_damping=0.22,
-                roll_frequency=3.3, roll_damping=0.35)
+                roll_frequency=3.3, roll_damping=0.35, roll_gradient=0.0157, pitch_gradient=0.0055)
     if tire:
         body.update(slip_stiffness=t.p_kx1, cornering_stiffness=abs(t.p_ky1), cornering_stiffness_rear=abs(t.p_ky1),
                     shape_x=t.p_cx1, curvature_x=t.p_ex1,

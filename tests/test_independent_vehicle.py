@@ -73,9 +73,18 @@ def test_braking_at_half_a_g_on_high_friction_is_honest():
     check(estimates(drive("brake", 4.9, 1.0, duration=4.0, seed=11)), 1.0, accurate=False)
 
 
-def test_a_body_fixed_accelerometer_needs_saying_so():
-    """The observer told that the accelerations come from a body-fixed sensor predicts what such a
-    sensor reads: the gravity component of roll and pitch, by the car's gradients."""
+@pytest.mark.parametrize("kind, amount", [("step_steer", 0.025), ("brake", 4.9)])
+def test_a_body_fixed_accelerometer_is_compensated_when_the_observer_is_told(kind, amount):
+    """A sensor fixed to the body reads the gravity that roll and pitch tilt into its axes: read as level
+    it makes the step steer on mu_max 0.6 0.1 high and braking at 0.5 g over-confident; with
+    ``body_accelerometer`` and the car's roll and pitch gradients the estimates are honest again."""
+    bus = drive(kind, amount, 0.6, duration=4.0, seed=5, body_accelerometer=True)
+    with pytest.raises(AssertionError):
+        check(estimates(bus), 0.6)
+    check(estimates(bus, settings=ObserverSettings(body_accelerometer=True)), 0.6)
+
+
+def test_the_body_fixed_measurement_model_adds_the_tilted_gravity():
     from sensors.observer import measure
 
     params = roadbn_params()
@@ -93,7 +102,6 @@ def test_a_body_fixed_accelerometer_needs_saying_so():
     ay = level[0, 10]
     roll = params.roll_gradient * ay
     assert ay > 1.0 and body[0, 10] == pytest.approx(ay * math.cos(roll) + 9.81 * math.sin(roll), rel=1e-12)
-    assert ObserverSettings(body_accelerometer=True).body_accelerometer
 
 
 def test_calibration_finds_a_slip_stiffness_half_the_cars_from_ordinary_driving(tmp_path):
