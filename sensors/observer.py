@@ -310,6 +310,72 @@ def measure(sigmas, u, p, out, sens, body=False, load=None):
         sens[k] = best
 
 
+@jit
+def _lower_cholesky(a, scale, low) -> bool:
+    """``low`` <- the lower Cholesky factor of ``scale * a``; False (and ``low`` unusable) if it has none."""
+    n = a.shape[0]
+    for j in range(n):
+        s = scale * a[j, j]
+        for k in range(j):
+            s -= low[j, k] * low[j, k]
+        if not s > 0.0:
+            return False
+        d = math.sqrt(s)
+        low[j, j] = d
+        for i in range(j + 1, n):
+            t = scale * a[i, j]
+            for k in range(j):
+                t -= low[i, k] * low[j, k]
+            low[i, j] = t / d
+        for i in range(j):
+            low[i, j] = 0.0
+    return True
+
+
+@jit
+def _points(x, low, out):
+    """Van der Merwe's points about x with the columns of ``low`` (as ``_sigma_points``)."""
+    n = x.shape[0]
+    for j in range(n):
+        out[0, j] = x[j]
+    for k in range(n):
+        for j in range(n):
+            out[k + 1, j] = x[j] + low[j, k]
+            out[n + k + 1, j] = x[j] - low[j, k]
+
+
+@jit
+def ukf_step(x, P, Q, R, z, u, p, dt, substeps, acc, kinematic, body, wm, wc, scale, with_speed, work):
+    """One predict and update of the observer's UKF in place on x and P, as ``GuardedUKF.predict`` and
+    ``update`` do it with ``propagate`` and ``measure`` (the same sigma points, weights and order of
+    operations). Returns 0, or 1 (P, or the predicted P, has no Cholesky factor: nothing was
+    changed, or the prediction was; the caller repairs). An innovation covariance without a Cholesky
+    factor raises ``LinAlgError`` after the prediction, which then stands (the measurement is skipped).
+    ``work`` holds the scratch arrays (sigma points, factors, S, K, y, sensitivities)."""
+    sig, sig_f, sig_h, low, S, K, y, sens = work
+    n = x.shape[0]
+    for a in range(n):
+        for b in range(a, n):
+            v = 0.5 * (P[a, b] + P[b, a])
+            P[a, b] = v
+            P[b, a] = v
+    if not _lower_cholesky(P, scale, low):
+        return 1
+    _points(x, low, sig)
+    propagate(sig, u, p, dt, substeps, acc, sig_f, kinematic)
+    _unscented(sig_f, wm, wc, Q, x, P)
+    if not _lower_cholesky(P, scale, low):
+        return 1
+    _points(x, low, sig_f)
+    nz = 12 if with_speed else 11
+    measure(sig_f, u, p, sig_h[:, :11], sens, body, acc[2:6])
+    if with_speed:
+        for k in range(sig_f.shape[0]):
+            sig_h[k, 11] = sig_f[k, 6]
+    _kalman_update(x, P, sig_f, sig_h[:, :nz], wm, wc, R, z, S[:nz, :nz], K[:, :nz], y[:nz])
+    return 0
+
+
 @dataclass(frozen=True)
 class ObserverSettings:
     """Tuning of the friction observer. The process noises are standard deviations per 10 ms of
@@ -478,6 +544,34 @@ class FrictionObserver:
         # the latest measured a_x, a_y, and the body's load accelerations and their rates (the load transfer)
         self._acc = np.zeros(6)
         self._loads = np.zeros(N_AUX)
+        #: the predict and update in one compiled call; False: through filterpy's UKF step by step
+        self.compiled = True
+        self._scale = points.alpha ** 2 * (n + points.kappa)
+        m = 2 * n + 1
+        self._work = (np.empty((m, n)), np.empty((m, n)), np.empty((m, 12)), np.zeros((n, n)), np.empty((12, 12)),
+                      np.empty((n, 12)), np.empty(12), np.empty(m))
+        self._r12 = np.zeros((12, 12))
+
+    def _compiled_step(self, z, r, dt, with_speed) -> bool:
+        """The predict and update in one compiled call (``ukf_step``); False where it leaves the repair of
+        a covariance to the filterpy path (which then runs the step from the start)."""
+        ukf = self.ukf
+        x = np.ascontiguousarray(ukf.x, dtype=np.float64)
+        P = np.ascontiguousarray(ukf.P, dtype=np.float64)
+        saved = (x.copy(), P.copy())
+        substeps = max(1, math.ceil(dt / 0.01 * self.settings.substeps - 1e-9))
+        try:
+            code = ukf_step(x, P, np.ascontiguousarray(ukf.Q), r, z, self._u, self._p, dt, substeps, self._acc,
+                            self.settings.speed_from_accelerometer, self.settings.body_accelerometer, ukf.Wm,
+                            ukf.Wc, self._scale, with_speed, self._work)
+        except np.linalg.LinAlgError:   # S not positive definite: keep the prediction, skip this measurement
+            ukf.repairs += 1
+            code = 0
+        if code != 0:
+            ukf.x, ukf.P = saved
+            return False
+        ukf.x, ukf.P = x, P
+        return True
 
     def _fx_batch(self, sigmas, dt, u):
         out = np.empty_like(sigmas)
@@ -544,21 +638,20 @@ class FrictionObserver:
         if fresh:   # the body at rest in its loads of the first sample
             loads[AUX_LX:AUX_LYD + 1] = (values[10], values[11], 0.0, 0.0)
         else:
-            n = max(1, math.ceil(dt / 0.002 - 1e-9))
-            for _ in range(n):
-                body_loads(loads, values[10], values[11], self._p, dt / n)
+            body_loads(loads, values[10], values[11], self._p, dt, max(1, math.ceil(dt / 0.002 - 1e-9)))
         self._acc[:2] = values[10:12]
         self._acc[2:] = loads[AUX_LX:AUX_LYD + 1]
         r = self.ukf.R
-        r[range(4), range(4)] = self._torque_std(values[1:5]) ** 2
-        self.ukf.predict(dt=dt, u=self._u)
+        r.flat[:4 * 12:12] = self._torque_std(values[1:5]) ** 2   # the torques' diagonal entries
         if speed is None:
-            self.ukf.update(values[1:], u=self._u)
+            z, rz = values[1:], r
         else:
-            r12 = np.zeros((12, 12))
-            r12[:11, :11] = r
-            r12[11, 11] = self.settings.r_speed ** 2
-            self.ukf.update(np.append(values[1:], speed), R=r12, u=self._u, speed=True)
+            z, rz = np.append(values[1:], speed), self._r12
+            rz[:11, :11] = r
+            rz[11, 11] = self.settings.r_speed ** 2
+        if not (self.compiled and self._compiled_step(z, rz, dt, speed is not None)):
+            self.ukf.predict(dt=dt, u=self._u)
+            self.ukf.update(z, R=rz, u=self._u, speed=speed is not None)
         if not (np.all(np.isfinite(self.ukf.x)) and np.all(np.isfinite(self.ukf.P))):
             # a state that is not finite never recovers: start afresh from the next sample
             self.started = None   # not finite: nothing of it is kept

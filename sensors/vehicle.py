@@ -244,19 +244,26 @@ def dynamics(x, u, mu, p, dx, aux, sweeps=2):
 
 
 @jit
-def body_loads(aux, ax, ay, p, dt):
+def _oscillator(aux, i, a, f, z, dt):
+    if f <= 0.0:
+        aux[AUX_LX + i] = a
+        aux[AUX_LXD + i] = 0.0
+        return
+    w = 2.0 * math.pi * f
+    rate = aux[AUX_LXD + i] + dt * (w * w * (a - aux[AUX_LX + i]) - 2.0 * z * w * aux[AUX_LXD + i])
+    aux[AUX_LXD + i] = rate
+    aux[AUX_LX + i] += dt * rate
+
+
+@jit
+def body_loads(aux, ax, ay, p, dt, steps=1):
     """Move the body's load accelerations (``aux[AUX_LX]``, ``aux[AUX_LY]`` and their rates) on by ``dt``
-    toward the accelerations ``ax``, ``ay``: each a damped oscillator of the body's pitch or roll
-    frequency, stepped semi-implicitly; a frequency of 0 follows at once."""
-    for i, a, f, z in ((0, ax, p[P_PF], p[P_PD]), (1, ay, p[P_RF], p[P_RD])):
-        if f <= 0.0:
-            aux[AUX_LX + i] = a
-            aux[AUX_LXD + i] = 0.0
-            continue
-        w = 2.0 * math.pi * f
-        rate = aux[AUX_LXD + i] + dt * (w * w * (a - aux[AUX_LX + i]) - 2.0 * z * w * aux[AUX_LXD + i])
-        aux[AUX_LXD + i] = rate
-        aux[AUX_LX + i] += dt * rate
+    toward the accelerations ``ax``, ``ay``, in ``steps`` equal steps: each a damped oscillator of the
+    body's pitch or roll frequency, stepped semi-implicitly; a frequency of 0 follows at once."""
+    h = dt / steps
+    for _ in range(steps):
+        _oscillator(aux, 0, ax, p[P_PF], p[P_PD], h)
+        _oscillator(aux, 1, ay, p[P_RF], p[P_RD], h)
 
 
 @jit

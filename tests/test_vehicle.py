@@ -228,3 +228,20 @@ def test_road_mu_changes_with_distance_under_each_wheel():
     assert np.all(np.diff(drive.distance) > 0)
     with pytest.raises(ValueError, match="unknown manoeuvre"):
         Manoeuvre("drift", 0.0, 1.0, 1.0)
+
+
+def test_the_compiled_step_is_filterpys_step():
+    """The observer's predict and update in one compiled call equal GuardedUKF's filterpy step by step,
+    with and without a speed measurement."""
+    drive = simulate(6.0, 20.0, [(0, 0.6)], [Manoeuvre("step_steer", 1.0, 2.0, 0.03),
+                                              Manoeuvre("brake", 3.5, 2.0, 3.0)], seed=12)
+    fast, slow = FrictionObserver(), FrictionObserver()
+    slow.compiled = False
+    for k, s in enumerate(drive.signals):
+        values = fast.limits.check(s[COL["steering"]], s[2:6], s[6:10], s[COL["yaw_rate"]], s[COL["ax"]],
+                                   s[COL["ay"]])
+        speed = float(drive.speed[k]) if k % 4 == 0 else None
+        a, b = fast.step_checked(values, None, speed), slow.step_checked(values, None, speed)
+        assert (a is None) == (b is None)
+        np.testing.assert_allclose(fast.ukf.x, slow.ukf.x, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(fast.ukf.P, slow.ukf.P, rtol=1e-8, atol=1e-12)
