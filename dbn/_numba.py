@@ -6,9 +6,17 @@
 import numba
 
 JIT_OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
+#: Floating-point licences for the vehicle model and the friction observer: approximate
+#: transcendental functions, reassociation, contraction into fused multiply-adds, reciprocals, the
+#: sign of zero; never the assumption that no value is NaN or infinite (the observer checks for
+#: them). Their results move in the last digits only; the probability kernels stay exact IEEE.
+FAST_MATH = {"afn", "contract", "reassoc", "arcp", "nsz"}
 
 
-def jit(fn):
-    """Compile ``fn`` in nopython mode with the project's options."""
-    return numba.njit(**JIT_OPTIONS)(fn)
+def jit(fn=None, *, fast: bool = False):
+    """Compile ``fn`` in nopython mode with the project's options (``fast``: with :data:`FAST_MATH`)."""
+    options = {**JIT_OPTIONS, "fastmath": FAST_MATH} if fast else JIT_OPTIONS
+    if fn is None:
+        return lambda f: numba.njit(**options)(f)
+    return numba.njit(**options)(fn)
 

@@ -44,7 +44,7 @@ def nearest_pd(p: np.ndarray, floor: float = 1e-12) -> np.ndarray:
     return (v * np.maximum(w, floor * scale)) @ v.T
 
 
-@jit
+@jit(fast=True)
 def _sigma_points(x, p, scale, out):
     """Van der Merwe's 2n+1 points about x with spread sqrt(scale * P) (rows of the upper factor)."""
     n = x.shape[0]
@@ -55,7 +55,7 @@ def _sigma_points(x, p, scale, out):
         out[n + k + 1] = x - upper[k]
 
 
-@jit
+@jit(fast=True)
 def _unscented(sigmas, wm, wc, noise, mean, cov):
     """Weighted mean and covariance (plus ``noise``) of sigma points."""
     m, n = sigmas.shape
@@ -73,7 +73,7 @@ def _unscented(sigmas, wm, wc, noise, mean, cov):
             cov[b, a] = cov[a, b]
 
 
-@jit
+@jit(fast=True)
 def _kalman_update(x, p, sigmas_f, sigmas_h, wm, wc, r, z, s_out, k_out, y_out):
     """The UKF update in place on x and P: S, the cross covariance, K = Pxz S^-1 (by Cholesky), x, P."""
     m, nz = sigmas_h.shape
@@ -225,7 +225,7 @@ class GuardedUKF(UnscentedKalmanFilter):
         self._log_likelihood = self._likelihood = self._mahalanobis = None
 
 
-@jit
+@jit(fast=True)
 def _stiffness(p, x, out):
     """``out``: the vehicle parameters ``p`` with the slip stiffness scaled by the state's factor x[12]
     where it has one (a calibrating observer)."""
@@ -233,7 +233,7 @@ def _stiffness(p, x, out):
         out[P_CX] = p[P_CX] * min(max(x[12], STIFFNESS_RANGE[0]), STIFFNESS_RANGE[1])
 
 
-@jit
+@jit(fast=True)
 def propagate(sigmas, u, p, dt, substeps, acc, out, kinematic=False):
     """The process model for every sigma point: ``substeps`` vehicle steps with the point's own mu.
 
@@ -269,7 +269,7 @@ def propagate(sigmas, u, p, dt, substeps, acc, out, kinematic=False):
         out[k, 7:] = sigmas[k, 7:]
 
 
-@jit
+@jit(fast=True)
 def measure(sigmas, u, p, out, sens, body=False, load=None):
     """The measurement model for every sigma point: the 4 wheel torques, the 4 wheel speeds, yaw rate,
     a_x, a_y (the order of the bus sample after the steering angle).
@@ -310,7 +310,7 @@ def measure(sigmas, u, p, out, sens, body=False, load=None):
         sens[k] = best
 
 
-@jit
+@jit(fast=True)
 def _lower_cholesky(a, scale, low) -> bool:
     """``low`` <- the lower Cholesky factor of ``scale * a``; False (and ``low`` unusable) if it has none."""
     n = a.shape[0]
@@ -332,7 +332,7 @@ def _lower_cholesky(a, scale, low) -> bool:
     return True
 
 
-@jit
+@jit(fast=True)
 def _points(x, low, out):
     """Van der Merwe's points about x with the columns of ``low`` (as ``_sigma_points``)."""
     n = x.shape[0]
@@ -344,7 +344,7 @@ def _points(x, low, out):
             out[n + k + 1, j] = x[j] - low[j, k]
 
 
-@jit
+@jit(fast=True)
 def ukf_step(x, P, Q, R, z, u, p, dt, substeps, acc, kinematic, body, wm, wc, scale, with_speed, work):
     """One predict and update of the observer's UKF in place on x and P, as ``GuardedUKF.predict`` and
     ``update`` do it with ``propagate`` and ``measure`` (the same sigma points, weights and order of
@@ -426,7 +426,13 @@ class ObserverSettings:
 
 
 _NUMBERS = (float, int, np.float64, np.float32, np.int64, np.int32)
-_BOOLS = (bool, np.bool_)
+
+
+def _four(values) -> bool:
+    """Four numbers, as a float or integer array or a list or tuple of floats and ints (no bools)."""
+    if isinstance(values, np.ndarray):
+        return values.shape == (4,) and values.dtype.kind in "fiu"
+    return isinstance(values, (list, tuple)) and len(values) == 4 and all(type(v) in _NUMBERS for v in values)
 
 
 @dataclass(frozen=True)
@@ -449,22 +455,20 @@ class BusLimits:
     yaw_rate: float = 3.0      # rad/s, |value|
     accel: float = 30.0        # m/s^2, |value| of a_x and a_y
 
-    def bounds(self) -> np.ndarray:
-        """The bound of each of a checked sample's 12 values."""
-        return np.array([self.steering] + [self.torque] * 4 + [self.omega] * 4 + [self.yaw_rate] + [self.accel] * 2)
+    def __post_init__(self):
+        # the bound of each of a checked sample's 12 values
+        object.__setattr__(self, "bounds", np.array([self.steering] + [self.torque] * 4 + [self.omega] * 4
+                                                     + [self.yaw_rate] + [self.accel] * 2))
 
     def check(self, steering, torques, omegas, yaw_rate, ax, ay) -> np.ndarray:
         """The sample as 12 float64 values (steering, 4 torques, 4 wheel speeds, yaw rate, a_x, a_y),
         or ``ValueError`` naming the signal that is missing, not a number, or out of range."""
-        scalars = (steering, yaw_rate, ax, ay)
-        if (all(type(v) in _NUMBERS for v in scalars) and isinstance(torques, (np.ndarray, list, tuple))
-                and isinstance(omegas, (np.ndarray, list, tuple)) and len(torques) == 4 and len(omegas) == 4):
-            try:
-                out = np.array([steering, *torques, *omegas, yaw_rate, ax, ay], dtype=np.float64)
-            except (TypeError, ValueError):
-                out = None
-            if out is not None and out.shape == (12,) and not any(type(v) in _BOOLS for v in (*torques, *omegas)) \
-                    and bool(np.all(np.abs(out) <= self.bounds())):
+        if all(type(v) in _NUMBERS for v in (steering, yaw_rate, ax, ay)) and _four(torques) and _four(omegas):
+            out = np.empty(12)
+            out[0], out[9], out[10], out[11] = steering, yaw_rate, ax, ay
+            out[1:5] = torques
+            out[5:9] = omegas
+            if bool(np.all(np.abs(out) <= self.bounds)):
                 return out   # the common case; anything else gets the checks below, which name the fault
         out = np.empty(12)
         for i, (name, value, limit, count) in enumerate((

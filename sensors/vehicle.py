@@ -124,7 +124,7 @@ class VehicleParams:
  P_EY, P_ROLL_F, P_STEER, P_ROLL, P_PITCH, P_PF, P_PD, P_RF, P_RD, P_VMIN) = range(28)
 
 
-@jit
+@jit(fast=True)
 def magic(y, c, e):
     """g(y) and g'(y) of the normalised magic formula (slope 1 at 0, peak 1)."""
     b = 1.0 / c
@@ -139,7 +139,7 @@ def magic(y, c, e):
     return math.sin(arg), math.cos(arg) * c / (1.0 + phi * phi) * dphi
 
 
-@jit
+@jit(fast=True)
 def tire(sx, sy, mu, cx, ex, cy, ey):
     """Normalised forces (F_x, F_y) / F_z and sensitivities d/dmu of them.
 
@@ -159,7 +159,7 @@ def tire(sx, sy, mu, cx, ex, cy, ey):
     return mu * gx * sx / s, mu * gy * sy / s, (gx - y * dgx) * sx / s, (gy - y * dgy) * sy / s
 
 
-@jit
+@jit(fast=True)
 def dynamics(x, u, mu, p, dx, aux, sweeps=2):
     """dx/dt of the state and the aux outputs, for friction ``mu`` (one value per wheel).
 
@@ -243,7 +243,7 @@ def dynamics(x, u, mu, p, dx, aux, sweeps=2):
     dx[0] = mz / p[P_IZ]
 
 
-@jit
+@jit(fast=True)
 def _oscillator(aux, i, a, f, z, dt):
     if f <= 0.0:
         aux[AUX_LX + i] = a
@@ -255,7 +255,7 @@ def _oscillator(aux, i, a, f, z, dt):
     aux[AUX_LX + i] += dt * rate
 
 
-@jit
+@jit(fast=True)
 def body_loads(aux, ax, ay, p, dt, steps=1):
     """Move the body's load accelerations (``aux[AUX_LX]``, ``aux[AUX_LY]`` and their rates) on by ``dt``
     toward the accelerations ``ax``, ``ay``, in ``steps`` equal steps: each a damped oscillator of the
@@ -266,7 +266,7 @@ def body_loads(aux, ax, ay, p, dt, steps=1):
         _oscillator(aux, 1, ay, p[P_RF], p[P_RD], h)
 
 
-@jit
+@jit(fast=True)
 def step(x, u, mu, p, dt, out, aux, dx, sweeps=2):
     """One semi-implicit Euler step of ``dt``: ``out`` gets the new state, ``aux`` the outputs at x and
     the lagged accelerations moved on by ``dt``."""

@@ -95,8 +95,7 @@ def _reasons(rows: np.ndarray, t: np.ndarray, values: np.ndarray, limits, max_ti
     """Per sample, the text of its rejection (naming its input row) or None; the time order is
     checked by :func:`observe`."""
     reasons = [None] * len(t)
-    bounds = np.array([limits.steering] + [limits.torque] * 4 + [limits.omega] * 4
-                      + [limits.yaw_rate, limits.accel, limits.accel])
+    bounds = limits.bounds
     with np.errstate(invalid="ignore"):
         bad_value = ~(np.abs(values) <= bounds)   # NaN fails too
     bad_time = ~(np.abs(t) <= max_time)
