@@ -404,7 +404,7 @@ class ObserverSettings:
     r_speed: float = param(0.05, "m/s", "noise of a speed-over-ground signal (GNSS), where the bus has one",
                            0.001, 10.0)
     max_dt: float = param(0.1, "s", "a longer gap between two bus samples restarts the observer from the later one",
-                          0.005, 10.0)
+                          0.01, 10.0)
 
     speed_from_accelerometer: bool = field(default=True, metadata={
         "doc": "true: the speed integrates the measured accelerations (their noise and the road's grade are "
@@ -516,7 +516,7 @@ class FrictionObserver:
 
     ``calibrate``: None (the friction observer) or a known mu_max, at which
     the observer instead estimates a factor on the configured slip stiffness
-    (:func:`stiffness_factor`), for ``streams.calibrate``.
+    (:func:`stiffness_factor`), for ``streams.calibration.calibrate``.
     """
 
     def __init__(self, params: VehicleParams | None = None, settings: ObserverSettings | None = None,
@@ -555,6 +555,11 @@ class FrictionObserver:
         self._work = (np.empty((m, n)), np.empty((m, n)), np.empty((m, 12)), np.zeros((n, n)), np.empty((12, 12)),
                       np.empty((n, 12)), np.empty(12), np.empty(m))
         self._r12 = np.zeros((12, 12))
+        # a body-fixed sensor reads a_x (1 + g pitch_gradient) and a_y (1 + g roll_gradient), to first order:
+        # what the speed and the body's loads follow is the level acceleration
+        pr = self.params
+        self._tilt = (np.array([1.0 + G * pr.pitch_gradient, 1.0 + G * pr.roll_gradient]) if s.body_accelerometer
+                      else np.ones(2))
 
     def _compiled_step(self, z, r, dt, with_speed) -> bool:
         """The predict and update in one compiled call (``ukf_step``); False where it leaves the repair of
@@ -629,7 +634,7 @@ class FrictionObserver:
         if dt > self.settings.max_dt:  # a gap: start afresh from this sample, as from the first
             if self.started:
                 self.restarts += 1
-            self.started = False
+                self.started = False
             dt = self.dt
         fresh = not self.started
         if fresh:
@@ -639,11 +644,12 @@ class FrictionObserver:
             self._q_dt = dt
         self._u[0] = values[0]
         loads = self._loads
+        ax, ay = values[10:12] / self._tilt   # level accelerations
         if fresh:   # the body at rest in its loads of the first sample
-            loads[AUX_LX:AUX_LYD + 1] = (values[10], values[11], 0.0, 0.0)
+            loads[AUX_LX:AUX_LYD + 1] = (ax, ay, 0.0, 0.0)
         else:
-            body_loads(loads, values[10], values[11], self._p, dt, max(1, math.ceil(dt / 0.002 - 1e-9)))
-        self._acc[:2] = values[10:12]
+            body_loads(loads, ax, ay, self._p, dt, max(1, math.ceil(dt / 0.002 - 1e-9)))
+        self._acc[:2] = values[10:12] / self._tilt
         self._acc[2:] = loads[AUX_LX:AUX_LYD + 1]
         r = self.ukf.R
         r.flat[:4 * 12:12] = self._torque_std(values[1:5]) ** 2   # the torques' diagonal entries

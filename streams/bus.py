@@ -20,8 +20,9 @@ timestamps). A sample with a signal that is not finite or outside its
 plausible range (``sensors.observer.BusLimits``), or that is not later than
 the sample before it, changes nothing and becomes a rejected row with its
 reason; an observer estimate becomes a ``friction_observer`` event at the
-sample's time. This is exactly what ``RoadFilter.update_bus`` does with the
-same samples one at a time.
+sample's time. The observer takes the same steps as in ``RoadFilter.update_bus``
+fed the same samples one at a time (which raises ``ValueError`` for a bad
+signal where replay writes a rejected row).
 """
 from __future__ import annotations
 

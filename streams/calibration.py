@@ -7,7 +7,9 @@ mu_max, so ordinary driving (speeding up, braking gently) shows the slip
 stiffness alone: a calibrating observer (``FrictionObserver(calibrate=mu)``)
 holds mu_max at a value for a dry road and estimates a factor on the
 configured slip stiffness. Each drive of the bus table gives a factor and
-its standard deviation; the drives are combined by inverse variance.
+its standard deviation; the drives are combined by inverse variance (each
+drive's estimate carries the prior 1 +- 0.5 once, negligible against a few
+seconds of data).
 
 The cornering stiffness is not calibrated: in quasi-steady cornering a car
 whose front and rear stiffness per unit load are alike steers the same
@@ -22,7 +24,7 @@ from dataclasses import dataclass
 
 from sensors.observer import FrictionObserver, stiffness_factor
 
-from .bus import observe
+from .bus import OBSERVER_RESET, observe
 from .config import Config, load_config
 from .filter import MAX_TIME
 
@@ -35,30 +37,27 @@ class Calibration:
     factor: float        # calibrated / configured slip stiffness
     std: float           # standard deviation of the factor
     samples: int         # bus samples used
-    drives: int
+    drives: int          # drives that gave a factor
 
 
 def calibrate(buses: dict, config=None, mu: float = 1.0) -> Calibration:
     """Calibrate the slip stiffness of ``config``'s car on ``buses`` (drive -> ``streams.bus.DriveBus``,
     as ``streams.replay.read_bus`` gives), assuming mu_max ``mu`` (a dry road)."""
     cfg = load_config(config)
-    if not buses:
-        raise ValueError("calibration: the bus table has no samples")
     weights = total = 0.0
-    samples = 0
+    samples = drives = 0
     for bus in buses.values():
-        if len(bus.t) == 0:
-            continue
         observer = FrictionObserver(cfg.vehicle, cfg.observer, calibrate=mu)
-        times, _, readings = observe(bus, observer, MAX_TIME)
-        samples += sum(not isinstance(r, str) for r in readings)
-        if observer.started is None:
+        _, _, readings = observe(bus, observer, MAX_TIME)
+        if observer.started is None:   # no usable sample, or it ended in a fresh start
             continue
         factor, std = stiffness_factor(observer)
         weights += 1.0 / std ** 2
         total += factor / std ** 2
+        samples += sum(not isinstance(r, str) or r == OBSERVER_RESET for r in readings)
+        drives += 1
     if weights == 0.0:
-        raise ValueError("calibration: no drive gave usable bus samples")
+        raise ValueError("calibration: no drive of the bus table gave usable samples")
     factor, std = total / weights, math.sqrt(1.0 / weights)
     vehicle = dataclasses.replace(cfg.vehicle, slip_stiffness=cfg.vehicle.slip_stiffness * factor)
-    return Calibration(dataclasses.replace(cfg, vehicle=vehicle), factor, std, samples, len(buses))
+    return Calibration(dataclasses.replace(cfg, vehicle=vehicle), factor, std, samples, drives)

@@ -117,7 +117,7 @@ class Config:
         rcs_table = self.tables.get("S_RCS1")
         left = AcousticSensor("rcs_left", tuple(self.rcs_thresholds), **({} if rcs_table is None else
                                                                          {"table": rcs_table}))
-        rcs_table = self.tables.get("S_RCS2", rcs_table)
+        rcs_table = self.tables.get("S_RCS2")
         right = AcousticSensor("rcs_right", tuple(self.rcs_thresholds), **({} if rcs_table is None else
                                                                            {"table": rcs_table}))
         return {"camera": Camera(self.camera_matrix, self.degraded_matrix), "rcs_left": left, "rcs_right": right,
@@ -126,7 +126,7 @@ class Config:
 
     def friction_observer(self):
         """A fresh friction observer of this car."""
-        from sensors.observer import FrictionObserver  # filterpy only where bus signals are used
+        from sensors.observer import FrictionObserver
 
         return FrictionObserver(self.vehicle, self.observer)
 
@@ -420,7 +420,7 @@ def to_toml(config: Config | None = None, header: str | None = None) -> str:
             if isinstance(value, dict):
                 lines += ["", f"[{section}.{key}]"] + _comment(ROAD_DOC[key]["why"])
                 lines += [f"{_key(k)} = {_toml_value(v)}" for k, v in value.items()]
-    lines += [""] + _comment("[tables.NODE]: replacements of the paper's tables (as written by roadbn fit), "
+    lines += [""] + _comment("[tables.NODE]: replacements of the paper's tables (a fit to a user's drives, say), "
                              f"for the nodes {', '.join(REPLACEABLE_TABLES)}: one key per row, the parents' "
                              "states joined by '/', holding the row's probabilities. The paper's tables apply "
                              "where none is given; for example, Table 5 (the friction observer):")

@@ -299,7 +299,7 @@ class RoadFilter:
                  rcs: tuple[AcousticSensor, AcousticSensor] | None = None,
                  air: AirTemperature | None = None, speed: Speed | None = None, config=None):
         """``config``: a car's configuration (a TOML file's path, a mapping of its tables or a
-        ``streams.Config``; default: the defaults). It sets the model, the sensors' reading models,
+        ``streams.config.Config``; default: the defaults). It sets the model, the sensors' reading models,
         the friction observer, ``reorder_window`` (s) and ``look_ahead`` (m); an argument given
         here wins over it."""
         self.config = cfg = load_config(config)

@@ -301,14 +301,15 @@ class _DriveReplay:
         self.g0 = math.nan
         self.last_applied = -math.inf
 
-    def push(self, times: np.ndarray, sensors: list, values, scores: list, given: list | None = None,
-             rows: list | None = None) -> list[pa.RecordBatch]:
-        """Events in arrival order. ``given`` holds, per event, a reading decided already (a
-        rejection text, or ``PREDICT``) or None (the reading is parsed here); ``rows`` per event,
+    def parse(self, times: np.ndarray, sensors: list, values, scores: list) -> list:
+        """The readings of events (``RoadFilter.parse``: a reading, or the text of its rejection)."""
+        return [self.f.parse(t, s, v, sc) for t, s, v, sc in zip(times.tolist(), sensors, values, scores)]
+
+    def push(self, times: np.ndarray, sensors: list, readings: list, rows: list | None = None
+             ) -> list[pa.RecordBatch]:
+        """Events in arrival order with their readings (:meth:`parse`, or ``PREDICT``); ``rows`` per event,
         None for an ordinary row, False for none (a step without evidence that writes nothing), or
         the text that replaces the row's status."""
-        readings = [self.f.parse(t, s, v, sc) if given is None or given[i] is None else given[i]
-                    for i, (t, s, v, sc) in enumerate(zip(times.tolist(), sensors, values, scores))]
         valid = valid_mask(readings)
         vt = np.where(valid, times, -math.inf)
         prev = np.maximum.accumulate(np.concatenate([[self.latest], vt]))
@@ -543,38 +544,42 @@ class _BusRows:
         self.k = 0
         self.latest = -math.inf
 
-    def merge(self, times, sensors, values, scores):
-        """The events of a batch with the bus rows due before them, and the ``given`` list of push."""
-        prefix = np.fmax.accumulate(np.concatenate([[self.latest], times]))[1:]
+    def merge(self, times, sensors, readings, parse):
+        """The events of a batch (times, sensors, parsed readings) with the bus rows due before them, and
+        the ``rows`` list of ``_DriveReplay.push``; ``parse`` reads an observer estimate as an event.
+        Only valid events count for the running latest time, as in ``push``."""
+        valid_t = np.where(valid_mask(readings), times, -math.inf)
+        prefix = np.fmax.accumulate(np.concatenate([[self.latest], valid_t]))[1:]
         self.latest = float(prefix[-1]) if len(prefix) else self.latest
         # before the first event later than the row (bus rows keep their order: by their running latest time)
         rest = np.fmax.accumulate(np.concatenate([[-math.inf], self.t[self.k:]]))[1:]
         pos = np.searchsorted(prefix, rest, side="right")
         n_bus = int(np.searchsorted(pos, len(times), side="left"))  # rows due within this batch
-        return self._merged(times, sensors, values, scores, pos[:n_bus])
+        return self._merged(times, sensors, readings, pos[:n_bus], parse)
 
-    def rest(self):
-        return self._merged(np.empty(0), [], [], [], np.zeros(len(self.t) - self.k, np.int64))
+    def rest(self, parse):
+        return self._merged(np.empty(0), [], [], np.zeros(len(self.t) - self.k, np.int64), parse)
 
-    def _merged(self, times, sensors, values, scores, pos):
+    def _merged(self, times, sensors, readings, pos, parse):
         n, m = len(times), len(pos)
         if m == 0:
-            return times, sensors, values, scores, None, None
+            return times, sensors, readings, None
         k = self.k
         self.k += m
         order = np.argsort(np.concatenate([np.arange(n, dtype=np.float64), pos - 0.5]), kind="stable").tolist()
-        bus_given, bus_rows = [], []
-        for r in self.readings[k:k + m]:
-            if isinstance(r, float) or r is OBSERVER_RESET or r is SILENT:
-                bus_given.append(None if isinstance(r, float) else PREDICT)
-                bus_rows.append(OBSERVER_RESET if r is OBSERVER_RESET else (False if r is SILENT else None))
-            else:   # the text of a rejected sample
-                bus_given.append(r)
+        bus_readings, bus_rows = [], []
+        for t, r in zip(self.t[k:k + m].tolist(), self.readings[k:k + m]):
+            if isinstance(r, float):     # an estimate: a friction_observer event
+                bus_readings.append(parse(t, "friction_observer", r))
                 bus_rows.append(None)
-        merged = (np.concatenate([times, self.t[k:k + m]]), list(sensors) + self.sensors[k:k + m],
-                  list(values) + [r if isinstance(r, float) else math.nan for r in self.readings[k:k + m]],
-                  list(scores) + [None] * m, [None] * n + bus_given, [None] * n + bus_rows)
-        return (merged[0][order], *([col[i] for i in order] for col in merged[1:]))
+            elif r is OBSERVER_RESET or r is SILENT:
+                bus_readings.append(PREDICT)
+                bus_rows.append(OBSERVER_RESET if r is OBSERVER_RESET else False)
+            else:                        # the text of a rejected sample
+                bus_readings.append(r)
+                bus_rows.append(None)
+        merged = (list(sensors) + self.sensors[k:k + m], list(readings) + bus_readings, [None] * n + bus_rows)
+        return (np.concatenate([times, self.t[k:k + m]])[order], *([col[i] for i in order] for col in merged))
 
 
 PREDICT = ("predict", None, None)
@@ -658,7 +663,10 @@ def replay(log, out, every: float | None = None, make_filter=None, progress: boo
 
         def bus_rows(d):
             key = d if d in buses else ("" if "" in buses else None)
-            if key is None and d == "" and len(buses) == 1:
+            if key is None and d == "":
+                if len(buses) > 1:
+                    raise LogError(f"{log}: the log has no 'drive' column, but the bus table {bus} holds "
+                                   f"{len(buses)} drives; give the log its drive ids")
                 key = next(iter(buses))  # a log without drive ids and a bus table of one drive
             if key is None:
                 if unnamed and d != "":
@@ -674,7 +682,7 @@ def replay(log, out, every: float | None = None, make_filter=None, progress: boo
 
         def finish():
             if rows is not None:
-                for b in drive.push(*rows.rest()):
+                for b in drive.push(*rows.rest(drive.f.parse)):
                     writer.write(b)
             for b in drive.finish():
                 writer.write(b)
@@ -686,8 +694,10 @@ def replay(log, out, every: float | None = None, make_filter=None, progress: boo
                         finish()
                     drive = _DriveReplay(d, make_filter(), every, max_gap)
                     rows = bus_rows(d)
-                batch = (times[lo:hi], sensors[lo:hi], values[lo:hi].tolist(), scores[lo:hi])
-                for b in drive.push(*(rows.merge(*batch) if rows is not None else batch)):
+                t, s = times[lo:hi], sensors[lo:hi]
+                readings = drive.parse(t, s, values[lo:hi].tolist(), scores[lo:hi])
+                for b in drive.push(*(rows.merge(t, s, readings, drive.f.parse) if rows is not None
+                                      else (t, s, readings))):
                     writer.write(b)
             done += len(times)
             bar.show(done)

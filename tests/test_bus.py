@@ -179,3 +179,33 @@ def test_calibrate_refuses_a_bad_bus_table(drive, tmp_path, capsys):
     pq.write_table(bus, tmp_path / "good.parquet")
     assert main(["calibrate", "--bus", str(tmp_path / "good.parquet"), "-o", str(out), "--mu", "3"]) == 2
     assert "--mu 3 must be within" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("bad_time", [math.inf, 1e11])
+def test_an_event_with_a_bad_time_changes_no_other_row(drive, tmp_path, bad_time):
+    log, bus = drive
+    pq.write_table(log, tmp_path / "log.parquet")
+    pq.write_table(bus, tmp_path / "bus.parquet")
+    t = log.column("t").to_numpy().copy()
+    t[300] = bad_time
+    pq.write_table(log.set_column(log.schema.get_field_index("t"), "t", pa.array(t)), tmp_path / "bad.parquet")
+    for name in ("log", "bad"):
+        replay(tmp_path / f"{name}.parquet", tmp_path / f"est-{name}.parquet", bus=tmp_path / "bus.parquet",
+               progress=False)
+    good, bad = pq.read_table(tmp_path / "est-log.parquet"), pq.read_table(tmp_path / "est-bad.parquet")
+    assert good.num_rows == bad.num_rows
+    statuses = bad.column("status").to_pylist()
+    assert sum(s.startswith("rejected") for s in statuses) == 1
+    keep = np.array([s == "ok" or not s.startswith("rejected") for s in statuses])
+    for c in PROBS:
+        a, b = good.column(c).to_numpy()[keep], bad.column(c).to_numpy()[keep]
+        assert np.abs(a - b).max() < 0.05   # one camera frame fewer, nothing else
+
+
+def test_a_log_without_drive_ids_needs_a_bus_table_of_one_drive(drive, tmp_path):
+    log, bus = drive
+    pq.write_table(log.drop_columns(["drive"]), tmp_path / "log.parquet")
+    two = pa.concat_tables([bus, bus.set_column(0, "drive", pa.array(["other"] * bus.num_rows))])
+    pq.write_table(two, tmp_path / "bus.parquet")
+    with pytest.raises(LogError, match="the log has no 'drive' column, but the bus table .* holds 2 drives"):
+        replay(tmp_path / "log.parquet", tmp_path / "est.parquet", bus=tmp_path / "bus.parquet", progress=False)

@@ -49,6 +49,7 @@ def write(tmp_path, text: str):
     ("[vehicle]\nmass = \"heavy\"\n", r"vehicle.mass = 'heavy' must be a number \(kg\)"),
     ("[vehicle]\nmass = -5\n", r"vehicle.mass = -5.0 must be a number within 100..100000 kg"),
     ("[observer]\nsubsteps = 2.5\n", r"observer.substeps = 2.5 must be an integer"),
+    ("[observer]\nmax_dt = 0.005\n", r"observer.max_dt = 0.005 must be a number within 0.01..10 s"),
     ("[rcs]\nthresholds = [8000, 1500]\n", r"rcs.thresholds = \[8000, 1500\] must be two integers"),
     ("[camera]\nmatrix = [[1, 0, 0, 0, 0, 0, 0]]\n", r"camera.matrix .* has shape \(1, 7\), needs \(7, 7\)"),
     ("[model]\nsegment_length = 0\n", r"model.segment_length = 0 must be within 0.001..1e\+09 m"),

@@ -54,8 +54,16 @@ def test_braking_near_the_limit_is_estimated_honestly(mu, decel, seed):
 
 
 @pytest.mark.parametrize("seed", SEEDS)
-def test_constant_speed_emits_nothing(seed):
-    assert len(estimates(drive("constant", 0.0, 0.6, duration=4.0, seed=seed))) == 0
+@pytest.mark.parametrize("kind, amount, mu", [("constant", 0.0, 0.6), ("brake", 2.94, 1.0)])
+def test_nothing_is_emitted_without_excitation(kind, amount, mu, seed):
+    """At constant speed, and braking at 0.3 g on mu_max 1.0 (30 % of the friction)."""
+    assert len(estimates(drive(kind, amount, mu, duration=4.0, seed=seed))) == 0
+
+
+def test_a_wrong_cornering_stiffness_withholds_the_cornering_estimates():
+    """roadbn's default tire (cornering stiffness 12 per unit load against the car's 21.9): no estimate
+    rather than a wrong one."""
+    assert len(estimates(drive("step_steer", 0.025, 0.6, duration=4.0, seed=5), params=roadbn_params(tire=False))) == 0
 
 
 @pytest.mark.xfail(strict=True, reason=(
@@ -126,6 +134,7 @@ def test_calibration_finds_a_slip_stiffness_half_the_cars_from_ordinary_driving(
     (tmp_path / "start.toml").write_text(to_toml(Config(vehicle=start)))
     low = estimates(drive("brake", 2.45, 0.3, duration=4.0, seed=5), params=start)
     assert abs(np.median(low[:, 1]) - 0.3) > 0.1
+    assert len(estimates(drive("brake", 4.9, 0.6, duration=4.0, seed=5), params=start)) == 0
     assert main(["calibrate", "--bus", str(tmp_path / "bus.parquet"), "--config", str(tmp_path / "start.toml"),
                  "-o", str(tmp_path / "car.toml")]) == 0
     car = load_config(tmp_path / "car.toml").vehicle
