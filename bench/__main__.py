@@ -7,12 +7,12 @@ import json
 import sys
 from pathlib import Path
 
-from . import dynamic, load, observer, replay, static, streaming
+from . import dynamic, independent, load, observer, replay, static, streaming
 from .common import machine
 
 HERE = Path(__file__).parent
 SUITES = {"static": static.run, "dynamic": dynamic.run, "observer": observer.run,
-          "streaming": streaming.run, "replay": replay.run, "load": load.run}
+          "independent": independent.run, "streaming": streaming.run, "replay": replay.run, "load": load.run}
 #: Largest disagreement with an exact peer that ``--check`` accepts.
 CHECK_TOL = 1e-9
 EXACT_PEERS = {"static": ("pyAgrum LazyPropagation", "numpy einsum"),
@@ -145,19 +145,32 @@ def render_readme(doc: dict) -> str:
                   f"{o['simulate_10_min_s']:.1f} s.", ""]
         if "replay" in o:
             rb = o["replay"]
+            rate, target = rb["bus_samples_per_s"], rb["target_bus_samples_per_s"]
+            short = f", {target / rate:.2f}x short" if rate < target else ""
             lines += ["The observer inside `replay` (the test-track drive, "
                       f"{rb['drive_s']:.0f} s: {rb['events']:,} events and {rb['bus_samples']:,} bus samples, best "
                       f"of runs): {rb['events_s']:.2f} s without the bus table, {rb['events_and_bus_s']:.2f} s with "
-                      f"it, so {rb['bus_samples_per_s']:,.0f} bus samples per second "
-                      f"({rb['bus_samples_per_s'] / 100:.0f}x real time on a 100 Hz bus; target "
-                      f"{rb['target_bus_samples_per_s']:,}, {rb['target_bus_samples_per_s'] / rb['bus_samples_per_s']:.2f}x "
-                      "short)." if rb['bus_samples_per_s'] < rb['target_bus_samples_per_s'] else
-                      "The observer inside `replay` (the test-track drive, "
-                      f"{rb['drive_s']:.0f} s: {rb['events']:,} events and {rb['bus_samples']:,} bus samples, best "
-                      f"of runs): {rb['events_s']:.2f} s without the bus table, {rb['events_and_bus_s']:.2f} s with "
-                      f"it, so {rb['bus_samples_per_s']:,.0f} bus samples per second "
-                      f"({rb['bus_samples_per_s'] / 100:.0f}x real time on a 100 Hz bus; target "
-                      f"{rb['target_bus_samples_per_s']:,}).", ""]
+                      f"it, so {rate:,.0f} bus samples per second ({rate / 100:.0f}x real time on a 100 Hz bus; "
+                      f"target {target:,}{short}).", ""]
+    if "independent" in doc["suites"]:
+        ind = doc["suites"]["independent"]
+        lines += ["## Friction observer on an independent vehicle model", "",
+                  f"{ind['model']}; the observer configured with the car's body, tire and measured body dynamics "
+                  "(`tests/independent_vehicle.py`). First: seconds from the manoeuvre's start to the first "
+                  "estimate; worst late: the largest error from 2 s after the start; within 3 std: the share "
+                  "of estimates whose error is within 3 of their claimed standard deviation.", "",
+                  "| manoeuvre | mu_max | seed | emitted | first s | last | worst late | within 3 std | median std |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        for r in ind["rows"]:
+            name = {"step_steer": f"step steer {r['amount']:g} rad", "sine_steer": f"sine steer {r['amount']:g} rad",
+                    "brake": f"brake {r['amount'] / 9.81:.2g} g", "constant": "constant speed"}[r["kind"]]
+            if not r["emitted"]:
+                lines.append(f"| {name} | {r['mu']:g} | {r['seed']} | 0 | | | | | |")
+                continue
+            worst = "" if r["worst_late"] is None else f"{r['worst_late']:.3f}"
+            lines.append(f"| {name} | {r['mu']:g} | {r['seed']} | {r['emitted']} | {r['first_s']:.2f} | "
+                         f"{r['last']:.3f} | {worst} | {100 * r['within_3_std']:.0f} % | {r['median_std']:.3f} |")
+        lines.append("")
     if "streaming" in doc["suites"]:
         st = doc["suites"]["streaming"]
         u, tg = st["update"], st["targets"]
