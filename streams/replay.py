@@ -663,7 +663,7 @@ def replay(log, out, every: float | None = None, make_filter=None, progress: boo
 
         def bus_rows(d):
             key = d if d in buses else ("" if "" in buses else None)
-            if key is None and d == "":
+            if key is None and d == "" and buses:
                 if len(buses) > 1:
                     raise LogError(f"{log}: the log has no 'drive' column, but the bus table {bus} holds "
                                    f"{len(buses)} drives; give the log its drive ids")

@@ -209,3 +209,13 @@ def test_a_log_without_drive_ids_needs_a_bus_table_of_one_drive(drive, tmp_path)
     pq.write_table(two, tmp_path / "bus.parquet")
     with pytest.raises(LogError, match="the log has no 'drive' column, but the bus table .* holds 2 drives"):
         replay(tmp_path / "log.parquet", tmp_path / "est.parquet", bus=tmp_path / "bus.parquet", progress=False)
+
+
+def test_a_log_without_drive_ids_replays_with_and_without_a_bus_table(drive, tmp_path):
+    log, bus = drive
+    pq.write_table(log.drop_columns(["drive"]), tmp_path / "log.parquet")
+    pq.write_table(bus.drop_columns(["drive"]), tmp_path / "bus.parquet")
+    assert replay(tmp_path / "log.parquet", tmp_path / "a.parquet", progress=False) == log.num_rows
+    with_bus = replay(tmp_path / "log.parquet", tmp_path / "b.parquet", bus=tmp_path / "bus.parquet",
+                      progress=False)
+    assert with_bus > log.num_rows
