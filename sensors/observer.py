@@ -568,7 +568,7 @@ class FrictionObserver:
         x = np.ascontiguousarray(ukf.x, dtype=np.float64)
         P = np.ascontiguousarray(ukf.P, dtype=np.float64)
         saved = (x.copy(), P.copy())
-        substeps = max(1, math.ceil(dt / 0.01 * self.settings.substeps - 1e-9))
+        substeps = self._substeps(dt)
         try:
             code = ukf_step(x, P, np.ascontiguousarray(ukf.Q), r, z, self._u, self._p, dt, substeps, self._acc,
                             self.settings.speed_from_accelerometer, self.settings.body_accelerometer, ukf.Wm,
@@ -582,10 +582,13 @@ class FrictionObserver:
         ukf.x, ukf.P = x, P
         return True
 
+    def _substeps(self, dt: float) -> int:
+        """Model steps for a bus step of ``dt``: at most 10 ms / ``settings.substeps`` each."""
+        return max(1, math.ceil(dt / 0.01 * self.settings.substeps - 1e-9))
+
     def _fx_batch(self, sigmas, dt, u):
         out = np.empty_like(sigmas)
-        substeps = max(1, math.ceil(dt / 0.01 * self.settings.substeps - 1e-9))
-        propagate(np.ascontiguousarray(sigmas), u, self._p, dt, substeps, self._acc, out,
+        propagate(np.ascontiguousarray(sigmas), u, self._p, dt, self._substeps(dt), self._acc, out,
                   self.settings.speed_from_accelerometer)
         return out
 
@@ -599,23 +602,18 @@ class FrictionObserver:
         return self.settings.r_torque_share * np.abs(torques) + self.settings.r_torque_floor
 
     def _start(self, omegas, yaw_rate, torques):
+        """The state from a sample: speed from the rear wheels, mu_max at its prior (or the calibration's);
+        a calibration's restart keeps its stiffness factor and that factor's variance."""
         s = self.settings
         v0 = float(np.mean(omegas[2:])) * self.params.wheel_radius
-        if self.calibrate is None:
-            self.ukf.x = np.array([yaw_rate, 0.0, *omegas, v0, s.mu0, *torques])
-            self.ukf.P = np.diag(np.concatenate([[0.02, 0.01, 0.1, 0.1, 0.1, 0.1, 0.3, s.mu0_std],
-                                                 self._torque_std(torques)]) ** 2)
-        elif self.started is None:   # a calibration's first start; a restart keeps its factors
-            self.ukf.x = np.array([yaw_rate, 0.0, *omegas, v0, self.calibrate, *torques, 1.0])
-            self.ukf.P = np.diag(np.concatenate([[0.02, 0.01, 0.1, 0.1, 0.1, 0.1, 0.3, 1e-3],
-                                                 self._torque_std(torques), [CALIBRATION_STD]]) ** 2)
-        else:
-            x, p = self.ukf.x.copy(), self.ukf.P.copy()
-            x[:12] = (yaw_rate, 0.0, *omegas, v0, self.calibrate, *torques)
-            p[:12, :] = p[:, :12] = 0.0
-            p[range(12), range(12)] = np.concatenate([[0.02, 0.01, 0.1, 0.1, 0.1, 0.1, 0.3, 1e-3],
-                                                      self._torque_std(torques)]) ** 2
-            self.ukf.x, self.ukf.P = x, p
+        mu, mu_std = (s.mu0, s.mu0_std) if self.calibrate is None else (self.calibrate, 1e-3)
+        x = np.array([yaw_rate, 0.0, *omegas, v0, mu, *torques])
+        var = np.concatenate([[0.02, 0.01, 0.1, 0.1, 0.1, 0.1, 0.3, mu_std], self._torque_std(torques)]) ** 2
+        if self.calibrate is not None:
+            factor, factor_var = (1.0, CALIBRATION_STD ** 2) if self.started is None else \
+                (self.ukf.x[12], self.ukf.P[12, 12])
+            x, var = np.append(x, factor), np.append(var, factor_var)
+        self.ukf.x, self.ukf.P = x, np.diag(var)
         self.started = True
 
     def step(self, steering, torques, omegas, yaw_rate, ax, ay, dt: float | None = None) -> Estimate | None:

@@ -33,11 +33,17 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
+from sensors import Speed
+
 from .config import Config
 
 WHEELS = ("fl", "fr", "rl", "rr")
 #: The largest plausible speed over ground [m/s], as ``sensors.Speed``'s.
-MAX_SPEED = 100.0
+MAX_SPEED = Speed().valid_range[1]
+#: The status of a bus sample on which the observer's state stopped being finite.
+OBSERVER_RESET = "friction observer reset: its state stopped being finite; it starts afresh from the next sample"
+#: A bus sample on which the observer emitted nothing.
+SILENT = None
 #: The bus sample's 12 values, in the order of ``FrictionObserver.step``.
 SIGNALS = ("steering", *(f"torque_{w}" for w in WHEELS), *(f"omega_{w}" for w in WHEELS), "yaw_rate", "ax", "ay")
 OPTIONAL = ("drive", "steering_wheel", "speed")
@@ -148,8 +154,3 @@ def observe(bus: DriveBus, observer, max_time: float) -> tuple[np.ndarray, list,
             sensors.append("bus")
             readings.append(SILENT)
     return np.array(times, dtype=np.float64), sensors, readings
-
-
-OBSERVER_RESET = "friction observer reset: its state stopped being finite; it starts afresh from the next sample"
-#: A bus sample on which the observer emitted nothing.
-SILENT = None

@@ -126,6 +126,8 @@ def cmd_config(args) -> int:
     from .config import default_toml, to_toml
 
     if args.check:
+        if args.config or args.out:
+            raise UsageError("--check validates one file: give it without --config and -o")
         config = _config(args.check)
         print(f"{args.check}: valid (digest {config.digest()})")
         return 0
@@ -204,7 +206,12 @@ def cmd_demo(args) -> int:
     except ValueError as err:
         raise UsageError(str(err)) from None
     what = "The paper's test-track drive" if args.scenario == "test-track" else f"The {args.scenario} drive"
-    camera = "the configured" if args.config else "the illustrative"
+    import numpy as np
+
+    from .config import Config
+
+    camera = ("the illustrative" if np.array_equal(config.camera_matrix, Config().camera_matrix)
+              else f"{args.config}'s")
     print(f"{what}, simulated (seed {args.seed}) with its bus signals, the friction observer run inside the "
           f"replay; replayed three ways; {camera} camera matrix")
     print(format_table(result["metrics"]))
