@@ -29,28 +29,33 @@ def test_the_independent_model_behaves_as_a_car():
 SEEDS = (5, 11)
 
 
-def check(est, mu, accurate=True):
-    """Some estimates; at least 95 % within 3 of their claimed std of the truth; with ``accurate`` all of
-    those from 2 s after the manoeuvre's start within 0.1."""
-    assert len(est) > 10
-    assert np.mean(np.abs(est[:, 1] - mu) <= 3 * est[:, 2]) >= 0.95
+def problems(est, mu, accurate=True) -> list[str]:
+    """What is wrong with estimates of ``mu``: too few; under 95 % within 3 of their claimed std of the
+    truth; with ``accurate``, one from 2 s after the manoeuvre's start more than 0.1 off."""
+    if len(est) <= 10:
+        return [f"only {len(est)} estimates"]
+    found = []
+    honest = np.mean(np.abs(est[:, 1] - mu) <= 3 * est[:, 2])
+    if honest < 0.95:
+        found.append(f"{100 * honest:.0f} % within 3 std")
     late = est[est[:, 0] >= 3.0]
-    if accurate:
-        assert len(late) and np.all(np.abs(late[:, 1] - mu) < 0.1)
+    if accurate and not (len(late) and np.all(np.abs(late[:, 1] - mu) < 0.1)):
+        found.append(f"late error up to {np.abs(late[:, 1] - mu).max() if len(late) else math.nan:.3f}")
+    return found
 
 
 @pytest.mark.parametrize("seed", SEEDS)
 @pytest.mark.parametrize("kind, amount, mu", [("step_steer", 0.015, 0.3), ("step_steer", 0.025, 0.6),
                                               ("sine_steer", 0.03, 0.6)])
 def test_cornering_is_estimated_honestly(kind, amount, mu, seed):
-    check(estimates(drive(kind, amount, mu, duration=4.0, seed=seed)), mu)
+    assert not problems(estimates(drive(kind, amount, mu, duration=4.0, seed=seed)), mu)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
 @pytest.mark.parametrize("mu, decel", [(0.3, 2.45), (0.6, 4.9)])
 def test_braking_near_the_limit_is_estimated_honestly(mu, decel, seed):
     """Braking at 0.25 g on mu_max 0.3 and at 0.5 g on 0.6 (80 % of the friction)."""
-    check(estimates(drive("brake", decel, mu, duration=4.0, seed=seed)), mu)
+    assert not problems(estimates(drive("brake", decel, mu, duration=4.0, seed=seed)), mu)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -71,14 +76,14 @@ def test_a_wrong_cornering_stiffness_withholds_the_cornering_estimates():
     "0.12-0.14 low at worst, within 3 of their claimed std of 0.09: at half the friction the data "
     "hardly move the estimate from the prior (0.7 +- 0.3)"))
 def test_cornering_on_high_friction_within_0_1():
-    check(estimates(drive("sine_steer", 0.04, 1.0, duration=4.0, seed=5)), 1.0)
+    assert not problems(estimates(drive("sine_steer", 0.04, 1.0, duration=4.0, seed=5)), 1.0)
 
 
 @pytest.mark.xfail(strict=True, reason=(
     "braking at 0.5 g on mu_max 1.0 settles at 0.85-0.88 with a claimed std of 0.06-0.07: within 3 std "
     "for 79-99 % of the estimates over three seeds, short of 95 % on two"))
 def test_braking_at_half_a_g_on_high_friction_is_honest():
-    check(estimates(drive("brake", 4.9, 1.0, duration=4.0, seed=11)), 1.0, accurate=False)
+    assert not problems(estimates(drive("brake", 4.9, 1.0, duration=4.0, seed=11)), 1.0, accurate=False)
 
 
 @pytest.mark.parametrize("kind, amount", [("step_steer", 0.025), ("brake", 4.9)])
@@ -87,9 +92,8 @@ def test_a_body_fixed_accelerometer_is_compensated_when_the_observer_is_told(kin
     it makes the step steer on mu_max 0.6 0.1 high and braking at 0.5 g over-confident; with
     ``body_accelerometer`` and the car's roll and pitch gradients the estimates are honest again."""
     bus = drive(kind, amount, 0.6, duration=4.0, seed=5, body_accelerometer=True)
-    with pytest.raises(AssertionError):
-        check(estimates(bus), 0.6)
-    check(estimates(bus, settings=ObserverSettings(body_accelerometer=True)), 0.6)
+    assert problems(estimates(bus), 0.6)
+    assert not problems(estimates(bus, settings=ObserverSettings(body_accelerometer=True)), 0.6)
 
 
 def test_the_body_fixed_measurement_model_adds_the_tilted_gravity():
@@ -141,4 +145,4 @@ def test_calibration_finds_a_slip_stiffness_half_the_cars_from_ordinary_driving(
     assert car.slip_stiffness == pytest.approx(true.slip_stiffness, rel=0.05)
     assert dataclasses.replace(car, slip_stiffness=true.slip_stiffness) == true   # nothing else moved
     for mu, decel in ((0.3, 2.45), (0.6, 4.9)):
-        check(estimates(drive("brake", decel, mu, duration=4.0, seed=5), params=car), mu)
+        assert not problems(estimates(drive("brake", decel, mu, duration=4.0, seed=5), params=car), mu)
