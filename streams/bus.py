@@ -52,12 +52,14 @@ OPTIONAL = ("drive", "steering_wheel", "speed")
 @dataclass
 class DriveBus:
     """One drive's bus samples: input row numbers, times [s], the 12 values per sample (``SIGNALS``) and
-    the speed over ground (NaN where the table has none)."""
+    the speed over ground (NaN where the table has none); ``steering_ratio`` where the steering came
+    as the steering-wheel angle (and was divided by it)."""
 
     rows: np.ndarray
     t: np.ndarray
     values: np.ndarray
     speed: np.ndarray
+    steering_ratio: float | None = None
 
 
 def check_bus_schema(schema: pa.Schema, path: Path, error) -> None:
@@ -98,9 +100,10 @@ def bus_values(table: pa.Table, config: Config) -> np.ndarray:
     return out
 
 
-def _reasons(rows: np.ndarray, t: np.ndarray, values: np.ndarray, limits, max_time: float) -> list:
+def _reasons(bus: DriveBus, limits, max_time: float) -> list:
     """Per sample, the text of its rejection (naming its input row) or None; the time order is
     checked by :func:`observe`."""
+    rows, t, values = bus.rows, bus.t, bus.values
     reasons = [None] * len(t)
     bounds = limits.bounds
     with np.errstate(invalid="ignore"):
@@ -111,6 +114,12 @@ def _reasons(rows: np.ndarray, t: np.ndarray, values: np.ndarray, limits, max_ti
             reasons[i] = f"rejected: bus row {rows[i]}: time {float(t[i]):g} is not finite or beyond +-{max_time:g} s"
             continue
         j = int(np.flatnonzero(bad_value[i])[0])
+        if j == 0 and bus.steering_ratio is not None:
+            ratio = bus.steering_ratio
+            reasons[i] = (f"rejected: bus row {rows[i]}: steering_wheel {float(values[i, 0]) * ratio:g} rad must be "
+                          f"finite and within +-{bounds[0] * ratio:g} (+-{bounds[0]:g} rad at the wheels, "
+                          f"steering ratio {ratio:g})")
+            continue
         reasons[i] = (f"rejected: bus row {rows[i]}: {SIGNALS[j]} {float(values[i, j]):g} must be finite and "
                       f"within +-{bounds[j]:g}")
     return reasons
@@ -122,7 +131,7 @@ def observe(bus: DriveBus, observer, max_time: float) -> tuple[np.ndarray, list,
     sample without an estimate (the road filter advances to its time and writes no row),
     ``OBSERVER_RESET`` for an observer that started afresh (the filter advances, with a row of
     that status), or the status text of a rejected sample (its row carries the latest belief)."""
-    reasons = _reasons(bus.rows, bus.t, bus.values, observer.limits, max_time)
+    reasons = _reasons(bus, observer.limits, max_time)
     times, sensors, readings = [], [], []
     last = -math.inf
     for i in range(len(bus.t)):

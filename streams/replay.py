@@ -609,7 +609,8 @@ def read_bus(path, config, time_unit: str | None = None) -> dict:
     out = {}
     for d in dict.fromkeys(drives.tolist()):
         rows = np.flatnonzero(drives == d)
-        out[d] = DriveBus(rows, t[rows], values[rows], speed[rows])
+        out[d] = DriveBus(rows, t[rows], values[rows], speed[rows],
+                          None if "steering" in schema.names else config.vehicle.steering_ratio)
     return out
 
 

@@ -219,3 +219,17 @@ def test_a_log_without_drive_ids_replays_with_and_without_a_bus_table(drive, tmp
     with_bus = replay(tmp_path / "log.parquet", tmp_path / "b.parquet", bus=tmp_path / "bus.parquet",
                       progress=False)
     assert with_bus > log.num_rows
+
+
+def test_a_bad_steering_wheel_angle_is_named_as_given(drive, tmp_path):
+    log, bus = drive
+    wheel = (bus.column("steering").to_numpy() * 14.0).copy()
+    wheel[500] = 20.0
+    pq.write_table(log, tmp_path / "log.parquet")
+    pq.write_table(bus.drop_columns(["steering"]).append_column("steering_wheel", pa.array(wheel)),
+                   tmp_path / "bus.parquet")
+    replay(tmp_path / "log.parquet", tmp_path / "est.parquet", bus=tmp_path / "bus.parquet", progress=False)
+    est = pq.read_table(tmp_path / "est.parquet")
+    bad = est.filter(pc.equal(est.column("sensor"), "bus")).column("status").to_pylist()
+    assert bad == ["rejected: bus row 500: steering_wheel 20 rad must be finite and within +-14 (+-1 rad at the "
+                   "wheels, steering ratio 14)"]
