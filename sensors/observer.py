@@ -368,7 +368,7 @@ def ukf_step(x, P, Q, R, z, u, p, dt, substeps, acc, kinematic, body, wm, wc, sc
         return 1
     _points(x, low, sig_f)
     nz = 12 if with_speed else 11
-    measure(sig_f, u, p, sig_h[:, :11], sens, body, acc[2:6])
+    measure(sig_f, u, p, sig_h[:, :11], sens, body, acc[6:10])
     if with_speed:
         for k in range(sig_f.shape[0]):
             sig_h[k, 11] = sig_f[k, 6]
@@ -545,8 +545,9 @@ class FrictionObserver:
         self.ukf.R = np.diag(np.array([0.0] * 4 + [s.r_omega] * 4 + [s.r_yaw, s.r_accel, s.r_accel]) ** 2)
         self.started = None   # None before the first sample, False after a restart
         self._u = np.zeros(1)    # the one input, the steering angle (the torques are states)
-        # the latest measured a_x, a_y, and the body's load accelerations and their rates (the load transfer)
-        self._acc = np.zeros(6)
+        # the latest measured (level) a_x, a_y, and the body's load accelerations and their rates (the load
+        # transfer) at the start of the step, where the prediction begins, and at its end, where it is measured
+        self._acc = np.zeros(10)
         self._loads = np.zeros(N_AUX)
         #: the predict and update in one compiled call; False: through filterpy's UKF step by step
         self.compiled = True
@@ -595,7 +596,7 @@ class FrictionObserver:
     def _hx_batch(self, sigmas, u, speed=False):
         out = np.empty((sigmas.shape[0], 11))
         sens = np.empty(sigmas.shape[0])
-        measure(np.ascontiguousarray(sigmas), u, self._p, out, sens, self.settings.body_accelerometer, self._acc[2:])
+        measure(np.ascontiguousarray(sigmas), u, self._p, out, sens, self.settings.body_accelerometer, self._acc[6:])
         return np.concatenate([out, sigmas[:, 6:7]], axis=1) if speed else out
 
     def _torque_std(self, torques):
@@ -645,10 +646,11 @@ class FrictionObserver:
         ax, ay = values[10:12] / self._tilt   # level accelerations
         if fresh:   # the body at rest in its loads of the first sample
             loads[AUX_LX:AUX_LYD + 1] = (ax, ay, 0.0, 0.0)
-        else:
+        self._acc[:2] = ax, ay
+        self._acc[2:6] = loads[AUX_LX:AUX_LYD + 1]   # the body's loads where the step starts ...
+        if not fresh:
             body_loads(loads, ax, ay, self._p, dt, max(1, math.ceil(dt / 0.002 - 1e-9)))
-        self._acc[:2] = values[10:12] / self._tilt
-        self._acc[2:] = loads[AUX_LX:AUX_LYD + 1]
+        self._acc[6:] = loads[AUX_LX:AUX_LYD + 1]    # ... and where it ends, at this sample
         r = self.ukf.R
         r.flat[:4 * 12:12] = self._torque_std(values[1:5]) ** 2   # the torques' diagonal entries
         if speed is None:
@@ -672,7 +674,7 @@ class FrictionObserver:
             return None
         sens = np.empty(1)
         out = np.empty((1, 11))
-        measure(x[None, :].copy(), self._u, self._p, out, sens, self.settings.body_accelerometer, self._acc[2:])
+        measure(x[None, :].copy(), self._u, self._p, out, sens, self.settings.body_accelerometer, self._acc[6:])
         std = math.sqrt(max(self.ukf.P[7, 7], 0.0))
         s = self.settings
         if x[6] < s.min_speed or sens[0] < s.threshold or std > s.max_std:

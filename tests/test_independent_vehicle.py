@@ -80,8 +80,8 @@ def test_cornering_on_high_friction_within_0_1():
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "braking at 0.5 g on mu_max 1.0 settles at 0.85-0.88 with a claimed std of 0.06-0.07: within 3 std "
-    "for 79-99 % of the estimates over three seeds, short of 95 % on two"))
+    "braking at 0.5 g on mu_max 1.0 settles at 0.88-0.92 with a claimed std of 0.06-0.07: within 3 std "
+    "for 83-100 % of the estimates over three seeds, 83 % on this one"))
 def test_braking_at_half_a_g_on_high_friction_is_honest():
     assert not problems(estimates(drive("brake", 4.9, 1.0, duration=4.0, seed=11)), 1.0, accurate=False)
 
