@@ -1,21 +1,28 @@
 """The model-based friction observer: an unscented Kalman filter on the two-track model.
 
 State (r, beta, omega_1..4, v, mu_max), as in the paper, and the four wheel
-torques T_1..4; the steering angle at the wheels is the one input, each 10 ms
-from the bus. Measurements: the four torque signals, the four wheel speeds,
-the yaw rate and the longitudinal and lateral accelerations (units and signs
-in :mod:`sensors.vehicle`). The torques are states because their signals are
-noisy (2 % + 5 N m): taken as exact inputs, that noise drives the model's
-wheels where the real ones do not go, which reads as a stiff tire and so as a
-higher mu_max. After each step the observer computes the sensitivities
-S_mu,x,i and S_mu,y,i of paper eq. 2 at its estimate and emits (mu_max,
-standard deviation) only while one of them exceeds ``threshold`` and the
-estimate's standard deviation is below ``max_std``; otherwise it emits
-nothing.
+torques T_1..4; the steering angle at the wheels is the one input, with each
+bus sample's own time step. Measurements: the four torque signals, the four
+wheel speeds, the yaw rate, the longitudinal and lateral accelerations (units
+and signs in :mod:`sensors.vehicle`) and, where the bus has one, a speed over
+ground. The torques are states because their signals are noisy (2 % + 5 N m):
+taken as exact inputs, that noise drives the model's wheels where the real
+ones do not go, which reads as a stiff tire and so as a higher mu_max. The
+speed integrates the measured accelerations (with every wheel braked the
+tires do not show it), and the wheel loads follow the accelerations as the
+body pitches and rolls. After each step the observer computes the
+sensitivities S_mu,x,i and S_mu,y,i of paper eq. 2 at its estimate and emits
+(mu_max, standard deviation) only while one of them exceeds ``threshold``
+and the estimate's standard deviation is below ``max_std``; otherwise it
+emits nothing. A calibrating observer (``calibrate=mu``) holds mu_max and
+estimates a factor on the slip stiffness instead.
 
 filterpy's UKF is used through :class:`GuardedUKF`, which propagates every
 sigma point in one compiled call and keeps the covariance symmetric positive
-definite (filterpy's own UKF can lose it and then fails in a Cholesky).
+definite (filterpy's own UKF can lose it and then fails in a Cholesky); the
+observer's step runs its predict and update in one compiled call
+(:func:`ukf_step`, equal to GuardedUKF's), falling back to GuardedUKF to
+repair a covariance.
 """
 from __future__ import annotations
 
