@@ -46,7 +46,7 @@ from dbn.paper import CAMERA_CLASSES, ILLUSTRATIVE_CAMERA, load_confusion_matrix
 from dbn.road import (_DOC as ROAD_DOC, CHANNEL_NODES, DEFAULT_DECORRELATION, DEFAULT_OUTLIER, DEFAULTS,
                       REPLACEABLE_TABLES, degraded_camera_matrix)
 from sensors import AcousticSensor, AirTemperature, Camera, FrictionClass, Speed
-from sensors.observer import ObserverSettings
+from sensors.settings import ObserverSettings
 from sensors.vehicle import VehicleParams
 
 #: Upper bounds of the filter's settings: a longer reorder window keeps unbounded history,
