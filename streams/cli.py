@@ -106,7 +106,7 @@ def cmd_replay(args) -> int:
     pa.set_memory_pool(pa.system_memory_pool())
     try:
         n = replay(args.log, args.out, every=args.every, progress=not args.quiet, time_unit=args.time_unit,
-                   max_gap=args.max_gap, bus=args.bus, config=args.config)
+                   max_gap=args.max_gap, bus=args.bus, config=args.config, bus_time_unit=args.bus_time_unit)
     except LogError as err:
         raise UsageError(str(err)) from None
     print(f"wrote {n:,} rows to {args.out}")
@@ -248,6 +248,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the unit of numeric times in column t (required for integer times)")
     p.add_argument("--bus", metavar="BUS", help="a bus table (.parquet or Arrow IPC): run the car's friction "
                                                "observer on it inside the replay, one per drive")
+    p.add_argument("--bus-time-unit", choices=["s", "ms", "us", "ns"],
+                   help="the unit of numeric times in the bus table's column t (default: --time-unit)")
     p.add_argument("--config", metavar="CAR.toml", help="the car's configuration (see roadbn config)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_replay)

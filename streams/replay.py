@@ -615,7 +615,8 @@ def read_bus(path, config, time_unit: str | None = None) -> dict:
 
 
 def replay(log, out, every: float | None = None, make_filter=None, progress: bool = True,
-           time_unit: str | None = None, max_gap: float = MAX_GAP, bus=None, config=None) -> int:
+           time_unit: str | None = None, max_gap: float = MAX_GAP, bus=None, config=None,
+           bus_time_unit: str | None = None) -> int:
     """Replay ``log`` into the estimate table ``out``; returns the number of rows written.
 
     ``config`` is the car's configuration (``streams.config``: a TOML path, a mapping or a
@@ -626,7 +627,8 @@ def replay(log, out, every: float | None = None, make_filter=None, progress: boo
     samples get rows of sensor ``bus``. ``every`` (seconds, at least ``MIN_EVERY``) writes a
     time grid per drive instead of a row per event: from the drive's first valid event to its
     last, skipping pauses of more than ``max_gap`` seconds without events. ``time_unit`` gives
-    the unit of numeric times (required for integer ones). Raises :class:`LogError` for a bad
+    the unit of numeric times (required for integer ones), ``bus_time_unit`` that of the bus
+    table's (default: ``time_unit``). Raises :class:`LogError` for a bad
     log or argument and :class:`~streams.files.OutputError` for an output that cannot be
     written, both before anything is written when they can be known then.
     """
@@ -639,8 +641,9 @@ def replay(log, out, every: float | None = None, make_filter=None, progress: boo
         raise LogError(f"--every must be at least {MIN_EVERY:g} seconds and finite, got {every!r}")
     if not (isinstance(max_gap, (int, float)) and 0 < max_gap < math.inf):
         raise LogError(f"--max-gap must be > 0 seconds and finite, got {max_gap!r}")
-    if time_unit is not None and time_unit not in TIME_UNITS:
-        raise LogError(f"--time-unit must be one of {', '.join(TIME_UNITS)}, got {time_unit!r}")
+    for name, unit in (("--time-unit", time_unit), ("--bus-time-unit", bus_time_unit)):
+        if unit is not None and unit not in TIME_UNITS:
+            raise LogError(f"{name} must be one of {', '.join(TIME_UNITS)}, got {unit!r}")
     if every is not None and max_gap / every > GRID_PIECE:
         raise LogError(f"--max-gap / --every must be at most {GRID_PIECE:,} grid points per pause, "
                        f"got {max_gap:g} / {every:g}")
@@ -655,7 +658,7 @@ def replay(log, out, every: float | None = None, make_filter=None, progress: boo
     try:
         schema, total, _ = _open(log)
         _check_schema(schema, log, time_unit)
-        buses = read_bus(bus, cfg, time_unit) if bus is not None else {}
+        buses = read_bus(bus, cfg, bus_time_unit or time_unit) if bus is not None else {}
         if make_filter is None:
             def make_filter():
                 return RoadFilter(config=cfg)

@@ -233,3 +233,22 @@ def test_a_bad_steering_wheel_angle_is_named_as_given(drive, tmp_path):
     bad = est.filter(pc.equal(est.column("sensor"), "bus")).column("status").to_pylist()
     assert bad == ["rejected: bus row 500: steering_wheel 20 rad must be finite and within +-14 (+-1 rad at the "
                    "wheels, steering ratio 14)"]
+
+
+def test_the_bus_table_may_count_time_in_its_own_unit(drive, tmp_path, capsys):
+    log, bus = drive
+    ns = (bus.column("t").to_numpy() * 1e9).round().astype(np.int64)
+    whole, frac = np.divmod(ns, 10 ** 9)   # the same seconds as replay reads from the nanoseconds
+    seconds = whole.astype(np.float64) + frac.astype(np.float64) / 1e9
+    pq.write_table(log, tmp_path / "log.parquet")
+    pq.write_table(bus.set_column(bus.schema.get_field_index("t"), "t", pa.array(seconds)), tmp_path / "bus.parquet")
+    pq.write_table(bus.set_column(bus.schema.get_field_index("t"), "t", pa.array(ns)), tmp_path / "bus-ns.parquet")
+    replay(tmp_path / "log.parquet", tmp_path / "a.parquet", bus=tmp_path / "bus.parquet", progress=False)
+    assert main(["replay", str(tmp_path / "log.parquet"), "--bus", str(tmp_path / "bus-ns.parquet"),
+                 "--bus-time-unit", "ns", "-o", str(tmp_path / "b.parquet"), "-q"]) == 0
+    a, b = pq.read_table(tmp_path / "a.parquet"), pq.read_table(tmp_path / "b.parquet")
+    assert a.num_rows == b.num_rows
+    assert a.equals(b)
+    assert main(["replay", str(tmp_path / "log.parquet"), "--bus", str(tmp_path / "bus-ns.parquet"),
+                 "-o", str(tmp_path / "c.parquet"), "-q"]) == 2
+    assert "bus column 't' holds integers" in capsys.readouterr().err
