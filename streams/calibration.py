@@ -13,8 +13,8 @@ seconds of data).
 
 The cornering stiffness is not calibrated: in quasi-steady cornering a car
 whose front and rear stiffness per unit load are alike steers the same
-whatever their value, and the transients of ordinary driving left the
-estimate 17 % off on a multi-body model; it stays as configured.
+whatever their value, and the transients of ordinary driving did not
+identify it on a multi-body model; it stays as configured.
 """
 from __future__ import annotations
 
