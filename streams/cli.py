@@ -220,6 +220,36 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def cmd_evaluate(args) -> int:
+    from .evaluation import EvaluationError, evaluate
+    from .replay import LogError
+
+    out = check_output(args.out, (f".{'txt' if args.format == 'text' else args.format}",),
+                       inputs=[args.estimates, args.truth]) if args.out else None
+    plot = _check_output(args.plot, ".png")
+    try:
+        ev = evaluate(args.estimates, args.truth, time_unit=args.time_unit)
+    except (LogError, EvaluationError) as err:
+        raise UsageError(str(err)) from None
+    drive = next(iter(ev.scored)) if args.drive is None else args.drive
+    if drive not in ev.scored:
+        raise UsageError(f"--drive {args.drive!r}: no such scored drive (scored: {', '.join(list(ev.scored)[:10])})")
+    text = {"text": ev.to_text, "csv": ev.to_csv, "json": lambda: ev.to_json() + "\n"}[args.format]()
+    if out:
+        with atomic_file(out) as tmp:
+            tmp.write_text(text)
+    else:
+        sys.stdout.write(text)
+    if plot:
+        from .plots import plot_evaluation
+
+        plot_evaluation(ev, drive, plot)
+    for path in (out, plot):
+        if path:
+            print(f"wrote {path}", file=sys.stderr if out is None else sys.stdout)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="roadbn",
@@ -277,6 +307,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default="test-track", help="another scenario (see roadbn simulate --list)")
     p.add_argument("--config", metavar="CAR.toml", help="simulate and replay this car and its sensors")
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("evaluate", help="score an estimate table against a reference (truth) table",
+                       description="Score the estimates of each drive on the truth table's own time grid (the "
+                                   "latest estimate at or before each truth sample): the paper's Table 7 "
+                                   "(accuracy and Hellinger distance of pavement and weather), mu_max's "
+                                   "Wasserstein distance and 90 %% interval, calibration, and the delay until a "
+                                   "change of weather or pavement is detected; per drive and pooled.")
+    p.add_argument("estimates", help="the estimate table (roadbn replay's output, .parquet or Arrow IPC)")
+    p.add_argument("truth", help="the truth table: drive (optional), t, and any of R, W, mu_max")
+    p.add_argument("--format", choices=["text", "csv", "json"], default="text", help="the output (default text)")
+    p.add_argument("-o", "--out", metavar="FILE", help="write the figures to FILE (.txt, .csv or .json by "
+                                                      "--format) instead of printing them")
+    p.add_argument("--plot", metavar="FILE.png", help="draw a drive's truth against its posteriors, and the "
+                                                     "reliability diagram")
+    p.add_argument("--drive", help="the drive to draw (default: the first scored one)")
+    p.add_argument("--time-unit", choices=["s", "ms", "us", "ns"], help="the unit of integer times in the "
+                                                                       "truth's column t")
+    p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("calibrate", help="calibrate a car's slip stiffness from its bus signals",
                        description="Estimate the car's slip stiffness from a bus table of ordinary driving "

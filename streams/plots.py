@@ -90,3 +90,65 @@ def plot_drive(truth, estimates: dict, path: Path, labels: dict) -> None:
     fig.tight_layout()
     _save(fig, path, 110)
     plt.close(fig)
+
+
+def plot_evaluation(ev, drive: str, path: Path) -> None:
+    """``roadbn evaluate --plot``: one drive's truth against its posteriors over time (as scored, on the
+    truth's grid), and the reliability diagram of pavement and weather pooled over every drive."""
+    import numpy as np
+
+    from .evaluation import ECE_BINS, STATES
+
+    plt = _pyplot()
+    s = ev.scored[drive]
+    panels = [v for v in ("R", "W") if v in s.true and v in s.post]
+    has_mu = "mu" in s.true and "lo" in s.post
+    fig, axes = plt.subplots(len(panels) + has_mu + 1, 1, figsize=(10, 2.4 * (len(panels) + has_mu + 1)),
+                             squeeze=False)
+    axes = axes[:, 0]
+    colours = {"asphalt": "0.3", "concrete": "tab:orange", "cobblestone": "tab:brown",
+               "dry": "gold", "wet": "tab:blue", "snow": "lightsteelblue"}
+    for ax, var in zip(axes, panels):
+        states = STATES[var]
+        ax.stackplot(s.t, s.post[var].T, labels=states, colors=[colours[x] for x in states], alpha=0.85)
+        known = s.true[var] >= 0
+        ax.plot(s.t[known], -0.08 - 0.04 * s.true[var][known], "k.", ms=1)
+        ax.set_ylim(-0.2, 1.0)
+        ax.set_ylabel(f"P({var}); truth below")
+        ax.legend(loc="upper right", fontsize=7)
+    if has_mu:
+        ax = axes[len(panels)]
+        ax.fill_between(s.t, s.post["lo"], s.post["hi"], color="tab:green", alpha=0.35, label="90 % interval")
+        ax.plot(s.t, s.true["mu"], "k", lw=0.8, label="true mu_max")
+        ax.set_ylim(0, 1.25)
+        ax.set_ylabel("mu_max")
+        ax.legend(loc="lower right", fontsize=7)
+    if panels or has_mu:
+        axes[len(panels) + has_mu - 1].set_xlabel("t [s]")
+    ax = axes[-1]
+    edges = np.linspace(0, 1, ECE_BINS + 1)
+    ax.plot([0, 1], [0, 1], color="0.6", lw=0.8, ls="--")
+    for var in panels:
+        conf, right = [], []
+        for part in ev.scored.values():
+            keep = part.pavement_mask() if var == "R" else part.true[var] >= 0
+            post = part.post[var][keep]
+            conf.append(post.max(axis=1))
+            right.append(post.argmax(axis=1) == part.true[var][keep])
+        conf, right = np.concatenate(conf), np.concatenate(right)
+        b = np.minimum((conf * ECE_BINS).astype(int), ECE_BINS - 1)
+        n = np.bincount(b, minlength=ECE_BINS)
+        used = n > 0
+        acc = np.bincount(b, weights=right, minlength=ECE_BINS)[used] / n[used]
+        mean_conf = np.bincount(b, weights=conf, minlength=ECE_BINS)[used] / n[used]
+        ax.plot(mean_conf, acc, "o-", ms=3, label=f"{var} (pooled)")
+    ax.set_xticks(edges[::2])
+    ax.set_xlabel("arg-max probability")
+    ax.set_ylabel("fraction right")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1.02)
+    ax.legend(loc="upper left", fontsize=7)
+    axes[0].set_title(f"drive {drive!r}" if drive else "the drive", fontsize=9)
+    fig.tight_layout()
+    _save(fig, path, 110)
+    plt.close(fig)

@@ -122,6 +122,13 @@ def _batches(path: Path, batches) -> Iterator[tuple[int, pa.RecordBatch]]:
         row += batch.num_rows
 
 
+def read_table(path) -> pa.Table:
+    """A whole Parquet or Arrow IPC file as a table; :class:`LogError` naming the file when it cannot be read."""
+    path = Path(path)
+    schema, _, raw = _open(path)
+    return pa.Table.from_batches([b for _, b in _batches(path, raw)], schema=schema)
+
+
 def _is_string(kind) -> bool:
     return (pa.types.is_string(kind) or pa.types.is_large_string(kind)
             or (pa.types.is_dictionary(kind) and pa.types.is_string(kind.value_type)))

@@ -1,4 +1,6 @@
 """Scenarios, roadbn simulate, and the dynamic filter on the simulated test-track drive."""
+import json
+
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
@@ -6,7 +8,7 @@ import pytest
 from streams.baseline import CameraOnly, StaticBaseline
 from streams.cli import main
 from streams import RoadFilter
-from streams.demo import evaluate
+from streams.demo import format_table, score
 from streams.replay import replay
 from streams.scenarios import SCENARIOS, scenario, simulate_scenario
 
@@ -61,7 +63,7 @@ def test_dynamic_filter_on_the_test_track(test_track, tmp_path):
     for name, factory in (("camera", CameraOnly), ("static", StaticBaseline)):
         replay(tmp_path / "log.parquet", tmp_path / f"{name}.parquet", make_filter=factory, progress=False)
         tables[name] = pq.read_table(tmp_path / f"{name}.parquet")
-    m = evaluate(truth, {k: tables[k] for k in ("camera", "static", "dynamic")})
+    m = score(truth, {k: tables[k] for k in ("camera", "static", "dynamic")})
     dyn, static, camera = m["dynamic"], m["static"], m["camera"]
     assert dyn["acc_W"] >= 0.95, m            # the paper's static network: 71.25 %
     assert dyn["acc_R"] >= camera["acc_R"], m  # the paper's camera: 98.34 %, its network 90.79 %
@@ -99,6 +101,13 @@ def test_roadbn_demo(tmp_path, capsys):
     for name in ("test-track.parquet", "test-track-truth.parquet", "estimates-camera.parquet",
                  "estimates-static.parquet", "estimates-dynamic.parquet"):
         assert (tmp_path / name).exists(), name
+    # the demo's table is roadbn evaluate's on the demo's files
+    figures = {}
+    for method in ("camera", "static", "dynamic"):
+        assert main(["evaluate", str(tmp_path / f"estimates-{method}.parquet"),
+                     str(tmp_path / "test-track-truth.parquet"), "--format", "json"]) == 0
+        figures[method] = json.loads(capsys.readouterr().out)["pooled"]
+    assert format_table(figures) in out
 
 
 @pytest.mark.parametrize("name", ["winter", "rain", "dropouts"])
@@ -109,7 +118,7 @@ def test_dynamic_beats_the_static_network_on_every_scenario(name, tmp_path):
     for method, factory in (("camera", CameraOnly), ("static", StaticBaseline), ("dynamic", RoadFilter)):
         replay(tmp_path / "log.parquet", tmp_path / f"{method}.parquet", make_filter=factory, progress=False)
         tables[method] = pq.read_table(tmp_path / f"{method}.parquet")
-    m = evaluate(truth, tables)
+    m = score(truth, tables)
     assert m["dynamic"]["acc_R"] > m["static"]["acc_R"], m
     assert m["dynamic"]["acc_W"] > m["static"]["acc_W"], m
     assert m["dynamic"]["coverage_mu90"] >= 0.9, m

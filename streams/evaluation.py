@@ -1,0 +1,395 @@
+"""``roadbn evaluate``: an estimate table scored against a reference (truth) table.
+
+The truth table (Parquet or Arrow IPC) is the user's reference: a road
+condition reference sensor, labels, or a simulated drive's truth.
+
+| column | type | meaning |
+|---|---|---|
+| drive | string or integer, optional | the drive of the estimate table it scores; needed when the estimates hold several drives |
+| t | float seconds, timestamp, or integers with a time unit | the reference sample's time, on the estimates' clock |
+| R | string, optional | the true pavement: asphalt, concrete or cobblestone (null: unknown here) |
+| W | string, optional | the true road weather: dry, wet or snow (null: unknown here) |
+| mu_max | float, optional | the true maximum friction potential (null or NaN: unknown here) |
+
+A figure whose column is missing is not computed (the output says so); a
+null on a row leaves that row out of the figures of that column.
+
+Every truth sample is scored with the latest estimate row of its drive at or
+before its ``t`` (the belief the estimator held at that time), so that a
+figure weights time evenly, whatever the sensors' rates; samples before the
+drive's first estimate are not scored and are counted as ``unscored``.
+
+The figures, per drive and pooled over all drives (pooled: every scored
+sample of every drive, and every change of every drive):
+
+- ``acc_R``, ``acc_W``: the fraction of samples whose arg-max is the truth
+  (the paper's Table 7); ``acc_R`` leaves out samples of true snow, where no
+  sensor sees the pavement (``pavement_samples`` counts the rest).
+- ``hellinger_R``, ``hellinger_W``: the mean Hellinger distance of the
+  posterior to the one-hot truth, over all samples (paper eq. 10).
+- ``wasserstein_mu``: the mean Wasserstein distance of the mu_max posterior
+  to the true mu_max's class, in class units (paper eq. 8); ``coverage_mu90``
+  and ``width_mu90``: how often the 90 % credible interval holds the true
+  mu_max, and its mean width.
+- ``ece_R``, ``ece_W``: the expected calibration error of the arg-max's
+  probability (10 equal bins on [0, 1]; ``ece_R`` over the pavement samples);
+  ``confident_wrong_R``, ``confident_wrong_W``: the fraction of samples whose
+  arg-max is wrong with a probability above 0.9.
+- ``changes_W``, ``detected_W``, ``delay_W_median``, ``delay_W_max`` (and the
+  same for R): the changes of the truth's value, how many were detected, and
+  the time from the first truth sample of the new value until the arg-max is
+  right and stays right for ``hold`` seconds (1 s) without the truth changing
+  again; a change the estimate does not confirm before the next change or the
+  drive's end is not detected. Pavement changes are counted on the samples
+  without snow.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pyarrow as pa
+
+from dbn.domain import hellinger_to_truth, wasserstein_to_truth
+from sensors.readings import MU_EDGES, PAVEMENTS, WEATHERS
+
+from .replay import TIME_UNITS, _seconds as seconds, read_table
+
+STATES = {"R": PAVEMENTS, "W": WEATHERS}
+#: Seconds the arg-max must stay right for a change to count as detected.
+HOLD = 1.0
+#: Bins of the expected calibration error, and the probability above which a wrong arg-max is confident.
+ECE_BINS = 10
+CONFIDENT = 0.9
+#: The figures in the order of the CSV columns; ``None`` where a figure cannot be computed.
+FIGURES = ("samples", "unscored", "pavement_samples",
+           "acc_R", "acc_W", "hellinger_R", "hellinger_W",
+           "wasserstein_mu", "coverage_mu90", "width_mu90",
+           "ece_R", "ece_W", "confident_wrong_R", "confident_wrong_W",
+           "changes_R", "detected_R", "delay_R_median", "delay_R_max",
+           "changes_W", "detected_W", "delay_W_median", "delay_W_max")
+POOLED = "(pooled)"
+
+
+class EvaluationError(ValueError):
+    """An estimate or truth table that cannot be scored: the message names the file and the column or row."""
+
+
+@dataclass
+class Scored:
+    """One drive's truth samples with the estimate each is scored with: times, true indices (-1 where
+    unknown), true mu_max (NaN where unknown), and the estimate's posteriors (None where the estimate
+    table lacks them)."""
+
+    t: np.ndarray
+    true: dict                      # "R", "W" -> int array (-1 unknown), "mu" -> float array (NaN unknown)
+    post: dict                      # "R", "W", "mu" -> (n, k) array, "lo", "hi" -> (n,) arrays
+    unscored: int = 0
+
+    def pavement_mask(self) -> np.ndarray:
+        """Samples where the true pavement is known and not under snow."""
+        keep = self.true["R"] >= 0
+        if "W" in self.true:
+            keep &= self.true["W"] != WEATHERS.index("snow")
+        return keep
+
+
+@dataclass
+class Evaluation:
+    """The figures per drive and pooled, with notes on what could not be computed and why."""
+
+    drives: dict[str, dict]
+    pooled: dict
+    notes: list[str] = field(default_factory=list)
+    scored: dict[str, Scored] = field(default_factory=dict, repr=False)
+
+    def rows(self) -> list[tuple[str, dict]]:
+        return list(self.drives.items()) + ([(POOLED, self.pooled)] if len(self.drives) > 1 else [])
+
+    def to_json(self) -> str:
+        return json.dumps({"drives": self.drives, "pooled": self.pooled, "notes": self.notes}, indent=2,
+                          allow_nan=False)
+
+    def to_csv(self) -> str:
+        buf = io.StringIO()
+        writer = csv.writer(buf, lineterminator="\n")
+        writer.writerow(("drive",) + FIGURES)
+        for name, fig in self.rows():
+            writer.writerow((name,) + tuple("" if fig[k] is None else fig[k] for k in FIGURES))
+        return buf.getvalue()
+
+    def to_text(self) -> str:
+        return format_text(self)
+
+
+# --- the metrics, on arrays -------------------------------------------------------------------------
+
+def hellinger(post: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """H(onehot(true), post) per sample (paper eq. 10)."""
+    return hellinger_to_truth(post[np.arange(len(true)), true])
+
+
+def wasserstein(post: np.ndarray, true_class: np.ndarray) -> np.ndarray:
+    """W1(onehot(true_class), post) per sample, in class units (paper eq. 8)."""
+    return wasserstein_to_truth(post, axis=1)[np.arange(len(true_class)), true_class]
+
+
+def mu_class(mu: np.ndarray) -> np.ndarray:
+    """The class mu1..mu8 (as 0..7) of each mu_max: width 0.15, above 1.2 in the last."""
+    return np.searchsorted(np.asarray(MU_EDGES[1:-1]), mu, side="right")
+
+
+def expected_calibration_error(confidence: np.ndarray, correct: np.ndarray, bins: int = ECE_BINS) -> float:
+    """sum_b n_b / n |accuracy_b - mean confidence_b| over ``bins`` equal bins of the confidence on [0, 1]."""
+    b = np.minimum((confidence * bins).astype(np.int64), bins - 1)
+    gap = np.bincount(b, weights=correct.astype(float), minlength=bins) - np.bincount(b, weights=confidence,
+                                                                                       minlength=bins)
+    return float(np.abs(gap).sum() / max(len(confidence), 1))
+
+
+def detection_delays(t: np.ndarray, true: np.ndarray, predicted: np.ndarray, hold: float = HOLD) -> np.ndarray:
+    """For each change of ``true`` along ``t`` (samples in time order), the time from the change's first
+    sample until ``predicted`` equals the truth and stays equal for ``hold`` seconds within the
+    same stretch of truth; NaN where that never happens before the next change or the end."""
+    if len(t) == 0:
+        return np.empty(0)
+    starts = np.flatnonzero(true[1:] != true[:-1]) + 1
+    ends = np.append(starts[1:], len(t))
+    out = np.full(len(starts), math.nan)
+    for i, (a, e) in enumerate(zip(starts, ends)):
+        ts, right = t[a:e], predicted[a:e] == true[a:e]
+        wrong_t = np.where(right, math.inf, ts)
+        next_wrong = np.minimum.accumulate(wrong_t[::-1])[::-1]  # the first wrong time at or after each sample
+        ok = right & (next_wrong > ts + hold) & (ts[-1] >= ts + hold)
+        if ok.any():
+            out[i] = ts[np.argmax(ok)] - ts[0]
+    return out
+
+
+def _mean(x) -> float | None:
+    return float(np.mean(x)) if len(x) else None
+
+
+def figures(parts: list[Scored], hold: float = HOLD) -> dict:
+    """Every figure over the samples of ``parts`` (one drive, or all for the pooled figures)."""
+    fig = dict.fromkeys(FIGURES)
+    fig["samples"] = int(sum(len(p.t) for p in parts))
+    fig["unscored"] = int(sum(p.unscored for p in parts))
+    if not parts:
+        return fig
+    for var in ("R", "W"):
+        if var not in parts[0].true or var not in parts[0].post:
+            continue
+        true, post, keep, delays = [], [], [], []
+        for p in parts:
+            known = p.true[var] >= 0
+            sub = p.pavement_mask() if var == "R" else known
+            true.append(p.true[var][known])
+            post.append(p.post[var][known])
+            keep.append(sub[known])
+            delays.append(detection_delays(p.t[sub], p.true[var][sub], p.post[var][sub].argmax(axis=1), hold))
+        true, post, keep, delays = (np.concatenate(x) for x in (true, post, keep, delays))
+        right = post.argmax(axis=1) == true
+        conf = post.max(axis=1)
+        fig[f"acc_{var}"] = _mean(right[keep])
+        fig[f"hellinger_{var}"] = _mean(hellinger(post, true))
+        fig[f"ece_{var}"] = expected_calibration_error(conf[keep], right[keep]) if keep.any() else None
+        fig[f"confident_wrong_{var}"] = _mean((~right & (conf > CONFIDENT))[keep])
+        found = delays[~np.isnan(delays)]
+        fig[f"changes_{var}"], fig[f"detected_{var}"] = int(len(delays)), int(len(found))
+        fig[f"delay_{var}_median"] = float(np.median(found)) if len(found) else None
+        fig[f"delay_{var}_max"] = float(found.max()) if len(found) else None
+        if var == "R":
+            fig["pavement_samples"] = int(keep.sum())
+    if "mu" in parts[0].true and "mu" in parts[0].post:
+        known = [np.isfinite(p.true["mu"]) for p in parts]
+        mu = np.concatenate([p.true["mu"][k] for p, k in zip(parts, known)])
+        post = np.concatenate([p.post["mu"][k] for p, k in zip(parts, known)])
+        fig["wasserstein_mu"] = _mean(wasserstein(post, mu_class(mu)))
+        if "lo" in parts[0].post:
+            lo = np.concatenate([p.post["lo"][k] for p, k in zip(parts, known)])
+            hi = np.concatenate([p.post["hi"][k] for p, k in zip(parts, known)])
+            fig["coverage_mu90"] = _mean((mu >= lo) & (mu <= hi))
+            fig["width_mu90"] = _mean(hi - lo)
+    return fig
+
+
+# --- tables in ----------------------------------------------------------------------------------------
+
+def _seconds(table: pa.Table, path, time_unit: str | None) -> np.ndarray:
+    kind = table.schema.field("t").type
+    if pa.types.is_integer(kind) and time_unit is None:
+        raise EvaluationError(f"{path}: column 't' holds integers ({kind}); say their unit with --time-unit "
+                              f"({', '.join(TIME_UNITS)})")
+    if not (pa.types.is_integer(kind) or pa.types.is_floating(kind) or pa.types.is_timestamp(kind)):
+        raise EvaluationError(f"{path}: column 't' has type {kind}; it must be float seconds, a timestamp or "
+                              "integers with --time-unit")
+    t = seconds(table.column("t").combine_chunks(), time_unit if pa.types.is_integer(kind) else None)
+    bad = np.flatnonzero(~np.isfinite(t))
+    if len(bad):
+        raise EvaluationError(f"{path}: row {int(bad[0])}: column 't' is empty or not finite")
+    return t
+
+
+def _drives(table: pa.Table, path) -> np.ndarray:
+    if "drive" not in table.column_names:
+        return np.full(table.num_rows, "", dtype=object)
+    col = table.column("drive")
+    kind = col.type.value_type if pa.types.is_dictionary(col.type) else col.type
+    if not (pa.types.is_string(kind) or pa.types.is_large_string(kind) or pa.types.is_integer(kind)):
+        raise EvaluationError(f"{path}: column 'drive' has type {col.type}; it must be string or integer")
+    if col.null_count:
+        bad = int(np.flatnonzero(col.is_null().to_numpy(zero_copy_only=False))[0])
+        raise EvaluationError(f"{path}: row {bad}: column 'drive' is empty")
+    return np.array([str(x) for x in col.to_pylist()], dtype=object)
+
+
+def _states(table: pa.Table, path, var: str) -> np.ndarray:
+    col = table.column(var)
+    kind = col.type.value_type if pa.types.is_dictionary(col.type) else col.type
+    if not (pa.types.is_string(kind) or pa.types.is_large_string(kind) or pa.types.is_null(kind)):
+        raise EvaluationError(f"{path}: column '{var}' has type {col.type}; it must be string "
+                              f"({', '.join(STATES[var])})")
+    names = {s: i for i, s in enumerate(STATES[var])}
+    out = np.empty(table.num_rows, dtype=np.int64)
+    for row, x in enumerate(col.to_pylist()):
+        if x is None:
+            out[row] = -1
+            continue
+        i = names.get(x.strip().lower())
+        if i is None:
+            raise EvaluationError(f"{path}: row {row}: column '{var}' is {x!r}; it must be one of "
+                                  f"{', '.join(STATES[var])} (or null where unknown)")
+        out[row] = i
+    return out
+
+
+def _truth_mu(table: pa.Table, path) -> np.ndarray:
+    col = table.column("mu_max")
+    if not (pa.types.is_floating(col.type) or pa.types.is_integer(col.type) or pa.types.is_null(col.type)):
+        raise EvaluationError(f"{path}: column 'mu_max' has type {col.type}; it must be float")
+    mu = col.cast(pa.float64()).to_numpy(zero_copy_only=False)
+    bad = np.flatnonzero(np.isinf(mu) | (mu < 0))
+    if len(bad):
+        raise EvaluationError(f"{path}: row {int(bad[0])}: column 'mu_max' is {float(mu[bad[0]]):g}; it must be a "
+                              "friction coefficient >= 0 (or null where unknown)")
+    return mu
+
+
+def _estimate_posteriors(table: pa.Table) -> tuple[dict, list[str]]:
+    post, missing = {}, []
+    groups = {"R": [f"p_R_{s}" for s in PAVEMENTS], "W": [f"p_W_{s}" for s in WEATHERS],
+              "mu": [f"p_mu_{i}" for i in range(1, 9)], "lo": ["mu_lo90"], "hi": ["mu_hi90"]}
+    for key, cols in groups.items():
+        if all(c in table.column_names for c in cols):
+            stack = np.stack([table.column(c).cast(pa.float64()).to_numpy(zero_copy_only=False) for c in cols], 1)
+            post[key] = stack if key in ("R", "W", "mu") else stack[:, 0]
+        else:
+            missing.append(key)
+    return post, missing
+
+
+def evaluate(estimates, truth, time_unit: str | None = None, hold: float = HOLD) -> Evaluation:
+    """Score ``estimates`` (an estimate table: a path or a ``pyarrow.Table``) against ``truth`` (a truth
+    table: a path or a table); ``time_unit`` is the unit of integer times in the truth's ``t``."""
+    est_path, truth_path = ("estimates" if isinstance(estimates, pa.Table) else estimates,
+                            "truth" if isinstance(truth, pa.Table) else truth)
+    est = estimates if isinstance(estimates, pa.Table) else read_table(estimates)
+    ref = truth if isinstance(truth, pa.Table) else read_table(truth)
+    for path, table in ((est_path, est), (truth_path, ref)):
+        if "t" not in table.column_names:
+            raise EvaluationError(f"{path}: column 't' is missing")
+    notes = []
+    vars_ = [v for v in ("R", "W", "mu_max") if v in ref.column_names]
+    if not vars_:
+        raise EvaluationError(f"{truth_path}: the truth has none of the columns R, W, mu_max: nothing to score")
+    for v in ("R", "W", "mu_max"):
+        if v not in ref.column_names:
+            notes.append(f"the truth has no column {v}: its figures are not computed")
+    true_all = {v: _states(ref, truth_path, v) for v in ("R", "W") if v in vars_}
+    if "mu_max" in vars_:
+        true_all["mu"] = _truth_mu(ref, truth_path)
+    t_true, t_est = _seconds(ref, truth_path, time_unit), _seconds(est, est_path, None)
+    d_true, d_est = _drives(ref, truth_path), _drives(est, est_path)
+    post_all, missing = _estimate_posteriors(est)
+    for key in missing:
+        notes.append(f"the estimates have no {'mu_max interval' if key in ('lo', 'hi') else key} posterior "
+                     "columns: their figures are not computed")
+    est_drives = list(dict.fromkeys(d_est))
+    if "drive" not in ref.column_names:
+        if len(est_drives) > 1:
+            raise EvaluationError(f"{truth_path}: the truth has no column 'drive' but the estimates hold "
+                                  f"{len(est_drives)} drives; give each truth row its drive")
+        d_true = np.full(ref.num_rows, est_drives[0] if est_drives else "", dtype=object)
+    scored = {}
+    for drive in dict.fromkeys(d_true):
+        rows = np.flatnonzero(d_true == drive)
+        rows = rows[np.argsort(t_true[rows], kind="stable")]
+        er = np.flatnonzero(d_est == drive)
+        if len(er) == 0:
+            notes.append(f"drive {drive!r}: no estimates; its {len(rows):,} truth samples are not scored")
+            continue
+        er = er[np.argsort(t_est[er], kind="stable")]
+        k = np.searchsorted(t_est[er], t_true[rows], side="right") - 1
+        ok = k >= 0
+        if not ok.all():
+            notes.append(f"drive {drive!r}: {int((~ok).sum()):,} truth samples before the first estimate are "
+                         "not scored")
+        pick = er[k[ok]]
+        scored[drive] = Scored(t_true[rows[ok]], {v: a[rows[ok]] for v, a in true_all.items()},
+                               {key: a[pick] for key, a in post_all.items()}, unscored=int((~ok).sum()))
+    for drive in est_drives:
+        if drive not in scored and drive not in set(d_true):
+            notes.append(f"drive {drive!r}: estimates without truth, not scored")
+    if not scored:
+        raise EvaluationError(f"{truth_path}: no drive of the truth has estimates in {est_path} "
+                              f"(truth drives {sorted(set(d_true))[:5]}, estimate drives {est_drives[:5]})")
+    per_drive = {d: figures([s], hold) for d, s in scored.items()}
+    return Evaluation(per_drive, figures(list(scored.values()), hold), notes, scored)
+
+
+# --- output ---------------------------------------------------------------------------------------------
+
+def _cell(x, pct=False, digits=3) -> str:
+    if x is None:
+        return "-"
+    return f"{100 * x:.2f}%" if pct else f"{x:.{digits}f}"
+
+
+def format_text(ev: Evaluation) -> str:
+    rows = ev.rows()
+    width = max(12, *(len(n) + 2 for n, _ in rows))
+    blocks = [
+        ("Table 7 (pavement leaving out true snow)",
+         [("Acc(R)", "acc_R", True), ("Acc(W)", "acc_W", True), ("H(R)", "hellinger_R", False),
+          ("H(W)", "hellinger_W", False)]),
+        ("mu_max", [("W1(mu)", "wasserstein_mu", False), ("cov90", "coverage_mu90", True),
+                    ("width90", "width_mu90", False)]),
+        ("calibration", [("ECE(R)", "ece_R", False), ("ECE(W)", "ece_W", False),
+                         ("wrong>0.9 R", "confident_wrong_R", True), ("wrong>0.9 W", "confident_wrong_W", True)]),
+    ]
+    out = []
+    for title, cols in blocks:
+        out.append(title)
+        out.append(f"{'drive':{width}}" + "".join(f"{h:>13}" for h, _, _ in cols))
+        for name, fig in rows:
+            out.append(f"{name:{width}}" + "".join(f"{_cell(fig[k], pct):>13}" for _, k, pct in cols))
+        out.append("")
+    out.append(f"detection (arg-max right for {HOLD:g} s after a change of the truth)")
+    out.append(f"{'drive':{width}}" + "".join(f"{h:>13}" for h in ("W changes", "W median s", "W max s",
+                                                                    "R changes", "R median s", "R max s")))
+    for name, fig in rows:
+        cells = []
+        for v in ("W", "R"):
+            n = fig[f"changes_{v}"]
+            cells += ["-" if n is None else f"{fig[f'detected_{v}']}/{n}",
+                      _cell(fig[f"delay_{v}_median"], digits=2), _cell(fig[f"delay_{v}_max"], digits=2)]
+        out.append(f"{name:{width}}" + "".join(f"{c:>13}" for c in cells))
+    out.append("")
+    out.append("samples: " + ", ".join(f"{name} {fig['samples']:,}" for name, fig in rows))
+    out.extend(f"note: {n}" for n in ev.notes)
+    return "\n".join(out) + "\n"
