@@ -6,12 +6,17 @@ holds [m], mu_max); each wheel sees the road under it. Manoeuvres are data:
 ``Manoeuvre(kind, start, duration, amount)`` with kind
 
 * ``"constant"``: hold ``amount`` m/s from then on (the driver holds the
-  initial speed until told otherwise, and returns to it after each manoeuvre);
+  initial speed until told otherwise, and returns to it after each manoeuvre,
+  accelerating by at most 2 m/s^2 and braking by at most 3 m/s^2);
 * ``"coast"``: no torque at all (``amount`` is ignored);
 * ``"brake"``: straight braking at ``amount`` m/s^2, brake balance 70/30;
 * ``"accelerate"``: ``amount`` m/s^2 of front-wheel drive;
 * ``"step_steer"``: a steering step of ``amount`` rad at the wheels, ramped in 0.15 s;
 * ``"sine_steer"``: ``amount`` rad at ``frequency`` Hz.
+
+A traction control cuts the drive torque of a wheel whose slip exceeds 8 %
+(to none at 12 %), so that a driven wheel on a slippery road does not spin
+up; braking has no ABS (a manoeuvre beyond the road's friction locks wheels).
 
 Bus signals (units and noise, standard deviations): steering angle at the
 wheels [rad, 0.001], wheel torques [N m, 2 % + 5], wheel speeds [rad/s, 0.03],
@@ -32,6 +37,21 @@ SIGNALS = ("t", "steering", "torque_1", "torque_2", "torque_3", "torque_4",
            "omega_1", "omega_2", "omega_3", "omega_4", "yaw_rate", "ax", "ay", "speed")
 NOISE = {"steering": 0.001, "omega": 0.03, "yaw_rate": 0.002, "ax": 0.05, "ay": 0.05, "speed": 0.03}
 KINDS = ("constant", "coast", "brake", "accelerate", "step_steer", "sine_steer")
+#: The driver's speed control stays within these accelerations [m/s^2].
+MAX_ACCEL, MAX_DECEL = 2.0, 3.0
+#: Traction control: a driven wheel's torque is cut back linearly from this slip on, to none at TCS_CUT.
+TCS_SLIP, TCS_CUT = 0.08, 0.12
+
+
+def traction_control(torques: np.ndarray, omegas, speed: float, radius: float) -> None:
+    """Cut the drive torque of each wheel that spins (slip above ``TCS_SLIP``), in place, as a car's traction
+    control does; braking torques are left alone."""
+    ref = max(speed, 1.0)
+    for i in range(4):
+        if torques[i] > 0:
+            slip = (omegas[i] * radius - speed) / ref
+            if slip > TCS_SLIP:
+                torques[i] *= max(0.0, 1.0 - (slip - TCS_SLIP) / (TCS_CUT - TCS_SLIP))
 
 
 @dataclass(frozen=True)
@@ -135,11 +155,12 @@ def simulate(duration: float, speed: float, road, manoeuvres=(), params: Vehicle
         else:
             err = target - x[6]
             integral += err * BUS_DT
-            force = resist + m * (1.0 * err + 0.2 * integral)
+            force = resist + m * min(max(1.0 * err + 0.2 * integral, -MAX_DECEL), MAX_ACCEL)
             if force >= 0:
                 torques[:2] = force * rad / 2
             else:
                 torques[:] = force * rad * np.array([0.35, 0.35, 0.15, 0.15])
+        traction_control(torques, x[2:6], x[6], rad)
         u[0] = delta
         u[1:] = torques
         for i in range(4):

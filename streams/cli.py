@@ -15,7 +15,7 @@ import signal
 import sys
 from pathlib import Path
 
-from .files import OutputError, OutputPathError, atomic_file, check_output, write_table_atomic
+from .files import OutputError, OutputPathError, atomic_file, check_output, write_table, write_table_atomic
 from .plots import MissingExtra
 
 EXIT_OUTPUT = 1
@@ -175,25 +175,37 @@ def cmd_simulate(args) -> int:
     if args.list:
         print(describe())
         return 0
-    if not args.scenario or not args.out:
-        raise UsageError("give --scenario NAME and -o LOG (or --list)")
+    if not args.scenario or not (args.out or args.recording):
+        raise UsageError("give --scenario NAME and -o LOG or --recording FOLDER (or --list)")
     out = _check_output(args.out, ".parquet")
     truth = _check_output(args.truth, ".parquet")
     bus = _check_output(args.bus, ".parquet")
+    recording = Path(args.recording) if args.recording else None
+    if recording is not None and recording.exists() and not recording.is_dir():
+        raise UsageError(f"--recording {recording}: is a file; give a folder")
     config = _config(args.config)
     try:
-        sim = simulate_drive(args.scenario, seed=args.seed, config=config, observer_events=bus is None)
+        sim = simulate_drive(args.scenario, seed=args.seed, config=config,
+                             observer_events=bus is None and recording is None)
     except ValueError as err:
         raise UsageError(str(err)) from None
-    write_table_atomic(sim.log, out)
-    print(f"wrote {sim.log.num_rows:,} events to {out}"
-          + (" (no friction-observer events: replay it with --bus)" if bus else ""))
+    drive = sim.log.column("drive")[0].as_py()
+    if out:
+        write_table_atomic(sim.log, out)
+        print(f"wrote {sim.log.num_rows:,} events to {out}"
+              + (" (no friction-observer events: replay it with the bus table)" if bus or recording else ""))
     if truth:
         write_table_atomic(sim.truth, truth)
         print(f"wrote {sim.truth.num_rows:,} truth rows to {truth}")
     if bus:
         write_table_atomic(sim.bus, bus)
         print(f"wrote {sim.bus.num_rows:,} bus samples to {bus}")
+    if recording is not None:
+        from .recording import write_recording
+
+        recording.mkdir(parents=True, exist_ok=True)
+        for path in write_recording(recording, drive, sim.log, sim.bus, config.vehicle.steering_ratio):
+            print(f"wrote {path}")
     return 0
 
 
@@ -250,6 +262,44 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+def cmd_import(args) -> int:
+    from .importing import EXAMPLE_MAP, ImportFileError, import_files, load_map
+
+    if args.example_map:
+        sys.stdout.write(EXAMPLE_MAP)
+        return 0
+    if not args.logs or not args.map or not args.out:
+        raise UsageError("give LOG... --map MAP.toml -o EVENTS.parquet (or --example-map)")
+    inputs = list(args.logs) + [args.map] + ([args.config] if args.config else [])
+    out = check_output(args.out, (".parquet", ".arrow", ".feather"), inputs=inputs)
+    bus = check_output(args.bus, (".parquet", ".arrow", ".feather"), inputs=inputs + [args.out]) if args.bus else None
+    config = _config(args.config)
+    try:
+        imap = load_map(args.map)
+        if bus and not imap.bus:
+            raise ImportFileError(f"{args.map}: names no [bus.COLUMN] table, so there is no bus table to write; "
+                                  "leave out --bus or map the bus signals (roadbn import --example-map)")
+        result = import_files(args.logs, imap, drive=args.drive, bus=bus is not None, config=config)
+    except ImportFileError as err:
+        raise UsageError(str(err)) from None
+    with atomic_file(out) as tmp_events:
+        write_table(result.events, tmp_events, out)
+        if bus:
+            with atomic_file(bus) as tmp_bus:
+                write_table(result.bus, tmp_bus, bus)
+    counts = ", ".join(f"{k} {v:,}" for k, v in result.counts.items() if k != "bus rows")
+    print(f"drive {result.events.column('drive')[0] if result.events.num_rows else args.drive!s}: "
+          f"{result.events.num_rows:,} events ({counts})")
+    for note in result.notes:
+        print(f"note: {note}")
+    if imap.bus and not bus:
+        print("note: the map's bus signals were not read (give --bus BUS.parquet to write the bus table)")
+    print(f"wrote {out}")
+    if bus:
+        print(f"wrote {result.bus.num_rows:,} bus rows to {bus}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="roadbn",
@@ -293,6 +343,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="the random seed (default 0)")
     p.add_argument("--bus", metavar="BUS.parquet", help="also write the bus table; the event log then holds no "
                                                        "friction-observer events (replay runs the observer)")
+    p.add_argument("--recording", metavar="FOLDER", help="also write the drive as a data logger would have recorded "
+                                                        "it: an MDF4 file of CAN frames, its DBC and the import map")
     p.add_argument("--config", metavar="CAR.toml", help="simulate this car and its sensors (see roadbn config)")
     p.add_argument("--list", action="store_true", help="name and describe the scenarios")
     p.set_defaults(func=cmd_simulate)
@@ -307,6 +359,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default="test-track", help="another scenario (see roadbn simulate --list)")
     p.add_argument("--config", metavar="CAR.toml", help="simulate and replay this car and its sensors")
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("import", help="turn measurement files (MDF4, BLF, ASC, CSV) into an event log and a bus table",
+                       description="Read a drive's measurement files (MDF4 with decoded channels or CAN bus "
+                                   "logging, BLF and ASC CAN logs through a DBC, CSV) through a map file that "
+                                   "names each sensor's and bus column's channel and its conversion, and write "
+                                   "the event log (and the bus table). Several files of one drive are imported "
+                                   "together, placed by their start times.")
+    p.add_argument("logs", nargs="*", metavar="LOG", help="the measurement file(s) of one drive")
+    p.add_argument("--map", metavar="MAP.toml", help="the map: channels and conversions (see --example-map)")
+    p.add_argument("-o", "--out", metavar="EVENTS.parquet", help="the event log to write")
+    p.add_argument("--bus", metavar="BUS.parquet", help="also write the bus table (the map's [bus.*] signals)")
+    p.add_argument("--drive", metavar="NAME", help="the drive id (default: the first file's name)")
+    p.add_argument("--config", metavar="CAR.toml", help="the car's configuration (the acoustic thresholds for "
+                                                       "a sensor that codes its levels)")
+    p.add_argument("--example-map", action="store_true", help="print a complete, commented map")
+    p.set_defaults(func=cmd_import)
 
     p = sub.add_parser("evaluate", help="score an estimate table against a reference (truth) table",
                        description="Score the estimates of each drive on the truth table's own time grid (the "

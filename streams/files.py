@@ -117,9 +117,20 @@ def atomic_file(path: Path):
     commit(tmp, path)
 
 
-def write_table_atomic(table, path: Path) -> None:
-    """Write an Arrow table as Parquet, whole or not at all."""
-    import pyarrow.parquet as pq
+def write_table(table, tmp: Path, path: Path) -> None:
+    """Write an Arrow table to ``tmp``: as Arrow IPC when ``path`` ends in .arrow or .feather, else as Parquet."""
+    if Path(path).suffix.lower() in (".arrow", ".feather"):
+        import pyarrow.ipc as ipc
 
-    with atomic_file(Path(path)) as tmp:
+        with ipc.new_file(str(tmp), table.schema) as writer:
+            writer.write_table(table)
+    else:
+        import pyarrow.parquet as pq
+
         pq.write_table(table, tmp)
+
+
+def write_table_atomic(table, path: Path) -> None:
+    """Write an Arrow table (Parquet, or Arrow IPC by the suffix), whole or not at all."""
+    with atomic_file(Path(path)) as tmp:
+        write_table(table, tmp, path)
