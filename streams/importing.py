@@ -33,7 +33,9 @@ written as null (replay rejects it) and counted in the summary.
 from __future__ import annotations
 
 import difflib
+import gc
 import math
+import sys
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -320,7 +322,8 @@ class _CanDecoder:
             except FileNotFoundError:
                 raise ImportFileError(f"{path}: no such DBC file (the map's dbc)") from None
             except Exception as err:  # cantools raises its own parse errors
-                raise ImportFileError(f"{path}: not a DBC file cantools can read ({str(err).splitlines()[0]})") from None
+                first = (str(err).splitlines() or [type(err).__name__])[0]
+                raise ImportFileError(f"{path}: not a DBC file cantools can read ({first})") from None
             for m in db.messages:
                 self.messages.setdefault(m.name, m)
         self.error = cantools.database.errors.DecodeError
@@ -346,8 +349,8 @@ class _CanDecoder:
                     decoded = msg.decode(bytes(frames.data[i, :frames.length[i]]), decode_choices=False)
                 except self.error as err:
                     raise ImportFileError(f"frame {i} at {frames.t[i]:.6f} s (id 0x{msg.frame_id:X}, "
-                                       f"{int(frames.length[i])} data bytes): the DBC's message {name} cannot "
-                                       f"decode it ({err})") from None
+                                          f"{int(frames.length[i])} data bytes): the DBC's message {name} cannot "
+                                          f"decode it ({err})") from None
                 for k, v in decoded.items():
                     values[k][j] = v
             self._cache[(where, name)] = (frames.t[pick], values)
@@ -403,18 +406,24 @@ class _Csv(_Source):
             raise ImportFileError(f"{path}: not a CSV file pyarrow can read ({str(err).splitlines()[0]})") from None
         if imap.csv_time not in self.table.column_names:
             raise ImportFileError(f"{path}: no time column {imap.csv_time!r} (the map's [csv] time; the columns are "
-                               f"{', '.join(self.table.column_names[:12])})")
+                                  f"{', '.join(self.table.column_names[:12])})")
         col = self.table.column(imap.csv_time)
         if not (pa.types.is_integer(col.type) or pa.types.is_floating(col.type)):
+            for row, cell in enumerate(col.to_pylist()):
+                try:
+                    float(cell)
+                except (TypeError, ValueError):
+                    raise ImportFileError(f"{path}: line {row + 2}: the time column {imap.csv_time!r} holds "
+                                          f"{cell!r}, not a number of {imap.csv_time_unit}") from None
             raise ImportFileError(f"{path}: time column {imap.csv_time!r} has type {col.type}; it must be numbers "
-                               f"in {imap.csv_time_unit} (the map's [csv] time_unit)")
+                                  f"in {imap.csv_time_unit} (the map's [csv] time_unit)")
         from .replay import _seconds
 
         self.t = _seconds(col.combine_chunks(), imap.csv_time_unit)
         bad = np.flatnonzero(~np.isfinite(self.t))
         if len(bad):
             raise ImportFileError(f"{path}: line {int(bad[0]) + 2}: the time column {imap.csv_time!r} is empty or "
-                               "not a number")
+                                  "not a number")
 
     def names(self):
         return self.table.column_names
@@ -476,10 +485,18 @@ class _Mdf(_Source):
     def __init__(self, path: Path):
         super().__init__(path)
         asammdf = _need("asammdf")
+        failed = None
+        hook, sys.unraisablehook = sys.unraisablehook, lambda _: None  # a half-read file's clean-up complains
         try:
-            self.mdf = asammdf.MDF(str(path))
-        except Exception as err:  # asammdf raises many kinds for a damaged or foreign file
-            raise ImportFileError(f"{path}: not an MDF file asammdf can read ({str(err).splitlines()[0]})") from None
+            try:
+                self.mdf = asammdf.MDF(str(path))
+            except Exception as err:  # asammdf raises many kinds for a damaged or foreign file
+                failed = (str(err).splitlines() or [type(err).__name__])[0]
+            gc.collect()
+        finally:
+            sys.unraisablehook = hook
+        if failed is not None:
+            raise ImportFileError(f"{path}: not an MDF file asammdf can read ({failed})")
         self.start = self.mdf.header.abs_time / 1e9 if getattr(self.mdf.header, "abs_time", None) else None
         self.frames = _mdf_frames(self.mdf)
 
@@ -494,7 +511,7 @@ class _Mdf(_Source):
             groups = sorted({g for g, _ in where})
             if len(groups) > 1:
                 raise ImportFileError(f"{self.path}: channel {name!r} is in several channel groups ({groups}); "
-                                   "rename it in the recording or export the one you mean")
+                                      "rename it in the recording or export the one you mean")
         sig = self.mdf.get(name, group=where[0][0], index=where[0][1])
         samples = np.asarray(sig.samples)
         if samples.dtype.kind in "SUO":
@@ -523,7 +540,7 @@ class _CanLog(_Source):
                 start = _asc_start(path, can)
         except Exception as err:  # python-can raises many kinds for a damaged file
             raise ImportFileError(f"{path}: not a {fmt.upper()} file python-can can read "
-                               f"({str(err).splitlines()[0] if str(err) else type(err).__name__})") from None
+                                  f"({str(err).splitlines()[0] if str(err) else type(err).__name__})") from None
         msgs = [m for m in msgs if not (m.is_error_frame or m.is_remote_frame)]
         n = len(msgs)
         width = max((len(m.data) for m in msgs), default=8)
@@ -625,8 +642,8 @@ def _camera(entry: Entry, sources, offsets, can, notes) -> tuple:
                 t = ts
             elif len(ts) != len(t) or not np.array_equal(ts, t):
                 raise ImportFileError(f"map key {entry.key}.scores[{j}]: channel {ch!r} has other timestamps than "
-                                   f"{entry.channel or entry.scores[0]!r}; the 7 scores and the class must be "
-                                   "sampled together (one message or channel group)")
+                                      f"{entry.channel or entry.scores[0]!r}; the 7 scores and the class must be "
+                                      "sampled together (one message or channel group)")
             cols.append(entry.convert(_numeric(v, entry.key, ch)))
         scores = np.stack(cols, axis=1)
         total = scores.sum(axis=1, keepdims=True)
@@ -690,7 +707,7 @@ def import_files(paths, imap: ImportMap, drive: str | None = None, bus: bool = T
         if len(sources) > 1 and any(s is None for s in starts):
             if sources[0].fmt != "csv":
                 raise ImportFileError(f"{paths[starts.index(None)]}: no recording start time; split files are "
-                                   "placed by their start times")
+                                      "placed by their start times")
             starts = [0.0] * len(sources)  # CSV: the time columns share one clock
         order = sorted(range(len(sources)), key=lambda i: starts[i] or 0.0)
         sources = [sources[i] for i in order]

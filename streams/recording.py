@@ -75,8 +75,9 @@ unit = "m/s^2"
 '''
 
 
-def vehicle_dbc():
-    """The recording's DBC as a cantools database."""
+def vehicle_dbc(messages=MESSAGES):
+    """A cantools database of ``messages`` (as :data:`MESSAGES`: little-endian integer signals whose range
+    is their bit width's); by default the recording's DBC."""
     _need("cantools")
     from cantools.database import Database
     from cantools.database.can import Message, Signal
@@ -90,7 +91,7 @@ def vehicle_dbc():
                       unit=unit)
 
     return Database(messages=[Message(fid, name, length, [signal(*s) for s in sigs], is_extended_frame=ext)
-                              for fid, name, length, ext, sigs in MESSAGES])
+                              for fid, name, length, ext, sigs in messages])
 
 
 def can_frames(db, log: pa.Table, bus: pa.Table | None, steering_ratio: float) -> list[tuple]:

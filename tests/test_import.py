@@ -25,6 +25,7 @@ import pytest
 from streams.bus import SIGNALS
 from streams.cli import main
 from streams.importing import EXAMPLE_MAP, ImportFileError, import_files, load_map
+from streams.recording import MAP, MESSAGES, vehicle_dbc, write_mdf_bus_logging
 from streams.replay import PROB_COLUMNS, replay
 from streams.scenarios import simulate_drive
 
@@ -244,84 +245,24 @@ def test_decoded_channels_import_to_the_same_estimates(kind, drive, direct, tmp_
 
 # --- raw CAN: MDF4 bus logging, BLF, ASC, through a DBC --------------------------------------------------
 
+#: The test's own DBC: the recording's messages, the camera with its 7 scores in per cent.
+TEST_MESSAGES = [(0x120, "RoadCam", 8, False, [("Class", 0, 8, 1, 0, False, "")]
+                  + [(f"Score{n}", 8 + 8 * j, 8, 1, 0, False, "%") for j, n in enumerate(SCORE_NAMES)])] + [
+    m for m in MESSAGES if m[1] != "RoadCam"]
+
+
 def build_dbc(path):
-    from cantools.database import Database
-    from cantools.database.can import Message, Signal
-    from cantools.database.conversion import BaseConversion
-
-    def sig(name, start, length, scale=1.0, offset=0.0, signed=False, unit=""):
-        lo = (-(1 << (length - 1)) if signed else 0) * scale + offset
-        hi = (((1 << (length - 1)) - 1) if signed else (1 << length) - 1) * scale + offset
-        return Signal(name, start=start, length=length, byte_order="little_endian", is_signed=signed,
-                      conversion=BaseConversion.factory(scale=scale, offset=offset), minimum=lo, maximum=hi,
-                      unit=unit)
-
-    messages = [
-        Message(0x120, "RoadCam", 8, [sig("Class", 0, 8)] + [sig(f"Score{n}", 8 + 8 * j, 8, unit="%")
-                                                             for j, n in enumerate(SCORE_NAMES)]),
-        Message(0x130, "RcsLeft", 2, [sig("Level", 0, 16)]),
-        Message(0x131, "RcsRight", 2, [sig("Level", 0, 16)]),
-        Message(0x140, "Climate", 2, [sig("OutsideTemp", 0, 16, 0.01, -100.0, unit="degC")]),
-        Message(0x150, "Esp", 2, [sig("VehSpd", 0, 16, 0.01, unit="km/h")]),
-        Message(0x160, "Steering", 2, [sig("SteerWheelAngle", 0, 16, 0.01, signed=True, unit="deg")]),
-        Message(0x170, "Torques", 8, [sig(f"T{w}", 16 * j, 16, 0.5, signed=True, unit="Nm")
-                                      for j, w in enumerate(("FL", "FR", "RL", "RR"))]),
-        Message(0x180, "WheelSpeeds", 8, [sig(f"W{w}", 16 * j, 16, 0.005, unit="rad/s")
-                                          for j, w in enumerate(("FL", "FR", "RL", "RR"))]),
-        Message(0x18FF0001, "Inertial", 6, [sig("YawRate", 0, 16, 0.0001, signed=True, unit="rad/s"),
-                                            sig("AccelX", 16, 16, 0.001, signed=True, unit="m/s^2"),
-                                            sig("AccelY", 32, 16, 0.001, signed=True, unit="m/s^2")],
-                is_extended_frame=True),
-    ]
-    db = Database(messages=messages)
-    cantools.database.dump_file(db, str(path))
+    """The DBC written by cantools and read back, as an import reads it."""
+    cantools.database.dump_file(vehicle_dbc(TEST_MESSAGES), str(path))
     return cantools.database.load_file(str(path))
 
 
-CAN_MAP = """
-dbc = "vehicle.dbc"
-[sensors.camera]
-channel = "RoadCam.Class"
+#: The recording's map, the camera with its scores.
+CAN_MAP = MAP.replace('channel = "RoadCam.Class"\nclasses = [0, 1, 2, 3, 4, 5, 6]\n', """channel = "RoadCam.Class"
 scores = ["RoadCam.ScoreAD", "RoadCam.ScoreAW", "RoadCam.ScoreCD", "RoadCam.ScoreCW", "RoadCam.ScoreCbD",
           "RoadCam.ScoreCbW", "RoadCam.ScoreS"]
 unit = "%"
-[sensors.rcs_left]
-channel = "RcsLeft.Level"
-[sensors.rcs_right]
-channel = "RcsRight.Level"
-[sensors.air_temperature]
-channel = "Climate.OutsideTemp"
-[sensors.speed]
-channel = "Esp.VehSpd"
-unit = "km/h"
-[bus]
-clock = "omega_fl"
-[bus.steering_wheel]
-channel = "Steering.SteerWheelAngle"
-unit = "deg"
-[bus.torque_fl]
-channel = "Torques.TFL"
-[bus.torque_fr]
-channel = "Torques.TFR"
-[bus.torque_rl]
-channel = "Torques.TRL"
-[bus.torque_rr]
-channel = "Torques.TRR"
-[bus.omega_fl]
-channel = "WheelSpeeds.WFL"
-[bus.omega_fr]
-channel = "WheelSpeeds.WFR"
-[bus.omega_rl]
-channel = "WheelSpeeds.WRL"
-[bus.omega_rr]
-channel = "WheelSpeeds.WRR"
-[bus.yaw_rate]
-channel = "Inertial.YawRate"
-[bus.ax]
-channel = "Inertial.AccelX"
-[bus.ay]
-channel = "Inertial.AccelY"
-"""
+""")
 
 
 def can_frames(db, log: pa.Table, bus: pa.Table):
@@ -377,28 +318,6 @@ def can_frames(db, log: pa.Table, bus: pa.Table):
     return frames, log_carried, pa.table(bus_cols)
 
 
-def write_mdf_can(path, db, frames):
-    from asammdf.blocks.source_utils import Source
-
-    dtype = np.dtype([("CAN_DataFrame.BusChannel", "<u1"), ("CAN_DataFrame.ID", "<u4"), ("CAN_DataFrame.IDE", "<u1"),
-                      ("CAN_DataFrame.DLC", "<u1"), ("CAN_DataFrame.DataLength", "<u1"),
-                      ("CAN_DataFrame.DataBytes", "<u1", (8,)), ("CAN_DataFrame.Dir", "<u1")])
-    rec = np.zeros(len(frames), dtype)
-    for k, (t, name, data) in enumerate(frames):
-        msg = db.get_message_by_name(name)
-        rec["CAN_DataFrame.BusChannel"][k] = 1
-        rec["CAN_DataFrame.ID"][k] = msg.frame_id
-        rec["CAN_DataFrame.IDE"][k] = msg.is_extended_frame
-        rec["CAN_DataFrame.DLC"][k] = rec["CAN_DataFrame.DataLength"][k] = len(data)
-        rec["CAN_DataFrame.DataBytes"][k, :len(data)] = np.frombuffer(data, np.uint8)
-    mdf = asammdf.MDF(version="4.10")
-    mdf.header.start_time = START
-    mdf.append([asammdf.Signal(rec, np.array([f[0] for f in frames]), name="CAN_DataFrame",
-                               source=Source("CAN", "CAN", "", Source.SOURCE_BUS, Source.BUS_TYPE_CAN))])
-    mdf.save(path, overwrite=True)
-    mdf.close()
-
-
 def write_can_log(path, db, frames, writer):
     t0 = START.timestamp()
     with writer(str(path)) as w:
@@ -423,7 +342,7 @@ def test_can_logs_import_through_the_dbc_to_the_same_estimates(kind, t_tol, p_to
     assert frames[0][0] == 0.0  # an ASC file's times count from its first frame
     path = tmp_path / f"drive.{kind}"
     if kind == "mf4":
-        write_mdf_can(path, db, frames)
+        write_mdf_bus_logging(path, db, frames, START)
     else:
         write_can_log(path, db, frames, can.BLFWriter if kind == "blf" else can.ASCWriter)
     (tmp_path / "vehicle.dbc").write_bytes((folder / "vehicle.dbc").read_bytes())
@@ -541,8 +460,6 @@ def test_the_readme_walkthrough(tmp_path, monkeypatch, capsys):
     import shlex
     from pathlib import Path
 
-    from streams.recording import MESSAGES
-
     readme = (Path(__file__).parent.parent / "README.md").read_text()
     block = re.search(r"<!-- walkthrough -->\s*```sh\n(.+?)\n```", readme, re.S).group(1)
     monkeypatch.chdir(tmp_path)
@@ -575,3 +492,20 @@ def test_the_readme_walkthrough(tmp_path, monkeypatch, capsys):
     for ours, (theirs, tol, factor) in checks.items():
         diff = np.abs(bus.column(ours).to_numpy() - sim.bus.column(theirs).to_numpy() * factor)
         assert diff.max() <= tol * (1 + 1e-6), ours
+
+
+def test_damaged_and_foreign_files_are_one_line_errors(can_drive, tmp_path, capsys):
+    folder, db, frames, *_ = can_drive
+    write_mdf_bus_logging(tmp_path / "whole.mf4", db, frames[:2000])
+    (tmp_path / "cut.mf4").write_bytes((tmp_path / "whole.mf4").read_bytes()[:5000])
+    (tmp_path / "junk.blf").write_bytes(b"not a log at all")
+    (tmp_path / "t.csv").write_text("t,VehSpd\n0.0,50\nsoon,51\n")
+    (tmp_path / "drive.parquet").write_bytes(b"")
+    for name, message in (("cut.mf4", "cut.mf4: not an MDF file asammdf can read"),
+                          ("junk.blf", "junk.blf: not a BLF file python-can can read"),
+                          ("t.csv", "t.csv: line 3: the time column 't' holds 'soon', not a number of s"),
+                          ("drive.parquet", "drive.parquet: unknown kind of file; roadbn import reads .mf4")):
+        assert run_import(tmp_path, '[sensors.speed]\nchannel = "VehSpd"\n', tmp_path / name) == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.splitlines()) == 1, err  # no traceback from the readers
+        assert not (tmp_path / "ev.parquet").exists()
