@@ -343,7 +343,8 @@ class _CanDecoder:
             if len(pick) == 0:
                 raise _Missing(f"no frame of the DBC's message {name} (id 0x{msg.frame_id:X}"
                                f"{', extended' if msg.is_extended_frame else ''}) in the log")
-            values = {s.name: np.empty(len(pick)) for s in msg.signals}
+            values = {s.name: np.full(len(pick), math.nan) for s in msg.signals}
+            present = {s.name: np.zeros(len(pick), bool) for s in msg.signals}  # multiplexed signals come and go
             for j, i in enumerate(pick.tolist()):
                 try:
                     decoded = msg.decode(bytes(frames.data[i, :frames.length[i]]), decode_choices=False)
@@ -353,9 +354,10 @@ class _CanDecoder:
                                           f"decode it ({err})") from None
                 for k, v in decoded.items():
                     values[k][j] = v
-            self._cache[(where, name)] = (frames.t[pick], values)
-        t, values = self._cache[(where, name)]
-        return t, values[sig]
+                    present[k][j] = True
+            self._cache[(where, name)] = (frames.t[pick], values, present)
+        t, values, present = self._cache[(where, name)]
+        return t[present[sig]], values[sig][present[sig]]
 
 
 class _Source:

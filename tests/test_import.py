@@ -509,3 +509,24 @@ def test_damaged_and_foreign_files_are_one_line_errors(can_drive, tmp_path, caps
         err = capsys.readouterr().err
         assert message in err and len(err.splitlines()) == 1, err  # no traceback from the readers
         assert not (tmp_path / "ev.parquet").exists()
+
+
+def test_multiplexed_signals_are_sampled_only_in_their_frames(tmp_path):
+    from cantools.database import Database
+    from cantools.database.can import Message, Signal
+
+    mux = Signal("Page", 0, 8, is_multiplexer=True)
+    speed = Signal("Speed", 8, 16, multiplexer_ids=[0], multiplexer_signal="Page", unit="km/h")
+    temp = Signal("Temp", 8, 16, multiplexer_ids=[1], multiplexer_signal="Page")
+    cantools.database.dump_file(Database(messages=[Message(0x200, "Body", 3, [mux, speed, temp])]),
+                                str(tmp_path / "body.dbc"))
+    msg = cantools.database.load_file(str(tmp_path / "body.dbc")).get_message_by_name("Body")
+    pages = [(0.0, {"Page": 0, "Speed": 36}), (0.05, {"Page": 1, "Temp": 8}), (0.1, {"Page": 0, "Speed": 72})]
+    write_can_log(tmp_path / "body.asc", cantools.database.load_file(str(tmp_path / "body.dbc")),
+                  [(t, "Body", msg.encode(v)) for t, v in pages], can.ASCWriter)
+    imap = load_map({"dbc": str(tmp_path / "body.dbc"), "sensors": {
+        "speed": {"channel": "Body.Speed", "unit": "km/h"}, "air_temperature": {"channel": "Body.Temp"}}})
+    got = import_files([tmp_path / "body.asc"], imap).events
+    assert got.column("sensor").to_pylist() == ["speed", "air_temperature", "speed"]
+    np.testing.assert_allclose(got.column("t").to_numpy(), [0.0, 0.05, 0.1], atol=1e-6)
+    np.testing.assert_allclose(got.column("value").to_numpy(), [10.0, 8.0, 20.0])
