@@ -106,7 +106,8 @@ def cmd_replay(args) -> int:
     pa.set_memory_pool(pa.system_memory_pool())
     try:
         n = replay(args.log, args.out, every=args.every, progress=not args.quiet, time_unit=args.time_unit,
-                   max_gap=args.max_gap, bus=args.bus, config=args.config, bus_time_unit=args.bus_time_unit)
+                   max_gap=args.max_gap, bus=args.bus, config=args.config, bus_time_unit=args.bus_time_unit,
+                   float32=args.float32, columns=args.columns)
     except LogError as err:
         raise UsageError(str(err)) from None
     print(f"wrote {n:,} rows to {args.out}")
@@ -304,6 +305,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="roadbn",
         description="Road condition and tire-road friction estimation with Bayesian networks.")
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"roadbn {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     p = sub.add_parser("domain", help="the paper's model evaluation over the whole domain (section 5)",
@@ -331,6 +335,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bus-time-unit", choices=["s", "ms", "us", "ns"],
                    help="the unit of numeric times in the bus table's column t (default: --time-unit)")
     p.add_argument("--config", metavar="CAR.toml", help="the car's configuration (see roadbn config)")
+    p.add_argument("--float32", action="store_true", help="store the probabilities as float32 (half the size)")
+    p.add_argument("--columns", metavar="LIST", help="keep only these posterior columns or groups, comma-separated: "
+                                                     "R, W, T, P, mu, mu_stats, log_evidence or column names")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_replay)
 

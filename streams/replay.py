@@ -45,11 +45,64 @@ STATES = {"R": ("asphalt", "concrete", "cobblestone"), "W": ("dry", "wet", "snow
 PROB_COLUMNS = ([f"p_R_{s}" for s in STATES["R"]] + [f"p_W_{s}" for s in STATES["W"]]
                 + [f"p_T_{s}" for s in STATES["T"]] + [f"p_P_{s}" for s in STATES["P"]]
                 + [f"p_mu_{i}" for i in range(1, 9)])
-ESTIMATE_SCHEMA = pa.schema(
-    [("drive", pa.string()), ("t", pa.float64()), ("sensor", pa.string()), ("status", pa.string())]
-    + [(c, pa.float64()) for c in PROB_COLUMNS]
-    + [("mu_mean", pa.float64()), ("mu_lo90", pa.float64()), ("mu_hi90", pa.float64()),
-       ("log_evidence", pa.float64())])
+MU_COLUMNS = ("mu_mean", "mu_lo90", "mu_hi90")
+#: The estimate table's posterior columns (``--columns`` keeps some of them), and their groups.
+VALUE_COLUMNS = (*PROB_COLUMNS, *MU_COLUMNS, "log_evidence")
+COLUMN_GROUPS = {"R": PROB_COLUMNS[0:3], "W": PROB_COLUMNS[3:6], "T": PROB_COLUMNS[6:10], "P": PROB_COLUMNS[10:12],
+                 "mu": PROB_COLUMNS[12:20], "mu_stats": MU_COLUMNS}
+#: The rows' statuses, dictionary-encoded in this order; ``detail`` says more.
+STATUSES = ("ok", "deferred", "applied_at_once", "reordered", "rejected")
+STATUS_TYPE = pa.dictionary(pa.int8(), pa.string())
+_STATUS_DICTIONARY = pa.array(STATUSES, pa.string())
+#: The estimate table's version, in its schema metadata with the roadbn version and the configuration's digest.
+SCHEMA_VERSION = "2"
+
+
+def estimate_schema(float32: bool = False, columns=None) -> pa.Schema:
+    """The estimate table's schema: ``drive``, ``t``, ``sensor``, ``status``, ``detail`` and the posterior
+    columns ``columns`` (default all, :data:`VALUE_COLUMNS` order); ``float32`` stores the probabilities and
+    mu_max's mean and interval as float32 (``log_evidence`` stays float64)."""
+    keep = VALUE_COLUMNS if columns is None else columns
+    real = pa.float32() if float32 else pa.float64()
+    return pa.schema([("drive", pa.string()), ("t", pa.float64()), ("sensor", pa.string()), ("status", STATUS_TYPE),
+                      ("detail", pa.string())]
+                     + [(c, pa.float64() if c == "log_evidence" else real) for c in VALUE_COLUMNS if c in keep])
+
+
+def parse_columns(spec) -> tuple[str, ...]:
+    """``--columns``: names of posterior columns or groups (R, W, T, P, mu, mu_stats), comma-separated or a
+    list; the columns in table order. Raises :class:`LogError` naming an unknown one."""
+    names = [x.strip() for x in (spec.split(",") if isinstance(spec, str) else spec) if x.strip()]
+    if not names:
+        raise LogError("--columns names no column; give posterior columns or groups "
+                       f"({', '.join(COLUMN_GROUPS)})")
+    keep = set()
+    for name in names:
+        if name in COLUMN_GROUPS:
+            keep.update(COLUMN_GROUPS[name])
+        elif name in VALUE_COLUMNS:
+            keep.add(name)
+        else:
+            raise LogError(f"--columns: unknown column {name!r}; give posterior columns ({', '.join(VALUE_COLUMNS[:3])}, "
+                           f"..., log_evidence) or groups ({', '.join(COLUMN_GROUPS)})")
+    return tuple(c for c in VALUE_COLUMNS if c in keep)
+
+
+def split_status(text: str) -> tuple[str, str | None]:
+    """A filter's status text (``Posterior.status``) as the estimate table's (status, detail)."""
+    if text == "ok":
+        return "ok", None
+    for prefix, code in (("rejected: ", "rejected"), ("deferred by the look-ahead to ", "deferred"),
+                         ("applied at once: ", "applied_at_once")):
+        if text.startswith(prefix):
+            return code, text[len(prefix):]
+    if text.startswith("reordered: "):
+        inner = text[len("reordered: "):]
+        return "reordered", None if inner == "ok" else inner
+    return "ok", text  # what happened beside an ordinary row (a friction observer that started afresh)
+
+
+ESTIMATE_SCHEMA = estimate_schema()
 OUTPUT_SUFFIXES = (".parquet", ".arrow", ".feather")
 #: Rows per batch read from a log, and per row group written to the estimate table.
 IN_BATCH = 16384
@@ -71,8 +124,12 @@ class LogError(ValueError):
 
 
 # -- reading -------------------------------------------------------------------
-def _open(path: Path, columns: list | None = None):
-    """(schema, number of rows or None, iterator of record batches of ``columns``, default all)."""
+def _open(path, columns: list | None = None):
+    """(schema, number of rows or None, iterator of record batches of ``columns``, default all) of a file or
+    a :class:`_Table`."""
+    if isinstance(path, _Table):
+        table = path.table.select(columns) if columns else path.table
+        return path.table.schema, table.num_rows, iter(table.to_batches(max_chunksize=IN_BATCH))
     if path.is_dir():
         raise LogError(f"{path}: is a folder, not an event log file")
     if not path.is_file():
@@ -211,7 +268,7 @@ def read_events(path, time_unit: str | None = None, batches=None) -> Iterator[tu
     ``batches`` replaces the file's own, for a log grouped by drive: ``(row, record batch, the
     input row number of each of its rows)``, so that an error names the row of the file.
     """
-    path = Path(path)
+    path = _source(path, "events")
     if batches is None:
         schema, _, raw = _open(path)
         _check_schema(schema, path, time_unit)
@@ -283,8 +340,9 @@ class _DriveReplay:
     valid time before it and carries the belief there.
     """
 
-    def __init__(self, drive: str, f, every: float | None, max_gap: float):
+    def __init__(self, drive: str, f, every: float | None, max_gap: float, schema: pa.Schema = ESTIMATE_SCHEMA):
         self.drive = drive
+        self.schema = schema
         self.f = f
         self.window = float(getattr(f, "reorder_window", 0.0))
         self.every, self.max_gap = every, max_gap
@@ -389,7 +447,7 @@ class _DriveReplay:
             return []
         keep = [i for i, r in enumerate(self.o_row[:k]) if r is not False]
         batch = estimate_batch(self.drive, self.o_t[keep], [self.o_sensor[i] for i in keep],
-                               [self.o_status[i] for i in keep], self.o_num[keep])
+                               [self.o_status[i] for i in keep], self.o_num[keep], self.schema)
         self.emitted += k
         self.o_t, self.o_num, self.o_done = self.o_t[k:], self.o_num[k:], self.o_done[k:]
         del self.o_sensor[:k], self.o_status[:k], self.o_row[:k]
@@ -441,7 +499,7 @@ class _DriveReplay:
         num = np.concatenate([posts.R, posts.W, posts.T, posts.P, posts.mu, posts.log_evidence[:, None]],
                              axis=1)[is_grid]
         status = [posts.status[i] for i in np.flatnonzero(is_grid).tolist()]
-        return [estimate_batch(self.drive, all_t[order][is_grid], ["grid"] * len(status), status, num)]
+        return [estimate_batch(self.drive, all_t[order][is_grid], ["grid"] * len(status), status, num, self.schema)]
 
 
 def _grid_range(g0: float, every: float, bound: np.ndarray) -> np.ndarray:
@@ -452,28 +510,50 @@ def _grid_range(g0: float, every: float, bound: np.ndarray) -> np.ndarray:
     return np.maximum(k, 0).astype(np.int64)
 
 
-def estimate_batch(drive: str, t, sensors: list, status: list, num: np.ndarray) -> pa.RecordBatch:
-    """Estimate rows as a record batch: ``num`` holds the 20 probabilities and the log-evidence."""
-    mu = num[:, 12:20]
-    lo, hi = mu_intervals(mu, 0.9)
+_CODES = {c: i for i, c in enumerate(STATUSES)}
+
+
+def estimate_batch(drive: str, t, sensors: list, status: list, num: np.ndarray,
+                   schema: pa.Schema = ESTIMATE_SCHEMA) -> pa.RecordBatch:
+    """Estimate rows as a record batch of ``schema`` (:func:`estimate_schema`): ``status`` holds the filter's
+    status texts, ``num`` the 20 probabilities and the log-evidence."""
     n = len(sensors)
+    parts = [("ok", None) if x == "ok" else split_status(x) for x in status]
+    codes = np.fromiter((_CODES[c] for c, _ in parts), np.int8, n)
+    names = schema.names[5:]
+    values = dict(zip(PROB_COLUMNS, num[:, :20].T))
+    if any(c in names for c in MU_COLUMNS):
+        mu = num[:, 12:20]
+        values["mu_mean"] = mu_means(mu)
+        values["mu_lo90"], values["mu_hi90"] = mu_intervals(mu, 0.9)
+    values["log_evidence"] = num[:, 20]
     cols = [pa.array([drive] * n, pa.string()), pa.array(np.asarray(t, dtype=np.float64)),
-            pa.array(sensors, pa.string()), pa.array(status, pa.string())]
-    cols += [pa.array(num[:, j]) for j in range(20)]
-    cols += [pa.array(mu_means(mu)), pa.array(lo), pa.array(hi), pa.array(num[:, 20])]
-    return pa.record_batch(cols, schema=ESTIMATE_SCHEMA)
+            pa.array(sensors, pa.string()),
+            pa.DictionaryArray.from_arrays(pa.array(codes, pa.int8()), _STATUS_DICTIONARY),
+            pa.array([d for _, d in parts], pa.string())]
+    for name in names:
+        kind = schema.field(name).type
+        cols.append(pa.array(np.ascontiguousarray(values[name], dtype=kind.to_pandas_dtype())))
+    return pa.record_batch(cols, schema=schema)
 
 
 # -- writing -------------------------------------------------------------------
+def parquet_options(schema: pa.Schema) -> dict:
+    """How estimate tables are written to Parquet: the numbers split into byte streams (probabilities near 0
+    and 1 share their high bytes) and zstd, about half the size of plain snappy (bench/README.md); the
+    text columns dictionary-encoded."""
+    numbers = [f.name for f in schema if pa.types.is_floating(f.type)]
+    return dict(compression="zstd", use_byte_stream_split=numbers,
+                use_dictionary=[f.name for f in schema if f.name not in numbers])
 class _Writer:
     """Estimate batches to a temporary file, renamed onto the output only when complete."""
 
-    def __init__(self, out: Path):
-        self.out = out
+    def __init__(self, out: Path, schema: pa.Schema):
+        self.out, self.schema = out, schema
         self.tmp = temp_beside(out)
         try:
-            self.writer = (pq.ParquetWriter(self.tmp, ESTIMATE_SCHEMA) if out.suffix.lower() == ".parquet"
-                           else ipc.new_file(self.tmp, ESTIMATE_SCHEMA))
+            self.writer = (pq.ParquetWriter(self.tmp, schema, **parquet_options(schema))
+                           if out.suffix.lower() == ".parquet" else ipc.new_file(self.tmp, schema))
         except BaseException:
             self.tmp.unlink(missing_ok=True)
             raise
@@ -489,7 +569,7 @@ class _Writer:
 
     def flush(self):
         if self.batches:
-            self.writer.write_table(pa.Table.from_batches(self.batches, schema=ESTIMATE_SCHEMA))
+            self.writer.write_table(pa.Table.from_batches(self.batches, schema=self.schema))
             self.count += self.pending
             self.batches, self.pending = [], 0
 
@@ -517,8 +597,10 @@ class _Progress:
         self.total = total
         self.enabled = enabled and sys.stderr.isatty()
         self.last = 0.0
+        self.done = 0
 
     def show(self, done: int, final: bool = False):
+        self.done = done
         if not self.enabled:
             return
         now = time.monotonic()
@@ -597,7 +679,7 @@ def read_bus(path, config, time_unit: str | None = None) -> dict:
     a drive column). Raises :class:`LogError` naming the file and the column."""
     from .bus import DriveBus, bus_speed, bus_values, check_bus_schema
 
-    path = Path(path)
+    path = _source(path, "bus")
     schema, _, raw = _open(path)
     check_bus_schema(schema, path, LogError)
     t_kind = schema.field("t").type
@@ -621,9 +703,145 @@ def read_bus(path, config, time_unit: str | None = None) -> dict:
     return out
 
 
+class _Table:
+    """An event log or bus table in memory, named in messages as a file would be."""
+
+    def __init__(self, table: pa.Table, name: str):
+        self.table, self.name = table, name
+
+    def __str__(self):
+        return self.name
+
+
+def _source(x, name: str):
+    return _Table(x, name) if isinstance(x, pa.Table) else (x if isinstance(x, _Table) else Path(x))
+
+
+def _check_args(every, max_gap, time_unit, bus_time_unit) -> None:
+    if every is not None and not (isinstance(every, (int, float)) and MIN_EVERY <= every < math.inf):
+        raise LogError(f"--every must be at least {MIN_EVERY:g} seconds and finite, got {every!r}")
+    if not (isinstance(max_gap, (int, float)) and 0 < max_gap < math.inf):
+        raise LogError(f"--max-gap must be > 0 seconds and finite, got {max_gap!r}")
+    for name, unit in (("--time-unit", time_unit), ("--bus-time-unit", bus_time_unit)):
+        if unit is not None and unit not in TIME_UNITS:
+            raise LogError(f"{name} must be one of {', '.join(TIME_UNITS)}, got {unit!r}")
+    if every is not None and max_gap / every > GRID_PIECE:
+        raise LogError(f"--max-gap / --every must be at most {GRID_PIECE:,} grid points per pause, "
+                       f"got {max_gap:g} / {every:g}")
+
+
+def _settings(config, float32: bool, columns):
+    """The resolved configuration and the output schema (with roadbn's version and the configuration's
+    digest in its metadata)."""
+    from . import __version__
+    from .config import ConfigError, load_config
+
+    try:
+        cfg = load_config(config)
+    except ConfigError as err:
+        raise LogError(str(err)) from None
+    keep = None if columns is None else parse_columns(columns)
+    schema = estimate_schema(float32, keep).with_metadata({
+        "roadbn.version": __version__, "roadbn.schema": SCHEMA_VERSION, "roadbn.config": cfg.digest()})
+    return cfg, schema
+
+
+def _estimates(log, bus, cfg, schema, make_filter, every, max_gap, time_unit, bus_time_unit, shown=None):
+    """The estimate batches of the event log ``log`` (a path or :class:`_Table`), drive by drive, with the
+    friction observer on the bus table ``bus`` (or None); ``shown(events done)`` follows the progress."""
+    from .bus import observe
+    from .filter import MAX_TIME
+
+    schema_in, _, _ = _open(log)
+    _check_schema(schema_in, log, time_unit)
+    buses = read_bus(bus, cfg, bus_time_unit or time_unit) if bus is not None else {}
+    if make_filter is None:
+        def make_filter():
+            return RoadFilter(config=cfg)
+
+    unnamed = "" in buses   # a bus table without drive ids serves a log of one drive
+
+    def bus_rows(d):
+        key = d if d in buses else ("" if "" in buses else None)
+        if key is None and d == "" and buses:
+            if len(buses) > 1:
+                raise LogError(f"{log}: the log has no 'drive' column, but the bus table {bus} holds "
+                               f"{len(buses)} drives; give the log its drive ids")
+            key = next(iter(buses))  # a log without drive ids and a bus table of one drive
+        if key is None:
+            if unnamed and d != "":
+                raise LogError(f"{bus}: the bus table has no 'drive' column, but the log has more than "
+                               "one drive; give the bus rows their drive ids")
+            return None
+        return _BusRows(*observe(buses.pop(key), cfg.friction_observer(), MAX_TIME))
+
+    drive = rows = None
+    done = 0
+
+    def finish():
+        if rows is not None:
+            yield from drive.push(*rows.rest(drive.f.parse))
+        yield from drive.finish()
+
+    for _, drives, times, sensors, values, scores in read_events(log, time_unit, _grouped_batches(log)):
+        for d, lo, hi in _runs(drives):
+            if d != (drive.drive if drive else None):
+                if drive is not None:
+                    yield from finish()
+                drive = _DriveReplay(d, make_filter(), every, max_gap, schema)
+                rows = bus_rows(d)
+            t, s = times[lo:hi], sensors[lo:hi]
+            readings = drive.parse(t, s, values[lo:hi].tolist(), scores[lo:hi])
+            yield from drive.push(*(rows.merge(t, s, readings, drive.f.parse) if rows is not None
+                                    else (t, s, readings)))
+        done += len(times)
+        if shown is not None:
+            shown(done)
+    if drive is not None:
+        yield from finish()
+    for d in list(buses):  # drives with bus samples only
+        drive = _DriveReplay(d, make_filter(), every, max_gap, schema)
+        rows = bus_rows(d)
+        yield from finish()
+
+
+def replay_table(events: pa.Table, config=None, every: float | None = None, bus: pa.Table | None = None,
+                 max_gap: float = MAX_GAP, time_unit: str | None = None, bus_time_unit: str | None = None,
+                 float32: bool = False, columns=None, make_filter=None) -> pa.Table:
+    """The estimate table of an event log in memory: one drive or many in, their rows out, exactly the rows
+    :func:`replay` writes for the same log in a file. No files are touched; every argument but
+    ``make_filter`` pickles, and the model is built once per process (cached by the configuration), so
+    that any engine (local processes, Ray, Spark's ``applyInArrow``) can call it on a drive or a group of
+    drives. Raises :class:`LogError` for a bad log or argument."""
+    _check_args(every, max_gap, time_unit, bus_time_unit)
+    cfg, schema = _settings(config, float32, columns)
+    batches = list(_estimates(_Table(events, "events"), None if bus is None else _Table(bus, "bus"), cfg, schema,
+                              make_filter, every, max_gap, time_unit, bus_time_unit))
+    return pa.Table.from_batches(batches, schema=schema)
+
+
+class Replayer:
+    """:func:`replay_table` with its settings bound, built once per worker and called per table:
+    ``Replayer(config="car.toml", float32=True)(events, bus=None)``."""
+
+    def __init__(self, config=None, every: float | None = None, max_gap: float = MAX_GAP,
+                 time_unit: str | None = None, bus_time_unit: str | None = None, float32: bool = False,
+                 columns=None):
+        from .config import load_config
+
+        _check_args(every, max_gap, time_unit, bus_time_unit)
+        self.config = load_config(config)
+        self.kwargs = dict(every=every, max_gap=max_gap, time_unit=time_unit, bus_time_unit=bus_time_unit,
+                           float32=float32, columns=columns)
+        self.schema = _settings(self.config, float32, columns)[1]
+
+    def __call__(self, events: pa.Table, bus: pa.Table | None = None) -> pa.Table:
+        return replay_table(events, self.config, bus=bus, **self.kwargs)
+
+
 def replay(log, out, every: float | None = None, make_filter=None, progress: bool = True,
            time_unit: str | None = None, max_gap: float = MAX_GAP, bus=None, config=None,
-           bus_time_unit: str | None = None) -> int:
+           bus_time_unit: str | None = None, float32: bool = False, columns=None) -> int:
     """Replay ``log`` into the estimate table ``out``; returns the number of rows written.
 
     ``config`` is the car's configuration (``streams.config``: a TOML path, a mapping or a
@@ -635,90 +853,25 @@ def replay(log, out, every: float | None = None, make_filter=None, progress: boo
     time grid per drive instead of a row per event: from the drive's first valid event to its
     last, skipping pauses of more than ``max_gap`` seconds without events. ``time_unit`` gives
     the unit of numeric times (required for integer ones), ``bus_time_unit`` that of the bus
-    table's (default: ``time_unit``). Raises :class:`LogError` for a bad
-    log or argument and :class:`~streams.files.OutputError` for an output that cannot be
-    written, both before anything is written when they can be known then.
+    table's (default: ``time_unit``). ``float32`` and ``columns`` as in :func:`estimate_schema`.
+    Raises :class:`LogError` for a bad log or argument and :class:`~streams.files.OutputError`
+    for an output that cannot be written, both before anything is written when they can be
+    known then.
     """
-    from .bus import observe
-    from .config import ConfigError, load_config
-    from .filter import MAX_TIME
-
     log = Path(log)
-    if every is not None and not (isinstance(every, (int, float)) and MIN_EVERY <= every < math.inf):
-        raise LogError(f"--every must be at least {MIN_EVERY:g} seconds and finite, got {every!r}")
-    if not (isinstance(max_gap, (int, float)) and 0 < max_gap < math.inf):
-        raise LogError(f"--max-gap must be > 0 seconds and finite, got {max_gap!r}")
-    for name, unit in (("--time-unit", time_unit), ("--bus-time-unit", bus_time_unit)):
-        if unit is not None and unit not in TIME_UNITS:
-            raise LogError(f"{name} must be one of {', '.join(TIME_UNITS)}, got {unit!r}")
-    if every is not None and max_gap / every > GRID_PIECE:
-        raise LogError(f"--max-gap / --every must be at most {GRID_PIECE:,} grid points per pause, "
-                       f"got {max_gap:g} / {every:g}")
-    try:
-        cfg = load_config(config)
-    except ConfigError as err:
-        raise LogError(str(err)) from None
+    _check_args(every, max_gap, time_unit, bus_time_unit)
+    cfg, schema = _settings(config, float32, columns)
     inputs = [log] + ([Path(bus)] if bus is not None else [])
     out = check_output(out, OUTPUT_SUFFIXES, inputs=inputs)
-    writer = _Writer(out)  # the output's folder is known to take a file before any input is read
+    writer = _Writer(out, schema)  # the output's folder is known to take a file before any input is read
     ok = False
     try:
-        schema, total, _ = _open(log)
-        _check_schema(schema, log, time_unit)
-        buses = read_bus(bus, cfg, bus_time_unit or time_unit) if bus is not None else {}
-        if make_filter is None:
-            def make_filter():
-                return RoadFilter(config=cfg)
-
-        unnamed = "" in buses   # a bus table without drive ids serves a log of one drive
-
-        def bus_rows(d):
-            key = d if d in buses else ("" if "" in buses else None)
-            if key is None and d == "" and buses:
-                if len(buses) > 1:
-                    raise LogError(f"{log}: the log has no 'drive' column, but the bus table {bus} holds "
-                                   f"{len(buses)} drives; give the log its drive ids")
-                key = next(iter(buses))  # a log without drive ids and a bus table of one drive
-            if key is None:
-                if unnamed and d != "":
-                    raise LogError(f"{bus}: the bus table has no 'drive' column, but the log has more than "
-                                   "one drive; give the bus rows their drive ids")
-                return None
-            return _BusRows(*observe(buses.pop(key), cfg.friction_observer(), MAX_TIME))
-
-        grouped = _grouped_batches(log)
+        _, total, _ = _open(log)
         bar = _Progress(total, progress)
-        drive = rows = None
-        done = 0
-
-        def finish():
-            if rows is not None:
-                for b in drive.push(*rows.rest(drive.f.parse)):
-                    writer.write(b)
-            for b in drive.finish():
-                writer.write(b)
-
-        for _, drives, times, sensors, values, scores in read_events(log, time_unit, grouped):
-            for d, lo, hi in _runs(drives):
-                if d != (drive.drive if drive else None):
-                    if drive is not None:
-                        finish()
-                    drive = _DriveReplay(d, make_filter(), every, max_gap)
-                    rows = bus_rows(d)
-                t, s = times[lo:hi], sensors[lo:hi]
-                readings = drive.parse(t, s, values[lo:hi].tolist(), scores[lo:hi])
-                for b in drive.push(*(rows.merge(t, s, readings, drive.f.parse) if rows is not None
-                                      else (t, s, readings))):
-                    writer.write(b)
-            done += len(times)
-            bar.show(done)
-        if drive is not None:
-            finish()
-        for d in list(buses):  # drives with bus samples only
-            drive = _DriveReplay(d, make_filter(), every, max_gap)
-            rows = bus_rows(d)
-            finish()
-        bar.show(done, final=True)
+        for batch in _estimates(log, bus, cfg, schema, make_filter, every, max_gap, time_unit, bus_time_unit,
+                                bar.show):
+            writer.write(batch)
+        bar.show(bar.done, final=True)
         ok = True
     except OSError as err:
         raise OutputError(f"{out}: cannot be written ({err.strerror or err})") from None

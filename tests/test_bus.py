@@ -10,7 +10,7 @@ import pytest
 from streams import RoadFilter
 from streams.bus import SIGNALS, WHEELS
 from streams.cli import main
-from streams.replay import LogError, replay
+from streams.replay import LogError, replay, split_status
 from streams.scenarios import simulate_drive
 
 PROBS = [f"p_R_{s}" for s in ("asphalt", "concrete", "cobblestone")] + [f"p_W_{s}" for s in ("dry", "wet", "snow")] \
@@ -67,7 +67,7 @@ def test_replay_with_a_bus_table_equals_update_bus(drive, tmp_path, gnss):
         k += row["sensor"] != "friction_observer"
         got = np.array([row[c] for c in PROBS])
         np.testing.assert_array_equal(got, np.concatenate([post.R, post.W, post.mu]))
-        assert row["status"] == post.status
+        assert (row["status"], row["detail"]) == split_status(post.status)
     assert k == len(events)
 
 
@@ -121,10 +121,11 @@ def test_bad_bus_samples_become_rejected_rows_and_the_observer_goes_on(drive, tm
     replay(tmp_path / "log.parquet", tmp_path / "est.parquet", bus=tmp_path / "bus.parquet", progress=False)
     est = pq.read_table(tmp_path / "est.parquet")
     bad = est.filter(pc.equal(est.column("sensor"), "bus")).to_pylist()
-    assert [r["status"] for r in bad] == [
-        "rejected: bus row 1300: omega_rl nan must be finite and within +-3000",
-        "rejected: bus row 1310: ax 1e+300 must be finite and within +-30",
-        "rejected: bus row 1320: not after the previous sample (at 13 s, previous 13.19 s)"]
+    assert [r["status"] for r in bad] == ["rejected"] * 3
+    assert [r["detail"] for r in bad] == [
+        "bus row 1300: omega_rl nan must be finite and within +-3000",
+        "bus row 1310: ax 1e+300 must be finite and within +-30",
+        "bus row 1320: not after the previous sample (at 13 s, previous 13.19 s)"]
     assert [r["t"] for r in bad] == [cols["t"][1300], cols["t"][1310], cols["t"][1300]]
     fo = est.filter(pc.equal(est.column("sensor"), "friction_observer")).column("t").to_numpy()
     assert (fo > 13.3).sum() > 50   # the observer kept going after the bad samples
@@ -195,8 +196,8 @@ def test_an_event_with_a_bad_time_changes_no_other_row(drive, tmp_path, bad_time
     good, bad = pq.read_table(tmp_path / "est-log.parquet"), pq.read_table(tmp_path / "est-bad.parquet")
     assert good.num_rows == bad.num_rows
     statuses = bad.column("status").to_pylist()
-    assert sum(s.startswith("rejected") for s in statuses) == 1
-    keep = np.array([s == "ok" or not s.startswith("rejected") for s in statuses])
+    assert statuses.count("rejected") == 1
+    keep = np.array([s != "rejected" for s in statuses])
     for c in PROBS:
         a, b = good.column(c).to_numpy()[keep], bad.column(c).to_numpy()[keep]
         assert np.abs(a - b).max() < 0.05   # one camera frame fewer, nothing else
@@ -230,9 +231,10 @@ def test_a_bad_steering_wheel_angle_is_named_as_given(drive, tmp_path):
                    tmp_path / "bus.parquet")
     replay(tmp_path / "log.parquet", tmp_path / "est.parquet", bus=tmp_path / "bus.parquet", progress=False)
     est = pq.read_table(tmp_path / "est.parquet")
-    bad = est.filter(pc.equal(est.column("sensor"), "bus")).column("status").to_pylist()
-    assert bad == ["rejected: bus row 500: steering_wheel 20 rad must be finite and within +-14 (+-1 rad at the "
-                   "wheels, steering ratio 14)"]
+    bad = est.filter(pc.equal(est.column("sensor"), "bus"))
+    assert bad.column("status").to_pylist() == ["rejected"]
+    assert bad.column("detail").to_pylist() == ["bus row 500: steering_wheel 20 rad must be finite and within +-14 "
+                                                "(+-1 rad at the wheels, steering ratio 14)"]
 
 
 def test_the_bus_table_may_count_time_in_its_own_unit(drive, tmp_path, capsys):

@@ -396,9 +396,10 @@ def test_out_of_range_samples_are_written_and_rejected_by_replay(tmp_path, capsy
     events = pq.read_table(tmp_path / "ev.parquet")
     assert events.column("sensor").to_pylist() == ["speed", "air_temperature", "speed", "speed", "air_temperature"]
     replay(tmp_path / "ev.parquet", tmp_path / "est.parquet", progress=False)
-    status = pq.read_table(tmp_path / "est.parquet").column("status").to_pylist()
-    assert status[2].startswith("rejected: ") and "speed" in status[2], status
-    assert all(not s.startswith("rejected") for i, s in enumerate(status) if i != 2)
+    est = pq.read_table(tmp_path / "est.parquet")
+    status, detail = est.column("status").to_pylist(), est.column("detail").to_pylist()
+    assert status[2] == "rejected" and detail[2].startswith("speed: "), detail
+    assert [s for i, s in enumerate(status) if i != 2] == ["ok"] * 4
 
 
 def test_a_frame_the_dbc_cannot_decode_is_an_error(can_drive, tmp_path, capsys):

@@ -8,7 +8,7 @@ import pytest
 from streams import RoadFilter
 from streams.cli import main
 from streams.filter import apply_event
-from streams.replay import ESTIMATE_SCHEMA, replay
+from streams.replay import ESTIMATE_SCHEMA, LogError, replay, split_status
 
 SEED = 1414
 
@@ -34,7 +34,7 @@ def make_log(rng, n=400, drives=("a", "b")):
 
 def row_of(drive, sensor, post):
     lo, hi = post.mu_interval(0.9)
-    return (drive, post.t, sensor, post.status, *post.R, *post.W, *post.T, *post.P, *post.mu,
+    return (drive, post.t, sensor, *split_status(post.status), *post.R, *post.W, *post.T, *post.P, *post.mu,
             post.mu_mean, lo, hi, post.log_evidence)
 
 
@@ -71,9 +71,10 @@ def test_streaming_equals_replay(tmp_path, fmt):
     flat = [row for d in dict.fromkeys(r[0] for r in rows) for row in expected[d]]
     assert len(got) == len(flat)
     for g, e in zip(got, flat):
-        assert g[:4] == e[:4]
-        np.testing.assert_array_equal(np.array(g[4:], dtype=float), np.array(e[4:], dtype=float))
-    assert [g for g in got if g[0] == "a"][-1][3].startswith("rejected: rcs_left: the level nan is not finite")
+        assert g[:5] == e[:5]
+        np.testing.assert_array_equal(np.array(g[5:], dtype=float), np.array(e[5:], dtype=float))
+    last = [g for g in got if g[0] == "a"][-1]
+    assert last[3] == "rejected" and last[4].startswith("rcs_left: the level nan is not finite")
 
 
 def test_drives_are_independent(tmp_path):
@@ -134,3 +135,84 @@ def test_cli_errors_name_the_column_or_row_and_leave_no_output(tmp_path, capsys)
                                                          capsys)
     assert main(["replay", str(log), "-o", str(out), "-q"]) == 0
     assert pq.read_table(out).num_rows == 3
+
+
+def test_replay_table_is_the_file_replay_in_memory(tmp_path):
+    """The unit every engine calls: the same rows as the file replay, for a log of several drives (interleaved)
+    with a bus table; its settings bound once in a Replayer, which pickles."""
+    import pickle
+
+    from streams.replay import Replayer, replay_table
+    from streams.scenarios import simulate_drive
+
+    sim = simulate_drive("rain", seed=4, observer_events=False)
+    n = sim.log.num_rows // 2
+    log = pa.concat_tables([sim.log.slice(0, n), sim.log.slice(n).set_column(0, "drive", pa.array(["b"] * (
+        sim.log.num_rows - n)))])
+    bus = pa.concat_tables([sim.bus, sim.bus.set_column(0, "drive", pa.array(["b"] * sim.bus.num_rows))])
+    log = log.take(np.argsort(np.tile([0, 1], log.num_rows)[:log.num_rows], kind="stable"))  # interleave
+    pq.write_table(log, tmp_path / "log.parquet")
+    pq.write_table(bus, tmp_path / "bus.parquet")
+    replay(tmp_path / "log.parquet", tmp_path / "est.parquet", bus=tmp_path / "bus.parquet", progress=False)
+    from_file = pq.read_table(tmp_path / "est.parquet")
+    in_memory = replay_table(log, bus=bus)
+    assert_same_table(in_memory, from_file)
+    assert set(in_memory.column("drive").to_pylist()) == {sim.log.column("drive")[0].as_py(), "b"}
+    worker = pickle.loads(pickle.dumps(Replayer()))
+    assert_same_table(worker(log, bus=bus), in_memory)
+
+
+def assert_same_table(a: pa.Table, b: pa.Table):
+    """Equal schemas (metadata included) and rows (NaN equal to NaN)."""
+    assert a.schema.equals(b.schema, check_metadata=True)
+    for name in a.column_names:
+        x, y = a.column(name), b.column(name)
+        if pa.types.is_floating(x.type):
+            np.testing.assert_array_equal(x.to_numpy(), y.to_numpy(), err_msg=name)
+        else:
+            assert x.to_pylist() == y.to_pylist(), name
+
+
+def test_estimate_table_version_two(tmp_path):
+    from streams import __version__
+    from streams.config import load_config
+    from streams.replay import STATUSES, VALUE_COLUMNS, parse_columns, replay_table
+
+    rows = make_log(np.random.default_rng(SEED + 2), n=200, drives=("a",))
+    log = pq.read_table(write_log(tmp_path / "log.parquet", rows))
+    full = replay_table(log)
+    meta = full.schema.metadata
+    assert meta[b"roadbn.version"].decode() == __version__ and meta[b"roadbn.schema"] == b"2"
+    assert meta[b"roadbn.config"].decode() == load_config(None).digest()
+    assert full.schema.field("status").type == pa.dictionary(pa.int8(), pa.string())
+    assert set(full.column("status").to_pylist()) <= set(STATUSES)
+    # each row's own input time, a rejected row's too
+    np.testing.assert_array_equal(full.column("t").to_numpy(), [r[1] for r in rows])
+    rejected = full.filter(pa.compute.equal(full.column("status"), "rejected"))
+    assert rejected.num_rows == 1 and rejected.column("detail")[0].as_py().startswith("rcs_left: the level nan")
+    assert full.filter(pa.compute.equal(full.column("status"), "ok")).column("detail").null_count > 0
+    small = replay_table(log, float32=True, columns="W,mu_stats,p_R_asphalt")
+    assert small.column_names == ["drive", "t", "sensor", "status", "detail", "p_R_asphalt", "p_W_dry", "p_W_wet",
+                                  "p_W_snow", "mu_mean", "mu_lo90", "mu_hi90"]
+    assert all(small.schema.field(c).type == pa.float32() for c in small.column_names[5:])
+    for c in small.column_names[5:]:
+        np.testing.assert_array_equal(small.column(c).to_numpy(), full.column(c).to_numpy().astype(np.float32))
+    assert parse_columns(["log_evidence", "R"]) == ("p_R_asphalt", "p_R_concrete", "p_R_cobblestone", "log_evidence")
+    assert parse_columns("mu")[0] == "p_mu_1" and len(VALUE_COLUMNS) == 24
+    with pytest.raises(LogError, match="unknown column 'p_W_slush'"):
+        replay_table(log, columns="p_W_slush")
+
+
+@pytest.mark.parametrize("text, status, detail", [
+    ("ok", "ok", None),
+    ("rejected: rcs_left: the level nan is not finite", "rejected", "rcs_left: the level nan is not finite"),
+    ("deferred by the look-ahead to odometer 7.01 m", "deferred", "odometer 7.01 m"),
+    ("applied at once: no speed known for the look-ahead", "applied_at_once", "no speed known for the look-ahead"),
+    ("reordered: ok", "reordered", None),
+    ("reordered: deferred by the look-ahead to odometer 3.00 m", "reordered",
+     "deferred by the look-ahead to odometer 3.00 m"),
+])
+def test_statuses_split_into_code_and_detail(text, status, detail):
+    from streams.replay import split_status
+
+    assert split_status(text) == (status, detail)
