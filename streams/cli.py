@@ -97,6 +97,8 @@ def format_domain_table(results) -> str:
 
 
 def cmd_replay(args) -> int:
+    import glob
+
     import pyarrow as pa
 
     from .replay import LogError, replay
@@ -104,13 +106,26 @@ def cmd_replay(args) -> int:
     # the command owns its process: Arrow's default pool keeps the buffers of batches already written,
     # the system allocator hands them back (peak memory about 10 % lower, bench/README.md)
     pa.set_memory_pool(pa.system_memory_pool())
+    out = Path(args.out)
+    dataset = (len(args.inputs) > 1 or any(Path(i).is_dir() or glob.has_magic(i) for i in args.inputs)
+               or out.is_dir() or not out.suffix)
+    settings = dict(every=args.every, time_unit=args.time_unit, max_gap=args.max_gap, config=args.config,
+                    bus_time_unit=args.bus_time_unit, float32=args.float32, columns=args.columns)
     try:
-        n = replay(args.log, args.out, every=args.every, progress=not args.quiet, time_unit=args.time_unit,
-                   max_gap=args.max_gap, bus=args.bus, config=args.config, bus_time_unit=args.bus_time_unit,
-                   float32=args.float32, columns=args.columns)
+        if dataset:
+            from .fleet import replay_dataset
+
+            c = replay_dataset(args.inputs, out, jobs=args.jobs, resume=args.resume, bus=args.bus,
+                               progress=not args.quiet, **settings)
+            skipped = f" ({c['skipped']:,} already there, skipped)" if c["skipped"] else ""
+            print(f"wrote {c['drives']:,} drives, {c['rows']:,} rows to {out}{skipped}")
+            return 0
+        if args.resume or args.jobs not in (None, 1):
+            raise UsageError("--jobs and --resume are for a dataset folder: give -o a folder (no .parquet suffix)")
+        n = replay(args.inputs[0], out, progress=not args.quiet, bus=args.bus, **settings)
     except LogError as err:
         raise UsageError(str(err)) from None
-    print(f"wrote {n:,} rows to {args.out}")
+    print(f"wrote {n:,} rows to {out}")
     return 0
 
 
@@ -322,8 +337,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("replay", help="filter a logged drive: event log in, estimate table out",
                        description="Replay an event log (Parquet or Arrow IPC) through the dynamic filter, "
                                    "each drive on its own, and write the estimate table (one row per event).")
-    p.add_argument("log", help="the event log (.parquet or Arrow IPC)")
-    p.add_argument("-o", "--out", required=True, help="the estimate table to write (.parquet or .arrow)")
+    p.add_argument("inputs", nargs="+", metavar="INPUT", help="the event log(s): files, folders (Parquet or Arrow "
+                                                              "datasets, hive-partitioned or not) or globs")
+    p.add_argument("-o", "--out", required=True, help="the estimate table to write: a .parquet or .arrow file, or a "
+                                                      "folder for a dataset partitioned by drive")
+    p.add_argument("--jobs", type=int, metavar="N", help="replay drives in N processes (default: every core; "
+                                                         "dataset folders only)")
+    p.add_argument("--resume", action="store_true", help="keep the drives already in the output folder; replay the "
+                                                         "rest (after a crash or a kill)")
     p.add_argument("--every", type=float, metavar="SECONDS",
                    help="one row per drive every SECONDS (at least 0.001) instead of one per event")
     p.add_argument("--max-gap", type=float, default=60.0, metavar="SECONDS",

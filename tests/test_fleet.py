@@ -1,0 +1,137 @@
+"""Fleet replay: datasets in (files, folders, hive partitions, globs), a dataset partitioned by drive out,
+drives in several processes, resume after a kill; every drive's rows those of replay_table on it alone."""
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.dataset as ds
+import pyarrow.parquet as pq
+import pytest
+
+from streams.cli import main
+from streams.fleet import Piece, plan, replay_dataset
+from streams.replay import replay_table
+from streams.scenarios import simulate_drive
+
+
+def short_drive(scenario, seed, drive, seconds=20.0):
+    log = simulate_drive(scenario, seed=seed, observer_events=True).log
+    log = log.filter(pa.compute.less(log.column("t"), seconds))
+    return log.set_column(0, "drive", pa.array([drive] * log.num_rows))
+
+
+@pytest.fixture(scope="module")
+def fleet(tmp_path_factory):
+    """A folder of logs: a file per drive, a file of two drives interleaved row by row, an integer drive id,
+    and a hive partition whose files have no drive column."""
+    root = tmp_path_factory.mktemp("fleet")
+    logs = root / "logs"
+    (logs / "more" / "drive=x 7").mkdir(parents=True)
+    drives = {}
+    for i, (sc, name) in enumerate((("rain", "r1"), ("winter", "w1"), ("test-track", "t1"))):
+        drives[name] = short_drive(sc, i, name)
+        pq.write_table(drives[name], logs / f"{name}.parquet", row_group_size=700)
+    a, b = short_drive("rain", 11, "ia"), short_drive("dropouts", 12, "ib")
+    both = pa.concat_tables([a, b])
+    order = np.argsort(np.concatenate([np.arange(a.num_rows), np.arange(b.num_rows)]), kind="stable")
+    pq.write_table(both.take(order), logs / "interleaved.parquet", row_group_size=500)
+    drives["ia"], drives["ib"] = a, b
+    n = short_drive("winter", 13, "17")
+    pq.write_table(n.set_column(0, "drive", pa.array([17] * n.num_rows, pa.int64())), logs / "numbered.parquet")
+    drives["17"] = n
+    h = short_drive("rain", 14, "x 7")
+    pq.write_table(h.drop_columns(["drive"]), logs / "more" / "drive=x 7" / "part.parquet")
+    drives["x 7"] = h
+    return root, logs, drives
+
+
+def read_drive(out, drive):
+    import urllib.parse
+
+    return pq.read_table(out / f"drive={urllib.parse.quote(drive, safe='')}" / "part-0.parquet")
+
+
+def same(a: pa.Table, b: pa.Table):
+    assert a.column_names == b.column_names
+    for name in a.column_names:
+        x, y = a.column(name), b.column(name)
+        if pa.types.is_floating(x.type):
+            np.testing.assert_array_equal(x.to_numpy(), y.to_numpy(), err_msg=name)
+        else:
+            assert x.to_pylist() == y.to_pylist(), name
+
+
+def test_every_drive_equals_replay_table_on_it_alone_with_one_and_two_jobs(fleet, tmp_path):
+    root, logs, drives = fleet
+    for jobs in (1, 2):
+        out = tmp_path / f"est{jobs}"
+        counts = replay_dataset([logs], out, jobs=jobs, progress=False)
+        assert counts["drives"] == len(drives) and counts["events"] == sum(t.num_rows for t in drives.values())
+        for name, log in drives.items():
+            alone = replay_table(log.set_column(0, "drive", pa.array([name] * log.num_rows)))
+            same(read_drive(out, name), alone.drop_columns(["drive"]))
+    whole = ds.dataset(tmp_path / "est2", format="parquet", partitioning="hive").to_table()
+    assert sorted(set(whole.column("drive").to_pylist())) == sorted(drives)
+
+
+def test_interleaved_drives_are_read_together_and_sorted_ones_apart():
+    p = [Piece(f"f{i}", "parquet", 0) for i in range(4)]
+    units = plan([(p[0], ["a"]), (p[1], ["a", "b"]), (p[2], ["c"]), (p[3], ["b"])])
+    assert [(u.drives, [x.path for x in u.pieces]) for u in units] == [
+        (["a", "b"], ["f0", "f1", "f3"]), (["c"], ["f2"])]
+
+
+def test_resume_redoes_only_the_missing_drives(fleet, tmp_path):
+    root, logs, drives = fleet
+    out = tmp_path / "est"
+    replay_dataset([logs / "r1.parquet", logs / "w1.parquet", logs / "t1.parquet"], out, jobs=1, progress=False)
+    kept = (out / "drive=r1" / "part-0.parquet").stat().st_mtime_ns
+    import shutil
+
+    shutil.rmtree(out / "drive=w1")
+    stale = out / ".drive=w1.999999999.tmp"  # left by a process that was killed
+    stale.mkdir()
+    (stale / "part-0.parquet").write_bytes(b"half")
+    counts = replay_dataset([str(logs / "*1.parquet")], out, jobs=1, resume=True, progress=False)
+    assert counts == {"drives": 1, "skipped": 2, "rows": counts["rows"], "events": drives["w1"].num_rows}
+    assert (out / "drive=r1" / "part-0.parquet").stat().st_mtime_ns == kept
+    assert not stale.exists()
+    same(read_drive(out, "w1"), replay_table(drives["w1"]).drop_columns(["drive"]))
+
+
+def test_a_killed_replay_leaves_whole_drives_and_resumes(tmp_path):
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    for i in range(12):
+        pq.write_table(short_drive("rain", 30 + i, f"d{i:02}", seconds=30.0), logs / f"d{i:02}.parquet")
+    out = tmp_path / "est"
+    cmd = [sys.executable, "-m", "streams", "replay", str(logs), "-o", str(out), "--jobs", "1", "-q"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(list(out.glob("drive=*"))) < 2:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    written = sorted(out.glob("drive=*"))
+    assert 2 <= len(written) < 12
+    for folder in written:   # never a half-written drive
+        assert pq.read_table(folder / "part-0.parquet").num_rows > 0
+    assert main(["replay", str(logs), "-o", str(out), "--resume", "--jobs", "1", "-q"]) == 0
+    assert len(list(out.glob("drive=*"))) == 12 and not list(out.glob(".drive=*"))
+
+
+def test_dataset_errors(fleet, tmp_path, capsys):
+    root, logs, _ = fleet
+    assert main(["replay", str(logs), "-o", str(tmp_path / "est.parquet"), "-q"]) == 2
+    assert "replay into a folder" in capsys.readouterr().err
+    assert main(["replay", str(tmp_path / "nothing*.parquet"), "-o", str(tmp_path / "est"), "-q"]) == 2
+    assert "no file matches" in capsys.readouterr().err
+    assert main(["replay", str(logs / "r1.parquet"), "-o", str(tmp_path / "one.parquet"), "--jobs", "2"]) == 2
+    assert "--jobs and --resume are for a dataset folder" in capsys.readouterr().err
+    os.makedirs(tmp_path / "empty")
+    assert main(["replay", str(tmp_path / "empty"), "-o", str(tmp_path / "est"), "-q"]) == 2
+    assert "a folder without Parquet or Arrow files" in capsys.readouterr().err
