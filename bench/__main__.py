@@ -7,12 +7,13 @@ import json
 import sys
 from pathlib import Path
 
-from . import dynamic, independent, load, observer, replay, static, streaming
+from . import dynamic, fleet, independent, load, observer, replay, static, streaming
 from .common import machine
 
 HERE = Path(__file__).parent
 SUITES = {"static": static.run, "dynamic": dynamic.run, "observer": observer.run,
-          "independent": independent.run, "streaming": streaming.run, "replay": replay.run, "load": load.run}
+          "independent": independent.run, "streaming": streaming.run, "replay": replay.run, "load": load.run,
+          "fleet": fleet.run}
 #: Largest disagreement with an exact peer that ``--check`` accepts.
 CHECK_TOL = 1e-9
 EXACT_PEERS = {"static": ("pyAgrum LazyPropagation", "numpy einsum"),
@@ -207,6 +208,8 @@ def render_readme(doc: dict) -> str:
                   "(every kernel compiled).", ""]
     if "load" in doc["suites"]:
         lines += load.render(doc["suites"]["load"])
+    if "fleet" in doc["suites"]:
+        lines += fleet.render(doc["suites"]["fleet"])
     return "\n".join(lines)
 
 

@@ -116,12 +116,13 @@ def cmd_replay(args) -> int:
             from .fleet import replay_dataset
 
             c = replay_dataset(args.inputs, out, jobs=args.jobs, resume=args.resume, bus=args.bus,
-                               progress=not args.quiet, **settings)
+                               progress=not args.quiet, engine=args.engine, address=args.address, **settings)
             skipped = f" ({c['skipped']:,} already there, skipped)" if c["skipped"] else ""
             print(f"wrote {c['drives']:,} drives, {c['rows']:,} rows to {out}{skipped}")
             return 0
-        if args.resume or args.jobs not in (None, 1):
-            raise UsageError("--jobs and --resume are for a dataset folder: give -o a folder (no .parquet suffix)")
+        if args.resume or args.jobs not in (None, 1) or args.engine != "local":
+            raise UsageError("--jobs, --resume and --engine are for a dataset folder: give -o a folder (no "
+                             ".parquet suffix)")
         n = replay(args.inputs[0], out, progress=not args.quiet, bus=args.bus, **settings)
     except LogError as err:
         raise UsageError(str(err)) from None
@@ -343,6 +344,10 @@ def build_parser() -> argparse.ArgumentParser:
                                                       "folder for a dataset partitioned by drive")
     p.add_argument("--jobs", type=int, metavar="N", help="replay drives in N processes (default: every core; "
                                                          "dataset folders only)")
+    p.add_argument("--engine", choices=["local", "ray"], default="local",
+                   help="where the drives run: local processes (default) or a Ray cluster")
+    p.add_argument("--address", metavar="ADDRESS", help="with --engine ray: the cluster's address (default: start a "
+                                                        "local one of --jobs workers)")
     p.add_argument("--resume", action="store_true", help="keep the drives already in the output folder; replay the "
                                                          "rest (after a crash or a kill)")
     p.add_argument("--every", type=float, metavar="SECONDS",

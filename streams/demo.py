@@ -10,7 +10,9 @@ weather) with, for mu_max, the average Wasserstein distance to the true class
 and the coverage and mean width of the 90 % credible interval, all computed
 by ``roadbn evaluate`` on the truth's 100 Hz grid (``streams.evaluation``).
 It writes the event log, the bus table, the truth, the three estimate tables
-and a picture of the drive. The pavement accuracy leaves out the samples of
+and a picture of the drive, each named after the scenario and the seed
+(``test-track-0.parquet``, ``test-track-0-truth.parquet``,
+``test-track-0-estimates-dynamic.parquet``, ``test-track-0.png``, ...). The pavement accuracy leaves out the samples of
 true snow (the paper leaves out those the camera reads as snow: a figure of
 one sensor, where ``evaluate`` scores what the estimate says).
 """
@@ -58,20 +60,25 @@ def run_demo(out_dir, seed: int = 0, plot: bool = True, progress: bool = False,
     cfg = load_config(config)
     sim = simulate_drive(scenario, seed=seed, config=cfg, observer_events=False)
     truth = sim.truth
-    log_path, truth_path = out / f"{scenario}.parquet", out / f"{scenario}-truth.parquet"
-    bus_path = out / f"{scenario}-bus.parquet"
+    name = f"{scenario}-{seed}"
+    log_path, truth_path, bus_path = (out / f"{name}{part}.parquet" for part in ("", "-truth", "-bus"))
+    written = []
     for table, path in ((sim.log, log_path), (truth, truth_path), (sim.bus, bus_path)):
         write_table_atomic(table, path)
+        written.append(path)
     estimates = {}
     for method, factory in METHODS.items():
-        path = out / f"estimates-{method}.parquet"
+        path = out / f"{name}-estimates-{method}.parquet"
         replay(log_path, path, make_filter=lambda: factory(config=cfg), progress=progress, bus=bus_path,
                config=cfg)
         estimates[method] = pq.read_table(path)
+        written.append(path)
     metrics = score(truth, estimates)
     if plot:
         from .plots import plot_drive
 
-        plot_drive(truth, estimates, out / f"{scenario}.png", labels=LABELS)
-    return {"metrics": metrics, "files": sorted(str(p) for p in out.iterdir() if p.is_file())}
+        plot_drive(truth, estimates, out / f"{name}.png", labels=LABELS,
+                   title=f"roadbn demo: the {scenario} drive, seed {seed}")
+        written.append(out / f"{name}.png")
+    return {"metrics": metrics, "files": [str(p) for p in written]}
 

@@ -50,6 +50,8 @@ from .config import MAX_LOOK_AHEAD, MAX_REORDER_WINDOW, Config, load_config
 BATCH_SPAN = 16384
 SENSORS = ("camera", "rcs_left", "rcs_right", "air_temperature", "friction_observer", "speed")
 MU_EDGES = np.array(readings.MU_EDGES)
+#: The states of the reported variables, in the order of a Posterior's arrays.
+STATE_NAMES = {"R": readings.PAVEMENTS, "W": readings.WEATHERS, "T": ("T1", "T2", "T3", "T4"), "P": ("yes", "no")}
 #: Event times beyond +-1e10 s (about 317 years from the epoch) are refused: the odometer and
 #: the time steps stay finite, and a time that large is a unit error (nanoseconds read as seconds).
 MAX_TIME = 1e10
@@ -113,6 +115,15 @@ class Posterior:
         """The central credible interval of mu_max holding ``mass``, uniform within each class."""
         lo, hi = mu_intervals(self.mu[None, :], mass)
         return float(lo[0]), float(hi[0])
+
+    def __repr__(self) -> str:
+        def states(names, p):
+            return " ".join(f"{n} {x:.3f}" for n, x in zip(names, p))
+
+        lo, hi = self.mu_interval(0.9)
+        return (f"Posterior(t={self.t:g} s; R: {states(STATE_NAMES['R'], self.R)}; W: {states(STATE_NAMES['W'], self.W)}; "
+                f"T: {states(STATE_NAMES['T'], self.T)}; P: {states(STATE_NAMES['P'], self.P)}; "
+                f"mu_max {self.mu_mean:.3f} [{lo:.3f}, {hi:.3f}] (90 %); status {self.status!r})")
 
 
 def mu_means(mu: np.ndarray) -> np.ndarray:
@@ -179,6 +190,25 @@ class Posteriors:
 
     def mu_interval(self, mass: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
         return mu_intervals(self.mu, mass)
+
+    def to_arrow(self, drive: str = "", sensors=None):
+        """The beliefs as an estimate table (``streams.replay.ESTIMATE_SCHEMA``): ``drive`` on every row,
+        ``sensors`` per row (default empty)."""
+        from .replay import estimate_batch
+
+        import pyarrow as pa
+
+        num = np.concatenate([self.R, self.W, self.T, self.P, self.mu, self.log_evidence[:, None]], axis=1)
+        batch = estimate_batch(drive, self.t, list(sensors) if sensors is not None else [""] * len(self),
+                               self.status, num)
+        return pa.Table.from_batches([batch])
+
+    def to_pandas(self, drive: str = "", sensors=None):
+        """:meth:`to_arrow` as a pandas DataFrame (pandas must be installed)."""
+        return self.to_arrow(drive, sensors).to_pandas()
+
+    def __repr__(self) -> str:
+        return f"Posteriors({len(self)} rows, t {self.t.min():g}..{self.t.max():g} s)" if len(self) else "Posteriors(0 rows)"
 
 
 def _not_predict(sensor: str):
@@ -321,6 +351,11 @@ class RoadFilter:
         self.status = FilterStatus()
         self.observer = None  # the friction observer of the configured car, made by the first update_bus
         self._bus_t = -math.inf
+
+    def __repr__(self) -> str:
+        belief = "" if self._dyn.last_t == -math.inf else "; " + repr(self.current())[len("Posterior("):-1]
+        return (f"RoadFilter(reorder window {self.reorder_window:g} s, look-ahead {self.look_ahead:g} m, "
+                f"{self.status.applied:,} events applied{belief})")
 
     # -- readings ------------------------------------------------------------
     def _reading(self, sensor: str, value, scores):

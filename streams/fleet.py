@@ -273,9 +273,15 @@ def run_unit(unit: Unit, bus_pieces: list, out: str, skip: frozenset, settings: 
 
 
 def replay_dataset(inputs, out, jobs: int | None = None, resume: bool = False, bus=None, progress: bool = True,
-                   **settings) -> dict:
+                   engine: str = "local", address: str | None = None, **settings) -> dict:
     """Replay every drive of ``inputs`` into the dataset folder ``out`` in ``jobs`` processes (default: every
-    core); ``settings`` as :class:`~streams.replay.Replayer`'s. Returns counts: drives, skipped, rows, events."""
+    core), or on a Ray cluster (``engine="ray"``: the cluster at ``address``, or a local one of ``jobs``
+    workers); ``settings`` as :class:`~streams.replay.Replayer`'s. Returns counts: drives, skipped, rows,
+    events."""
+    if engine not in ("local", "ray"):
+        raise LogError(f"--engine must be local or ray, got {engine!r}")
+    if address is not None and engine != "ray":
+        raise LogError("--address is the Ray cluster's: give it with --engine ray")
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise LogError(f"{out}: is a file; a dataset of many drives goes into a folder")
@@ -305,7 +311,9 @@ def replay_dataset(inputs, out, jobs: int | None = None, resume: bool = False, b
             counts["events"] += events
         bar.show(counts["drives"], counts["events"])
 
-    if jobs == 1:
+    if engine == "ray":
+        _on_ray(todo, bus_for, str(out), skip, settings, jobs, address, tally)
+    elif jobs == 1:
         for u in todo:
             tally(run_unit(u, bus_for(u), str(out), skip, settings))
     else:
@@ -321,6 +329,38 @@ def replay_dataset(inputs, out, jobs: int | None = None, resume: bool = False, b
                 raise
     bar.show(counts["drives"], counts["events"], final=True)
     return counts
+
+
+def _ray_unit(unit: Unit, bus_pieces: list, out: str, skip: frozenset, settings: dict) -> list:
+    """:func:`run_unit` in a Ray worker, its Replayer built once per worker process."""
+    if _WORKER.get("settings") != settings:
+        _init_worker(settings)
+        _WORKER["settings"] = settings
+    return run_unit(unit, bus_pieces, out, skip)
+
+
+def _on_ray(todo: list, bus_for, out: str, skip: frozenset, settings: dict, jobs: int, address, tally) -> None:
+    """The units as Ray tasks: on the cluster at ``address`` (its workers must see ``out``, a shared
+    folder), or on a local cluster of ``jobs`` workers started (and stopped) here."""
+    try:
+        import ray
+    except ImportError:
+        from .plots import MissingExtra
+
+        raise MissingExtra("--engine ray needs Ray: pip install 'roadbn[ray]'") from None
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=address, num_cpus=None if address else jobs, include_dashboard=False,
+                 log_to_driver=False, logging_level="ERROR")
+    try:
+        task = ray.remote(_ray_unit)
+        pending = [task.remote(u, bus_for(u), out, skip, settings) for u in todo]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            tally(ray.get(ready[0]))
+    finally:
+        if started:
+            ray.shutdown()
 
 
 class _Bar:

@@ -50,16 +50,16 @@ def plot_domain(results, path: Path, title: str = "") -> None:
     plt.close(fig)
 
 
-def plot_drive(truth, estimates: dict, path: Path, labels: dict) -> None:
+def plot_drive(truth, estimates: dict, path: Path, labels: dict, title: str = "") -> None:
     """The drive over distance: pavement and weather probabilities and the mu_max band of each
-    method, with the truth beneath."""
+    method, with the truth as a coloured strip beneath."""
     import numpy as np
 
     plt = _pyplot()
     t_truth = truth.column("t").to_numpy()
     dist = truth.column("distance").to_numpy()
     methods = list(estimates)
-    fig, axes = plt.subplots(3, len(methods), figsize=(5 * len(methods), 8), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(3, len(methods), figsize=(5 * len(methods), 8.4), sharex=True, squeeze=False)
     colours = {"asphalt": "0.3", "concrete": "tab:orange", "cobblestone": "tab:brown",
                "dry": "gold", "wet": "tab:blue", "snow": "lightsteelblue"}
     for j, method in enumerate(methods):
@@ -70,12 +70,13 @@ def plot_drive(truth, estimates: dict, path: Path, labels: dict) -> None:
             ax = axes[row, j]
             probs = [table.column(f"p_{var}_{st}").to_numpy() for st in states]
             ax.stackplot(s, probs, labels=states, colors=[colours[st] for st in states], alpha=0.85)
-            truth_idx = np.array([states.index(x) for x in truth.column(var).to_pylist()])
-            ax.plot(dist, -0.08 - 0.04 * truth_idx, "k.", ms=1)
+            truth_states = truth.column(var).to_pylist()
+            ax.scatter(dist, np.full(len(dist), -0.1), c=[colours[x] for x in truth_states], s=3, marker="s",
+                       linewidths=0)
+            ax.text(dist[0], -0.19, "truth", fontsize=7, va="bottom")
             ax.set_ylim(-0.2, 1.0)
             ax.set_ylabel(f"P({var})" if j == 0 else "")
-            if j == 0:
-                ax.legend(loc="upper right", fontsize=7)
+            ax.legend(loc="upper right", fontsize=6)
         ax = axes[2, j]
         ax.fill_between(s, table.column("mu_lo90").to_numpy(), table.column("mu_hi90").to_numpy(),
                         color="tab:green", alpha=0.35, label="90 % interval")
@@ -84,9 +85,10 @@ def plot_drive(truth, estimates: dict, path: Path, labels: dict) -> None:
         ax.set_ylim(0, 1.25)
         ax.set_xlabel("distance [m]")
         ax.set_ylabel("mu_max" if j == 0 else "")
-        if j == 0:
-            ax.legend(loc="lower right", fontsize=7)
+        ax.legend(loc="lower right", fontsize=6)
         axes[0, j].set_title(labels.get(method, method))
+    if title:
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     _save(fig, path, 110)
     plt.close(fig)

@@ -131,7 +131,58 @@ def test_dataset_errors(fleet, tmp_path, capsys):
     assert main(["replay", str(tmp_path / "nothing*.parquet"), "-o", str(tmp_path / "est"), "-q"]) == 2
     assert "no file matches" in capsys.readouterr().err
     assert main(["replay", str(logs / "r1.parquet"), "-o", str(tmp_path / "one.parquet"), "--jobs", "2"]) == 2
-    assert "--jobs and --resume are for a dataset folder" in capsys.readouterr().err
+    assert "--jobs, --resume and --engine are for a dataset folder" in capsys.readouterr().err
     os.makedirs(tmp_path / "empty")
     assert main(["replay", str(tmp_path / "empty"), "-o", str(tmp_path / "est"), "-q"]) == 2
     assert "a folder without Parquet or Arrow files" in capsys.readouterr().err
+
+
+def test_a_local_ray_cluster_gives_the_same_rows(tmp_path):
+    """50 drives on a local Ray cluster of two workers, row for row those of one local process."""
+    pytest.importorskip("ray", reason="Ray is not installed (pip install 'roadbn[ray]')")
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    base = short_drive("rain", 40, "x", seconds=8.0)
+    n = base.num_rows
+    table = pa.concat_tables([base.set_column(0, "drive", pa.array([f"car{i:02}"] * n)) for i in range(50)])
+    pq.write_table(table, logs / "day.parquet", row_group_size=n)
+    local = replay_dataset([logs], tmp_path / "local", jobs=1, progress=False)
+    on_ray = replay_dataset([logs], tmp_path / "ray", jobs=2, engine="ray", progress=False)
+    assert on_ray == local and local["drives"] == 50
+    for i in range(50):
+        same(read_drive(tmp_path / "ray", f"car{i:02}"), read_drive(tmp_path / "local", f"car{i:02}"))
+
+
+def test_the_spark_recipe(tmp_path, monkeypatch):
+    """The README's recipe: replay_table as the function of Spark's groupBy("drive").applyInArrow."""
+    pytest.importorskip("pyspark", reason="pyspark is not installed: the Spark recipe is not run")
+    import shutil
+
+    if shutil.which("java") is None:
+        pytest.skip("no Java runtime: the Spark recipe is not run")
+    from pyspark.sql import SparkSession
+
+    from streams import Replayer
+
+    monkeypatch.setenv("PYSPARK_PYTHON", sys.executable)  # Spark's Python workers: this environment's
+    log = pa.concat_tables([short_drive("rain", 41, "a", 5.0), short_drive("winter", 42, "b", 5.0)])
+    pq.write_table(log, tmp_path / "logs.parquet")
+    spark = SparkSession.builder.master("local[2]").getOrCreate()
+    try:
+        replayer = Replayer(float32=True)
+
+        def estimates(events: pa.Table) -> pa.Table:   # as in the README
+            table = replayer(events)
+            return table.set_column(3, "status", table.column("status").cast(pa.string()))
+
+        kinds = {"string": "string", "double": "double", "float": "float"}
+        schema = ", ".join(f"{f.name} {kinds.get(str(f.type), 'string')}" for f in replayer.schema)
+        rows = (spark.read.parquet(str(tmp_path / "logs.parquet")).groupBy("drive")
+                .applyInArrow(estimates, schema=schema).toArrow())
+    finally:
+        spark.stop()
+    for d in ("a", "b"):
+        got = rows.filter(pa.compute.equal(rows.column("drive"), d))
+        want = replay_table(log.filter(pa.compute.equal(log.column("drive"), d)), float32=True)
+        same(got, want.set_column(3, "status", want.column("status").cast(pa.string())))
+

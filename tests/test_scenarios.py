@@ -102,14 +102,17 @@ def test_roadbn_demo(tmp_path, capsys):
     assert 25.0 < acc_w["Camera alone"] < 85.0
     assert 80.0 < acc_w["Static BN (paper)"] < 95.0
     assert acc_w["Dynamic BN (roadbn)"] >= 95.0
-    for name in ("test-track.parquet", "test-track-truth.parquet", "estimates-camera.parquet",
-                 "estimates-static.parquet", "estimates-dynamic.parquet"):
+    names = ["test-track-3.parquet", "test-track-3-truth.parquet", "test-track-3-bus.parquet",
+             "test-track-3-estimates-camera.parquet", "test-track-3-estimates-static.parquet",
+             "test-track-3-estimates-dynamic.parquet"]
+    assert [line.split("/")[-1] for line in out.splitlines() if line.startswith("wrote ")] == names  # only these
+    for name in names:
         assert (tmp_path / name).exists(), name
     # the demo's table is roadbn evaluate's on the demo's files
     figures = {}
     for method in ("camera", "static", "dynamic"):
-        assert main(["evaluate", str(tmp_path / f"estimates-{method}.parquet"),
-                     str(tmp_path / "test-track-truth.parquet"), "--format", "json"]) == 0
+        assert main(["evaluate", str(tmp_path / f"test-track-3-estimates-{method}.parquet"),
+                     str(tmp_path / "test-track-3-truth.parquet"), "--format", "json"]) == 0
         figures[method] = json.loads(capsys.readouterr().out)["pooled"]
     assert format_table(figures) in out
 
