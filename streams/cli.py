@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import logging
 import os
 import signal
 import sys
@@ -231,7 +232,8 @@ def cmd_demo(args) -> int:
 
     config = _config(args.config)
     try:
-        result = run_demo(args.out, seed=args.seed, plot=not args.no_plot, scenario=args.scenario, config=config)
+        result = run_demo(args.out, seed=args.seed, plot=not args.no_plot, scenario=args.scenario, config=config,
+                          progress=not args.quiet)
     except ValueError as err:
         raise UsageError(str(err)) from None
     what = "The paper's test-track drive" if args.scenario == "test-track" else f"The {args.scenario} drive"
@@ -296,7 +298,8 @@ def cmd_import(args) -> int:
         if bus and not imap.bus:
             raise ImportFileError(f"{args.map}: names no [bus.COLUMN] table, so there is no bus table to write; "
                                   "leave out --bus or map the bus signals (roadbn import --example-map)")
-        result = import_files(args.logs, imap, drive=args.drive, bus=bus is not None, config=config)
+        result = import_files(args.logs, imap, drive=args.drive, bus=bus is not None, config=config,
+                              progress=not args.quiet)
     except ImportFileError as err:
         raise UsageError(str(err)) from None
     with atomic_file(out) as tmp_events:
@@ -324,9 +327,12 @@ def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
     parser.add_argument("--version", action="version", version=f"roadbn {__version__}")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-q", "--quiet", action="store_true", help="no progress bar, only warnings and errors")
+    common.add_argument("-v", "--verbose", action="store_true", help="also say what is being done (logging INFO)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    p = sub.add_parser("domain", help="the paper's model evaluation over the whole domain (section 5)",
+    p = sub.add_parser("domain", parents=[common], help="the paper's model evaluation over the whole domain (section 5)",
                        description="Average Hellinger (R, W) and Wasserstein (mu_max) distance over every "
                                    "assignment with p > 0, for every subset of the sensor groups C, T, RCS, FO.")
     p.add_argument("--out", metavar="FILE.csv", help="write the table as CSV (target, sensors, metric, value)")
@@ -335,7 +341,7 @@ def build_parser() -> argparse.ArgumentParser:
                                                        "instead of the illustrative one")
     p.set_defaults(func=cmd_domain)
 
-    p = sub.add_parser("replay", help="filter a logged drive: event log in, estimate table out",
+    p = sub.add_parser("replay", parents=[common], help="filter a logged drive: event log in, estimate table out",
                        description="Replay an event log (Parquet or Arrow IPC) through the dynamic filter, "
                                    "each drive on its own, and write the estimate table (one row per event).")
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="the event log(s): files, folders (Parquet or Arrow "
@@ -364,10 +370,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--float32", action="store_true", help="store the probabilities as float32 (half the size)")
     p.add_argument("--columns", metavar="LIST", help="keep only these posterior columns or groups, comma-separated: "
                                                      "R, W, T, P, mu, mu_stats, log_evidence or column names")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_replay)
 
-    p = sub.add_parser("simulate", help="simulate a scenario into an event log and a truth table",
+    p = sub.add_parser("simulate", parents=[common], help="simulate a scenario into an event log and a truth table",
                        description="Simulate a drive (the vehicle, its sensors and the friction observer) "
                                    "and write its event log and truth table as Parquet.")
     p.add_argument("--scenario", metavar="NAME", help="test-track, winter, rain or dropouts (see --list)")
@@ -382,7 +387,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--list", action="store_true", help="name and describe the scenarios")
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser("demo", help="the paper's experiment: simulate the test track, replay it three ways",
+    p = sub.add_parser("demo", parents=[common], help="the paper's experiment: simulate the test track, replay it three ways",
                        description="Simulate the paper's test-track drive, replay it with the camera alone, "
                                    "the paper's static network and the dynamic filter, print the paper's "
                                    "Table 7 for all three, and write the tables and a picture of the drive.")
@@ -393,7 +398,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="CAR.toml", help="simulate and replay this car and its sensors")
     p.set_defaults(func=cmd_demo)
 
-    p = sub.add_parser("import", help="turn measurement files (MDF4, BLF, ASC, CSV) into an event log and a bus table",
+    p = sub.add_parser("import", parents=[common], help="turn measurement files (MDF4, BLF, ASC, CSV) into an event log and a bus table",
                        description="Read a drive's measurement files (MDF4 with decoded channels or CAN bus "
                                    "logging, BLF and ASC CAN logs through a DBC, CSV) through a map file that "
                                    "names each sensor's and bus column's channel and its conversion, and write "
@@ -409,7 +414,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--example-map", action="store_true", help="print a complete, commented map")
     p.set_defaults(func=cmd_import)
 
-    p = sub.add_parser("evaluate", help="score an estimate table against a reference (truth) table",
+    p = sub.add_parser("evaluate", parents=[common], help="score an estimate table against a reference (truth) table",
                        description="Score the estimates of each drive on the truth table's own time grid (the "
                                    "latest estimate at or before each truth sample): the paper's Table 7 "
                                    "(accuracy and Hellinger distance of pavement and weather), mu_max's "
@@ -427,7 +432,7 @@ def build_parser() -> argparse.ArgumentParser:
                                                                        "truth's column t")
     p.set_defaults(func=cmd_evaluate)
 
-    p = sub.add_parser("calibrate", help="calibrate a car's slip stiffness from its bus signals",
+    p = sub.add_parser("calibrate", parents=[common], help="calibrate a car's slip stiffness from its bus signals",
                        description="Estimate the car's slip stiffness from a bus table of ordinary driving "
                                    "(speeding up and braking gently on a dry road, far from the limit) and write "
                                    "the configuration with it.")
@@ -438,7 +443,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-unit", choices=["s", "ms", "us", "ns"], help="the unit of integer times in column t")
     p.set_defaults(func=cmd_calibrate)
 
-    p = sub.add_parser("config", help="print the complete default configuration file (or check one)",
+    p = sub.add_parser("config", parents=[common], help="print the complete default configuration file (or check one)",
                        description="Print the configuration file of a car: every table and key with its unit, "
                                    "meaning and allowed range. With --config, the file's values resolved "
                                    "(the rest at their defaults); with --check, only validate it.")
@@ -449,9 +454,22 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _logging(level: int) -> None:
+    """roadbn's log messages (what is not a command's output) on the current stderr, at ``level``."""
+    logger = logging.getLogger("streams")
+    for handler in [h for h in logger.handlers if getattr(h, "roadbn", False)]:
+        logger.removeHandler(handler)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.roadbn = True
+    handler.setFormatter(logging.Formatter("roadbn: %(message)s"))
+    logger.addHandler(handler)
+    logger.setLevel(level)
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    _logging(logging.ERROR if args.quiet else logging.INFO if args.verbose else logging.WARNING)
     handlers = {}
     for sig in (signal.SIGTERM, signal.SIGHUP):
         try:

@@ -25,7 +25,7 @@ import pyarrow.parquet as pq
 from .baseline import CameraOnly, StaticBaseline
 from .config import load_config
 from .evaluation import evaluate
-from .files import write_table_atomic
+from .files import progress_bar, write_table_atomic
 from .filter import RoadFilter
 from .replay import replay
 from .scenarios import simulate_drive
@@ -58,7 +58,10 @@ def run_demo(out_dir, seed: int = 0, plot: bool = True, progress: bool = False,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cfg = load_config(config)
+    bar = progress_bar(2 + len(METHODS) + plot, "steps", progress, "demo")
+    bar.set_postfix_str("simulating")
     sim = simulate_drive(scenario, seed=seed, config=cfg, observer_events=False)
+    bar.update()
     truth = sim.truth
     name = f"{scenario}-{seed}"
     log_path, truth_path, bus_path = (out / f"{name}{part}.parquet" for part in ("", "-truth", "-bus"))
@@ -69,16 +72,21 @@ def run_demo(out_dir, seed: int = 0, plot: bool = True, progress: bool = False,
     estimates = {}
     for method, factory in METHODS.items():
         path = out / f"{name}-estimates-{method}.parquet"
-        replay(log_path, path, make_filter=lambda: factory(config=cfg), progress=progress, bus=bus_path,
-               config=cfg)
+        bar.set_postfix_str(f"replaying ({LABELS[method]})")
+        replay(log_path, path, make_filter=lambda: factory(config=cfg), progress=False, bus=bus_path, config=cfg)
         estimates[method] = pq.read_table(path)
         written.append(path)
+        bar.update()
+    bar.set_postfix_str("scoring")
     metrics = score(truth, estimates)
+    bar.update()
     if plot:
         from .plots import plot_drive
 
         plot_drive(truth, estimates, out / f"{name}.png", labels=LABELS,
                    title=f"roadbn demo: the {scenario} drive, seed {seed}")
         written.append(out / f"{name}.png")
+        bar.update()
+    bar.close()
     return {"metrics": metrics, "files": [str(p) for p in written]}
 

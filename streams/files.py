@@ -134,3 +134,14 @@ def write_table_atomic(table, path: Path) -> None:
     """Write an Arrow table (Parquet, or Arrow IPC by the suffix), whole or not at all."""
     with atomic_file(Path(path)) as tmp:
         write_table(table, tmp, path)
+
+
+def progress_bar(total=None, unit: str = "events", enabled: bool = True, desc: str = ""):
+    """A tqdm progress bar on stderr with rate and time left, shown only on a terminal (and when ``enabled``)."""
+    import sys
+
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit=unit, unit_scale=True, desc=desc, file=sys.stderr, leave=False,
+                disable=not (enabled and sys.stderr.isatty()), mininterval=0.5, dynamic_ncols=True)
+

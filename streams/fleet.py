@@ -23,10 +23,9 @@ redoes only the missing ones. A drive's rows equal those of
 from __future__ import annotations
 
 import glob
+import logging
 import os
 import shutil
-import sys
-import time
 import urllib.parse
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -39,9 +38,10 @@ import pyarrow.compute as pc
 import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
-from .files import OutputError, _alive
+from .files import OutputError, _alive, progress_bar
 from .replay import LogError, Replayer, parquet_options
 
+log = logging.getLogger(__name__)
 FORMATS = {".parquet": "parquet", ".arrow": "ipc", ".feather": "ipc", ".ipc": "ipc"}
 PART = "part-0.parquet"
 
@@ -56,6 +56,7 @@ class Piece:
     row_group: int | None
     drive: str | None = None
     partition: tuple = ()
+    rows: int = 0
 
 
 @dataclass
@@ -134,10 +135,12 @@ def pieces(inputs) -> list[tuple[Piece, list]]:
                              else ds.dataset(path, format="ipc").to_table(columns=["drive"]))
                     drives = list(dict.fromkeys(_drive_column(table, f"{path}" + (
                         f" (row group {g})" if g is not None else "")).to_pylist()))
-                    out.append((Piece(str(path), fmt, g, None, tuple(keys.items())), drives))
+                    out.append((Piece(str(path), fmt, g, None, tuple(keys.items()), len(table)), drives))
                 else:
                     drive = keys.get("drive", path.stem)
-                    out.append((Piece(str(path), fmt, g, drive, tuple(keys.items())), [drive]))
+                    rows = pf.metadata.row_group(g).num_rows if g is not None else ds.dataset(
+                        path, format="ipc").count_rows()
+                    out.append((Piece(str(path), fmt, g, drive, tuple(keys.items()), rows), [drive]))
         except (pa.ArrowException, OSError) as err:
             raise LogError(f"{path}: not a Parquet or Arrow IPC file, or damaged ({str(err).splitlines()[0]})") \
                 from None
@@ -298,7 +301,8 @@ def replay_dataset(inputs, out, jobs: int | None = None, resume: bool = False, b
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(todo) or 1))
     counts = {"drives": 0, "skipped": sum(len(u.drives) for u in units) - sum(
         sum(d not in skip for d in u.drives) for u in todo), "rows": 0, "events": 0}
-    bar = _Bar(sum(len(u.drives) for u in todo), progress)
+    n_drives = sum(len(u.drives) for u in todo)
+    bar = progress_bar(sum(p.rows for u in todo for p in u.pieces), "events", progress, "replay")
 
     def bus_for(unit):
         drives = set(unit.drives)
@@ -309,25 +313,27 @@ def replay_dataset(inputs, out, jobs: int | None = None, resume: bool = False, b
             counts["drives"] += 1
             counts["rows"] += rows
             counts["events"] += events
-        bar.show(counts["drives"], counts["events"])
+        bar.set_postfix_str(f"{counts['drives']:,}/{n_drives:,} drives", refresh=False)
+        bar.update(sum(events for _, _, events in result))
 
-    if engine == "ray":
-        _on_ray(todo, bus_for, str(out), skip, settings, jobs, address, tally)
-    elif jobs == 1:
-        for u in todo:
-            tally(run_unit(u, bus_for(u), str(out), skip, settings))
-    else:
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker, initargs=(settings,)) as pool:
-            futures = [pool.submit(run_unit, u, bus_for(u), str(out), skip) for u in todo]
-            try:
-                for f in futures:
-                    tally(f.result())
-            except BaseException:
-                for f in futures:
-                    f.cancel()
-                raise
-    bar.show(counts["drives"], counts["events"], final=True)
+    with bar:
+        if engine == "ray":
+            _on_ray(todo, bus_for, str(out), skip, settings, jobs, address, tally)
+        elif jobs == 1:
+            for u in todo:
+                tally(run_unit(u, bus_for(u), str(out), skip, settings))
+        else:
+            ctx = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker, initargs=(settings,)) as pool:
+                futures = [pool.submit(run_unit, u, bus_for(u), str(out), skip) for u in todo]
+                try:
+                    for f in futures:
+                        tally(f.result())
+                except BaseException:
+                    for f in futures:
+                        f.cancel()
+                    raise
+    log.info("%s drives replayed into %s, %s already there", f"{counts['drives']:,}", out, f"{counts['skipped']:,}")
     return counts
 
 
@@ -361,24 +367,3 @@ def _on_ray(todo: list, bus_for, out: str, skip: frozenset, settings: dict, jobs
     finally:
         if started:
             ray.shutdown()
-
-
-class _Bar:
-    """A progress line on a terminal: drives done of all, events, rate and time left."""
-
-    def __init__(self, total: int, enabled: bool):
-        self.total, self.enabled = total, enabled and sys.stderr.isatty()
-        self.start = self.last = time.monotonic()
-
-    def show(self, drives: int, events: int, final: bool = False):
-        now = time.monotonic()
-        if not self.enabled or (not final and now - self.last < 0.5):
-            return
-        self.last = now
-        rate = events / max(now - self.start, 1e-9)
-        left = (now - self.start) / drives * (self.total - drives) if drives else float("nan")
-        sys.stderr.write(f"\rreplay: {drives:,}/{self.total:,} drives, {events:,} events, {rate:,.0f} events/s, "
-                         f"{left:,.0f} s left   ")
-        if final:
-            sys.stderr.write("\n")
-        sys.stderr.flush()

@@ -690,15 +690,19 @@ def _bus_table(imap: ImportMap, columns: dict, drive: str, notes: list) -> pa.Ta
     return pa.table(cols)
 
 
-def import_files(paths, imap: ImportMap, drive: str | None = None, bus: bool = True, config=None) -> Imported:
-    """Read the measurement files ``paths`` (one drive, maybe split over several files) through ``imap``."""
+def import_files(paths, imap: ImportMap, drive: str | None = None, bus: bool = True, config=None,
+                 progress: bool = False) -> Imported:
+    """Read the measurement files ``paths`` (one drive, maybe split over several files) through ``imap``;
+    ``progress`` shows a bar over the map's entries on a terminal."""
     from .config import load_config
+    from .files import progress_bar
 
     paths = [Path(p) for p in paths]
     if not paths:
         raise ImportFileError("no measurement file given")
     config = load_config(config)
     sources = []
+    bar = progress_bar(len(imap.sensors) + (len(imap.bus) if bus else 0), "channels", progress, "import")
     try:
         for p in paths:
             sources.append(open_source(p, imap))
@@ -721,6 +725,7 @@ def import_files(paths, imap: ImportMap, drive: str | None = None, bus: bool = T
         notes, counts = [], {}
         parts = []
         for entry in imap.sensors:
+            bar.update()
             if entry.name == "camera":
                 t, value, scores = _camera(entry, sources, offsets, can, notes)
             else:
@@ -734,12 +739,14 @@ def import_files(paths, imap: ImportMap, drive: str | None = None, bus: bool = T
         if bus and imap.bus:
             columns = {}
             for entry in imap.bus:
+                bar.update()
                 t, raw = _samples(sources, offsets, entry.channel, entry.key, can)
                 columns[entry.name] = (t, entry.convert(_numeric(raw, entry.key, entry.channel)))
             drive_id = drive or paths[0].stem
             bus_table = _bus_table(imap, columns, drive_id, notes)
             counts["bus rows"] = bus_table.num_rows
     finally:
+        bar.close()
         for s in sources:
             s.close()
     drive_id = drive or paths[0].stem

@@ -26,8 +26,6 @@ The output appears whole or not at all (:mod:`streams.files`).
 from __future__ import annotations
 
 import math
-import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -37,7 +35,7 @@ import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
 from .bus import OBSERVER_RESET, SILENT
-from .files import OutputError, check_output, commit, temp_beside
+from .files import OutputError, check_output, commit, progress_bar, temp_beside
 from .filter import SENSORS, RoadFilter, mu_intervals, mu_means, valid_mask
 
 STATES = {"R": ("asphalt", "concrete", "cobblestone"), "W": ("dry", "wet", "snow"),
@@ -590,30 +588,6 @@ class _Writer:
             self.tmp.unlink(missing_ok=True)
 
 
-class _Progress:
-    """A progress line on a terminal (stderr), at most every half second."""
-
-    def __init__(self, total: int | None, enabled: bool):
-        self.total = total
-        self.enabled = enabled and sys.stderr.isatty()
-        self.last = 0.0
-        self.done = 0
-
-    def show(self, done: int, final: bool = False):
-        self.done = done
-        if not self.enabled:
-            return
-        now = time.monotonic()
-        if not final and now - self.last < 0.5:
-            return
-        self.last = now
-        frac = f" {100 * done / self.total:5.1f} %" if self.total else ""
-        sys.stderr.write(f"\rreplay: {done:,} events{frac}")
-        if final:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-
-
 def _runs(drives: list):
     """(drive, start, end) of each run of consecutive rows of one drive."""
     start = 0
@@ -867,11 +841,13 @@ def replay(log, out, every: float | None = None, make_filter=None, progress: boo
     ok = False
     try:
         _, total, _ = _open(log)
-        bar = _Progress(total, progress)
-        for batch in _estimates(log, bus, cfg, schema, make_filter, every, max_gap, time_unit, bus_time_unit,
-                                bar.show):
-            writer.write(batch)
-        bar.show(bar.done, final=True)
+        with progress_bar(total, "events", progress, "replay") as bar:
+            def shown(done):
+                bar.update(done - bar.n)
+
+            for batch in _estimates(log, bus, cfg, schema, make_filter, every, max_gap, time_unit, bus_time_unit,
+                                    shown):
+                writer.write(batch)
         ok = True
     except OSError as err:
         raise OutputError(f"{out}: cannot be written ({err.strerror or err})") from None
