@@ -186,3 +186,24 @@ def test_the_spark_recipe(tmp_path, monkeypatch):
         want = replay_table(log.filter(pa.compute.equal(log.column("drive"), d)), float32=True)
         same(got, want.set_column(3, "status", want.column("status").cast(pa.string())))
 
+
+
+def test_bus_datasets_run_the_observer_per_drive(tmp_path):
+    logs, buses = tmp_path / "logs", tmp_path / "bus"
+    logs.mkdir()
+    buses.mkdir()
+    want = {}
+    for i, name in enumerate(("p", "q")):
+        sim = simulate_drive("rain", seed=50 + i, observer_events=False)
+        log = sim.log.filter(pa.compute.less(sim.log.column("t"), 25.0))
+        bus = sim.bus.filter(pa.compute.less(sim.bus.column("t"), 25.0))
+        log = log.set_column(0, "drive", pa.array([name] * log.num_rows))
+        bus = bus.set_column(0, "drive", pa.array([name] * bus.num_rows))
+        pq.write_table(log, logs / f"{name}.parquet")
+        pq.write_table(bus, buses / f"{name}.parquet", row_group_size=1000)
+        want[name] = replay_table(log, bus=bus)
+    assert main(["replay", str(logs), "--bus", str(buses), "-o", str(tmp_path / "est"), "--jobs", "1", "-q"]) == 0
+    for name, table in want.items():
+        got = read_drive(tmp_path / "est", name)
+        assert "friction_observer" in got.column("sensor").to_pylist()
+        same(got, table.drop_columns(["drive"]))
