@@ -308,8 +308,7 @@ def cmd_import(args) -> int:
             with atomic_file(bus) as tmp_bus:
                 write_table(result.bus, tmp_bus, bus)
     counts = ", ".join(f"{k} {v:,}" for k, v in result.counts.items() if k != "bus rows")
-    print(f"drive {result.events.column('drive')[0] if result.events.num_rows else args.drive!s}: "
-          f"{result.events.num_rows:,} events ({counts})")
+    print(f"drive {result.drive}: {result.events.num_rows:,} events ({counts or 'no sensors mapped'})")
     for note in result.notes:
         print(f"note: {note}")
     if imap.bus and not bus:

@@ -50,6 +50,7 @@ import io
 import json
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
@@ -106,6 +107,7 @@ class Evaluation:
     pooled: dict
     notes: list[str] = field(default_factory=list)
     scored: dict[str, Scored] = field(default_factory=dict, repr=False)
+    hold: float = HOLD
 
     def rows(self) -> list[tuple[str, dict]]:
         return list(self.drives.items()) + ([(POOLED, self.pooled)] if len(self.drives) > 1 else [])
@@ -205,12 +207,13 @@ def figures(parts: list[Scored], hold: float = HOLD) -> dict:
         fig[f"delay_{var}_max"] = float(found.max()) if len(found) else None
         if var == "R":
             fig["pavement_samples"] = int(keep.sum())
-    if "mu" in parts[0].true and "mu" in parts[0].post:
+    if "mu" in parts[0].true:
         known = [np.isfinite(p.true["mu"]) for p in parts]
         mu = np.concatenate([p.true["mu"][k] for p, k in zip(parts, known)])
-        post = np.concatenate([p.post["mu"][k] for p, k in zip(parts, known)])
-        fig["wasserstein_mu"] = _mean(wasserstein(post, mu_class(mu)))
-        if "lo" in parts[0].post:
+        if "mu" in parts[0].post:
+            post = np.concatenate([p.post["mu"][k] for p, k in zip(parts, known)])
+            fig["wasserstein_mu"] = _mean(wasserstein(post, mu_class(mu)))
+        if "lo" in parts[0].post and "hi" in parts[0].post:
             lo = np.concatenate([p.post["lo"][k] for p, k in zip(parts, known)])
             hi = np.concatenate([p.post["hi"][k] for p, k in zip(parts, known)])
             fig["coverage_mu90"] = _mean((mu >= lo) & (mu <= hi))
@@ -293,12 +296,25 @@ def _estimate_posteriors(table: pa.Table) -> tuple[dict, list[str]]:
     return post, missing
 
 
+def _read_estimates(path: Path) -> pa.Table:
+    """An estimate table file, or a dataset folder partitioned by drive (``roadbn replay ... -o FOLDER``)."""
+    if not path.is_dir():
+        return read_table(path)
+    import pyarrow.dataset as ds
+
+    try:
+        return ds.dataset(path, format="parquet", partitioning=ds.partitioning(
+            pa.schema([("drive", pa.string())]), flavor="hive")).to_table()
+    except (pa.ArrowException, OSError) as err:
+        raise EvaluationError(f"{path}: not a dataset of estimate tables ({str(err).splitlines()[0]})") from None
+
+
 def evaluate(estimates, truth, time_unit: str | None = None, hold: float = HOLD) -> Evaluation:
     """Score ``estimates`` (an estimate table: a path or a ``pyarrow.Table``) against ``truth`` (a truth
     table: a path or a table); ``time_unit`` is the unit of integer times in the truth's ``t``."""
     est_path, truth_path = ("estimates" if isinstance(estimates, pa.Table) else estimates,
                             "truth" if isinstance(truth, pa.Table) else truth)
-    est = estimates if isinstance(estimates, pa.Table) else read_table(estimates)
+    est = estimates if isinstance(estimates, pa.Table) else _read_estimates(Path(estimates))
     ref = truth if isinstance(truth, pa.Table) else read_table(truth)
     for path, table in ((est_path, est), (truth_path, ref)):
         if "t" not in table.column_names:
@@ -316,6 +332,10 @@ def evaluate(estimates, truth, time_unit: str | None = None, hold: float = HOLD)
     t_true, t_est = _seconds(ref, truth_path, time_unit), _seconds(est, est_path, None)
     d_true, d_est = _drives(ref, truth_path), _drives(est, est_path)
     post_all, missing = _estimate_posteriors(est)
+    belief = np.ones(est.num_rows, bool)
+    for key in ("R", "W", "mu"):
+        if key in post_all:
+            belief &= np.isfinite(post_all[key]).all(axis=1)
     for key in missing:
         notes.append(f"the estimates have no {'mu_max interval' if key in ('lo', 'hi') else key} posterior "
                      "columns: their figures are not computed")
@@ -334,6 +354,7 @@ def evaluate(estimates, truth, time_unit: str | None = None, hold: float = HOLD)
             notes.append(f"drive {drive!r}: no estimates; its {len(rows):,} truth samples are not scored")
             continue
         er = er[np.argsort(t_est[er], kind="stable")]
+        er = er[belief[er]]  # a row without a belief (NaN probabilities) scores nothing
         k = np.searchsorted(t_est[er], t_true[rows], side="right") - 1
         ok = k >= 0
         if not ok.all():
@@ -349,7 +370,7 @@ def evaluate(estimates, truth, time_unit: str | None = None, hold: float = HOLD)
         raise EvaluationError(f"{truth_path}: no drive of the truth has estimates in {est_path} "
                               f"(truth drives {sorted(set(d_true))[:5]}, estimate drives {est_drives[:5]})")
     per_drive = {d: figures([s], hold) for d, s in scored.items()}
-    return Evaluation(per_drive, figures(list(scored.values()), hold), notes, scored)
+    return Evaluation(per_drive, figures(list(scored.values()), hold), notes, scored, hold)
 
 
 # --- output ---------------------------------------------------------------------------------------------
@@ -379,7 +400,7 @@ def format_text(ev: Evaluation) -> str:
         for name, fig in rows:
             out.append(f"{name:{width}}" + "".join(f"{_cell(fig[k], pct):>13}" for _, k, pct in cols))
         out.append("")
-    out.append(f"detection (arg-max right for {HOLD:g} s after a change of the truth)")
+    out.append(f"detection (arg-max right for {ev.hold:g} s after a change of the truth)")
     out.append(f"{'drive':{width}}" + "".join(f"{h:>13}" for h in ("W changes", "W median s", "W max s",
                                                                     "R changes", "R median s", "R max s")))
     for name, fig in rows:

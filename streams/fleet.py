@@ -27,14 +27,13 @@ import logging
 import os
 import shutil
 import urllib.parse
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import multiprocessing
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
 import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
@@ -48,14 +47,13 @@ PART = "part-0.parquet"
 
 @dataclass(frozen=True)
 class Piece:
-    """A Parquet row group (``row_group``) or a whole Arrow IPC file (``row_group`` None) of an input;
-    ``drive`` is the drive of every row where the piece has no drive column."""
+    """A Parquet row group (``row_group``) or a whole Arrow IPC file (``row_group`` None) of an input, of
+    ``rows`` rows; ``drive`` is the drive of every row where the piece has no drive column."""
 
     path: str
     fmt: str
     row_group: int | None
     drive: str | None = None
-    partition: tuple = ()
     rows: int = 0
 
 
@@ -67,10 +65,9 @@ class Unit:
     pieces: list = field(default_factory=list)
 
 
-def expand(inputs) -> list[tuple[Path, Path | None]]:
-    """Every data file of ``inputs`` (files, folders, globs) in order, with the folder it was found under
-    (for its partition keys), or None."""
-    out = []
+def expand(inputs) -> list[Path]:
+    """Every data file of ``inputs`` (files, folders, globs) in order, each once, as absolute paths."""
+    out, seen = [], set()
     for item in inputs:
         item = str(item)
         matches = sorted(glob.glob(item, recursive=True)) if glob.has_magic(item) else [item]
@@ -83,25 +80,26 @@ def expand(inputs) -> list[tuple[Path, Path | None]]:
                                and not any(part.startswith((".", "_")) for part in f.relative_to(p).parts))
                 if not files:
                     raise LogError(f"{p}: a folder without Parquet or Arrow files")
-                out += [(f, p) for f in files]
             elif p.is_file():
                 if p.suffix.lower() not in FORMATS:
                     raise LogError(f"{p}: not a Parquet or Arrow file (by its name: {', '.join(FORMATS)})")
-                out.append((p, None))
+                files = [p]
             else:
                 raise LogError(f"{p}: no such file or folder")
+            for f in files:
+                f = f.resolve()
+                if f not in seen:  # a file named twice (a folder and a glob) is read once
+                    seen.add(f)
+                    out.append(f)
     return out
 
 
-def _partition_keys(path: Path, base: Path | None) -> dict:
-    if base is None:
-        return {}
-    keys = {}
-    for part in path.relative_to(base).parts[:-1]:
-        if "=" in part:
-            k, v = part.split("=", 1)
-            keys[k] = urllib.parse.unquote(v)
-    return keys
+def _drive_key(path: Path) -> str | None:
+    """The drive of a file in a hive partition folder ``drive=ID`` (the innermost), or None."""
+    for part in reversed(path.parts[:-1]):
+        if part.startswith("drive="):
+            return urllib.parse.unquote(part[len("drive="):])
+    return None
 
 
 def _drive_column(table: pa.Table, where: str) -> pa.ChunkedArray:
@@ -116,11 +114,12 @@ def _drive_column(table: pa.Table, where: str) -> pa.ChunkedArray:
 
 
 def pieces(inputs) -> list[tuple[Piece, list]]:
-    """Every piece of the inputs with the drives it holds (in order of first appearance)."""
-    out = []
-    for path, base in expand(inputs):
+    """Every piece of the inputs with the drives it holds (in order of first appearance). A file without
+    a drive column or a ``drive=`` folder is one drive named after the file; two such files of one name
+    are refused (their rows would be taken for one drive)."""
+    out, named = [], {}
+    for path in expand(inputs):
         fmt = FORMATS[path.suffix.lower()]
-        keys = _partition_keys(path, base)
         try:
             if fmt == "parquet":
                 pf = pq.ParquetFile(path)
@@ -135,12 +134,18 @@ def pieces(inputs) -> list[tuple[Piece, list]]:
                              else ds.dataset(path, format="ipc").to_table(columns=["drive"]))
                     drives = list(dict.fromkeys(_drive_column(table, f"{path}" + (
                         f" (row group {g})" if g is not None else "")).to_pylist()))
-                    out.append((Piece(str(path), fmt, g, None, tuple(keys.items()), len(table)), drives))
+                    out.append((Piece(str(path), fmt, g, None, len(table)), drives))
                 else:
-                    drive = keys.get("drive", path.stem)
+                    drive = _drive_key(path)
+                    if drive is None:
+                        drive = path.stem
+                        other = named.setdefault(drive, path)
+                        if other != path:
+                            raise LogError(f"{path}: has no drive column and no drive= folder, and neither has "
+                                           f"{other}: both would be drive {drive!r}; give them drive ids")
                     rows = pf.metadata.row_group(g).num_rows if g is not None else ds.dataset(
                         path, format="ipc").count_rows()
-                    out.append((Piece(str(path), fmt, g, drive, tuple(keys.items()), rows), [drive]))
+                    out.append((Piece(str(path), fmt, g, drive, rows), [drive]))
         except (pa.ArrowException, OSError) as err:
             raise LogError(f"{path}: not a Parquet or Arrow IPC file, or damaged ({str(err).splitlines()[0]})") \
                 from None
@@ -191,12 +196,17 @@ def read_piece(piece: Piece) -> pa.Table:
     return table
 
 
-def _rows_of(pieces_: list, drive: str) -> pa.Table | None:
-    tables = [t.filter(pc.equal(t.column("drive"), drive)) for t in pieces_]
+def _by_drive(tables: list) -> dict:
+    """The rows of ``tables`` (in order) by drive, each drive's rows in input order."""
     tables = [t for t in tables if t.num_rows]
     if not tables:
-        return None
-    return pa.concat_tables(tables, promote_options="permissive")
+        return {}
+    table = pa.concat_tables(tables, promote_options="permissive")
+    ids = table.column("drive").to_numpy(zero_copy_only=False)
+    names, codes = np.unique(ids, return_inverse=True)
+    order = np.argsort(codes, kind="stable")
+    bounds = np.searchsorted(codes[order], np.arange(len(names) + 1))
+    return {str(names[k]): table.take(order[bounds[k]:bounds[k + 1]]) for k in range(len(names))}
 
 
 def drive_folder(out: Path, drive: str) -> Path:
@@ -235,7 +245,7 @@ def write_drive(out: Path, drive: str, table: pa.Table) -> None:
         with open(tmp / PART, "rb") as fh:
             os.fsync(fh.fileno())
         if final.exists():  # a rerun without resume: the new rows replace the old
-            old = out / f".{final.name}.{os.getpid()}.old.tmp"
+            old = out / f".{final.name}.old.{os.getpid()}.tmp"
             final.rename(old)
             tmp.rename(final)
             shutil.rmtree(old, ignore_errors=True)
@@ -252,27 +262,43 @@ def write_drive(out: Path, drive: str, table: pa.Table) -> None:
 _WORKER: dict = {}
 
 
+def _digest(settings: dict) -> tuple:
+    return tuple((k, v.digest() if hasattr(v, "digest") else v) for k, v in sorted(settings.items()))
+
+
 def _init_worker(settings: dict) -> None:
+    """A worker's Replayer, built once (the model is then cached in the process)."""
     _WORKER["replayer"] = Replayer(**settings)
+    _WORKER["settings"], _WORKER["digest"] = settings, _digest(settings)
 
 
-def run_unit(unit: Unit, bus_pieces: list, out: str, skip: frozenset, settings: dict | None = None) -> list:
-    """Replay a unit's drives (except ``skip``) and write each; returns (drive, rows, events) per drive."""
-    replayer = _WORKER.get("replayer") if settings is None else Replayer(**settings)
-    tables = [read_piece(p) for p in unit.pieces]
-    buses = [read_piece(p) for p in bus_pieces]
+def run_unit(unit: Unit, bus_pieces: list, out: str) -> list:
+    """Replay a unit's drives and write each (in a worker: its Replayer from :func:`_init_worker`); returns
+    (drive, rows, events) per drive."""
+    replayer = _WORKER["replayer"]
+    events = _by_drive([read_piece(p) for p in unit.pieces])
+    buses = _by_drive([read_piece(p) for p in bus_pieces])
     done = []
     for drive in unit.drives:
-        if drive in skip:
+        if drive not in events:
             continue
-        events = _rows_of(tables, drive)
-        if events is None:
-            continue
-        bus = _rows_of(buses, drive) if buses else None
-        est = replayer(events, bus=bus)
+        est = replayer(events[drive], bus=buses.get(drive))
         write_drive(Path(out), drive, est)
-        done.append((drive, est.num_rows, events.num_rows))
+        done.append((drive, est.num_rows, events[drive].num_rows))
     return done
+
+
+def _settings_of(out: Path, schema: pa.Schema) -> None:
+    """Refuse to resume into a folder whose drives were computed with other settings."""
+    for folder in sorted(out.glob("drive=*")):
+        if (folder / PART).is_file():
+            have = pq.read_schema(folder / PART)
+            want = schema.remove(schema.get_field_index("drive"))
+            meta = have.metadata or {}
+            if not have.equals(want) or meta.get(b"roadbn.config") != schema.metadata[b"roadbn.config"]:
+                raise LogError(f"{out}: its drives were computed with another configuration or other columns "
+                               f"({folder.name}); resume with the same settings, or replay into another folder")
+            return
 
 
 def replay_dataset(inputs, out, jobs: int | None = None, resume: bool = False, bus=None, progress: bool = True,
@@ -281,26 +307,53 @@ def replay_dataset(inputs, out, jobs: int | None = None, resume: bool = False, b
     core), or on a Ray cluster (``engine="ray"``: the cluster at ``address``, or a local one of ``jobs``
     workers); ``settings`` as :class:`~streams.replay.Replayer`'s. Returns counts: drives, skipped, rows,
     events."""
+    from .config import ConfigError, load_config
+    from .files import OutputPathError
+
     if engine not in ("local", "ray"):
         raise LogError(f"--engine must be local or ray, got {engine!r}")
     if address is not None and engine != "ray":
         raise LogError("--address is the Ray cluster's: give it with --engine ray")
-    out = Path(out)
+    if jobs is not None and jobs < 1:
+        raise LogError(f"--jobs must be at least 1, got {jobs}")
+    out = Path(out).resolve()
     if out.exists() and not out.is_dir():
-        raise LogError(f"{out}: is a file; a dataset of many drives goes into a folder")
+        raise LogError(f"{out}: is a file; several inputs or a folder of them replay into a folder")
     if out.suffix and not out.exists():
         raise LogError(f"{out}: ends like a file; several inputs or a folder of them replay into a folder "
                        "(give -o a name without a suffix)")
-    Replayer(**settings)  # the settings are checked before anything is read or written
-    units = plan(pieces(inputs))
-    bus_found = pieces(bus if isinstance(bus, (list, tuple)) else [bus]) if bus is not None else []
-    out.mkdir(parents=True, exist_ok=True)
-    remove_stale(out)
-    skip = frozenset(done_drives(out)) if resume else frozenset()
-    todo = [u for u in units if any(d not in skip for d in u.drives)]
+    try:  # the workers get the configuration itself, not a path they might not see
+        settings["config"] = load_config(settings.get("config"))
+    except ConfigError as err:
+        raise LogError(str(err)) from None
+    schema = Replayer(**settings).schema  # the settings are checked before anything is read or written
+    for item in inputs:
+        folder = Path(item).resolve()
+        if folder.is_dir() and out.is_relative_to(folder):
+            raise LogError(f"{out}: the output folder is inside the input folder {folder} (the next run would read "
+                           "the estimates as events); give an output folder outside the inputs")
+    found = pieces(inputs)
+    for piece, _ in found:
+        if Path(piece.path).is_relative_to(out):
+            raise LogError(f"{piece.path}: is inside the output folder {out}; give an output folder outside the inputs")
+    units = plan(found)
+    bus_found = _bus_pieces(bus, units) if bus is not None else []
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        remove_stale(out)
+        done = done_drives(out) if resume else set()
+    except OSError as err:
+        raise OutputPathError(f"{out}: cannot be used as the output folder ({err.strerror or err})") from None
+    if done:
+        _settings_of(out, schema)
+    todo = []
+    for u in units:
+        left = [d for d in u.drives if d not in done]
+        if left:
+            todo.append(Unit(left, u.pieces))
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(todo) or 1))
-    counts = {"drives": 0, "skipped": sum(len(u.drives) for u in units) - sum(
-        sum(d not in skip for d in u.drives) for u in todo), "rows": 0, "events": 0}
+    counts = {"drives": 0, "skipped": sum(len(u.drives) for u in units) - sum(len(u.drives) for u in todo),
+              "rows": 0, "events": 0}
     n_drives = sum(len(u.drives) for u in todo)
     bar = progress_bar(sum(p.rows for u in todo for p in u.pieces), "events", progress, "replay")
 
@@ -318,36 +371,60 @@ def replay_dataset(inputs, out, jobs: int | None = None, resume: bool = False, b
 
     with bar:
         if engine == "ray":
-            _on_ray(todo, bus_for, str(out), skip, settings, jobs, address, tally)
+            _on_ray(todo, bus_for, str(out), settings, jobs, address, tally)
         elif jobs == 1:
+            _init_worker(settings)
             for u in todo:
-                tally(run_unit(u, bus_for(u), str(out), skip, settings))
+                tally(run_unit(u, bus_for(u), str(out)))
         else:
             ctx = multiprocessing.get_context("spawn")
             with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker, initargs=(settings,)) as pool:
-                futures = [pool.submit(run_unit, u, bus_for(u), str(out), skip) for u in todo]
+                futures = [pool.submit(run_unit, u, bus_for(u), str(out)) for u in todo]
                 try:
-                    for f in futures:
+                    for f in as_completed(futures):
                         tally(f.result())
                 except BaseException:
                     for f in futures:
                         f.cancel()
                     raise
+    if not counts["drives"] and not counts["skipped"]:
+        log.warning("the inputs hold no events: no drive was written")
     log.info("%s drives replayed into %s, %s already there", f"{counts['drives']:,}", out, f"{counts['skipped']:,}")
     return counts
 
 
-def _ray_unit(unit: Unit, bus_pieces: list, out: str, skip: frozenset, settings: dict) -> list:
+def _bus_pieces(bus, units: list) -> list:
+    """The bus dataset's pieces with their drives; a bus table without drive ids serves a fleet of one
+    drive (as in the replay of one file), and drives with bus samples but no events are named."""
+    found = pieces(bus if isinstance(bus, (list, tuple)) else [bus])
+    drives = [d for u in units for d in u.drives]
+    out = []
+    for piece, ds_ in found:
+        if piece.drive is not None and _drive_key(Path(piece.path)) is None and piece.drive not in drives:
+            if len(drives) != 1:
+                raise LogError(f"{piece.path}: the bus table has no drive column, and the events hold "
+                               f"{len(drives)} drives; give the bus rows their drive ids")
+            piece = Piece(piece.path, piece.fmt, piece.row_group, drives[0], piece.rows)
+            ds_ = [drives[0]]
+        out.append((piece, ds_))
+    orphans = sorted({d for _, ds_ in out for d in ds_} - set(drives))
+    if orphans:
+        log.warning("bus samples of %d drive(s) without events are not replayed: %s", len(orphans),
+                    ", ".join(orphans[:5]))
+    return out
+
+
+def _ray_unit(unit: Unit, bus_pieces: list, out: str, settings: dict) -> list:
     """:func:`run_unit` in a Ray worker, its Replayer built once per worker process."""
-    if _WORKER.get("settings") != settings:
+    if _WORKER.get("settings") is not settings and _WORKER.get("digest") != _digest(settings):
         _init_worker(settings)
-        _WORKER["settings"] = settings
-    return run_unit(unit, bus_pieces, out, skip)
+    return run_unit(unit, bus_pieces, out)
 
 
-def _on_ray(todo: list, bus_for, out: str, skip: frozenset, settings: dict, jobs: int, address, tally) -> None:
-    """The units as Ray tasks: on the cluster at ``address`` (its workers must see ``out``, a shared
-    folder), or on a local cluster of ``jobs`` workers started (and stopped) here."""
+def _on_ray(todo: list, bus_for, out: str, settings: dict, jobs: int, address, tally) -> None:
+    """The units as Ray tasks: on the cluster at ``address`` (its workers must see the inputs and ``out``,
+    a shared folder), or on a local cluster of ``jobs`` workers started (and stopped) here. A failed task
+    cancels the rest and raises its own error."""
     try:
         import ray
     except ImportError:
@@ -360,10 +437,19 @@ def _on_ray(todo: list, bus_for, out: str, skip: frozenset, settings: dict, jobs
                  log_to_driver=False, logging_level="ERROR")
     try:
         task = ray.remote(_ray_unit)
-        pending = [task.remote(u, bus_for(u), out, skip, settings) for u in todo]
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            tally(ray.get(ready[0]))
+        shared = ray.put(settings)
+        pending = [task.remote(u, bus_for(u), out, shared) for u in todo]
+        try:
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=1)
+                tally(ray.get(ready[0]))
+        except ray.exceptions.RayTaskError as err:
+            for ref in pending:
+                ray.cancel(ref)
+            cause = getattr(err, "cause", None)
+            if isinstance(cause, Exception):
+                raise cause from None
+            raise LogError(str(err).strip().splitlines()[-1]) from None
     finally:
         if started:
             ray.shutdown()

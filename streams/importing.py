@@ -245,9 +245,9 @@ def load_map(source) -> ImportMap:
         if name not in SENSORS:
             _fail(f"{where}: [sensors.{name}]", f"unknown sensor; roadbn's sensors are {', '.join(SENSORS)}")
         out.sensors.append(_entry("sensors", name, spec, where))
-    bus = dict(doc.get("bus", {}))
-    if not isinstance(bus, dict):
+    if not isinstance(doc.get("bus", {}), dict):
         _fail(f"{where}: bus", "must be a table of [bus.COLUMN] tables")
+    bus = dict(doc.get("bus", {}))
     if "clock" in bus:
         out.clock = _string(bus.pop("clock"), f"{where}: [bus] clock")
     if "max_hold" in bus:
@@ -293,9 +293,6 @@ def load_map(source) -> ImportMap:
 
 class _Missing(Exception):
     """A channel that a file does not hold (the caller names the map key)."""
-
-    def __init__(self, message: str):
-        super().__init__(message)
 
 
 @dataclass
@@ -593,6 +590,7 @@ def open_source(path, imap: ImportMap) -> _Source:
 class Imported:
     """The event log and the bus table of one drive, with a summary of what was read."""
 
+    drive: str
     events: pa.Table
     bus: pa.Table | None
     counts: dict
@@ -606,14 +604,12 @@ def _samples(sources: list[_Source], offsets: list[float], channel: str, key: st
     for src, off in zip(sources, offsets):
         try:
             t, v = src.channel(channel, can)
-        except _Missing as err:
-            raise ImportFileError(f"map key {key}: channel {channel!r}: {err}") from None
-        except ImportFileError as err:
+        except (_Missing, ImportFileError) as err:
             raise ImportFileError(f"map key {key}: channel {channel!r}: {err}") from None
         ts.append(np.asarray(t, np.float64) + off)
         vs.append(np.asarray(v))
     t = np.concatenate(ts)
-    v = np.concatenate(vs) if vs[0].dtype != object else np.array([x for a in vs for x in a], dtype=object)
+    v = np.concatenate(vs)
     order = np.argsort(t, kind="stable")
     return t[order], v[order]
 
@@ -651,15 +647,22 @@ def _camera(entry: Entry, sources, offsets, can, notes) -> tuple:
         total = scores.sum(axis=1, keepdims=True)
         with np.errstate(invalid="ignore", divide="ignore"):
             scores = np.where(total > 0, scores / total, scores)  # quantised on the bus, they rarely sum to 1
+        value = None  # the scores are the reading (a frame is a label or scores, not both)
     return t, value if value is not None else np.full(len(t), math.nan), scores
 
 
-def _rcs(entry: Entry, raw: np.ndarray, thresholds) -> np.ndarray:
+def _rcs(entry: Entry, raw: np.ndarray, thresholds, notes: list) -> np.ndarray:
     if entry.levels is None:
         return entry.convert(raw)
     # each coded class as a raw level inside its band of the configured thresholds
     level_of = {float(c): lv for c, lv in zip(entry.levels, (0.0, float(thresholds[0]), float(thresholds[1])))}
-    return np.array([level_of.get(float(x), math.nan) for x in raw.tolist()])
+    out = np.array([level_of.get(float(x), math.nan) for x in raw.tolist()])
+    unknown = np.isnan(out)
+    if unknown.any():
+        seen = sorted({f"{x:g}" for x in raw[unknown].tolist()})[:5]
+        notes.append(f"{entry.key}: {int(unknown.sum()):,} samples with a value that is none of the map's levels "
+                     f"({', '.join(seen)}): written as null, replay rejects them")
+    return out
 
 
 def _bus_table(imap: ImportMap, columns: dict, drive: str, notes: list) -> pa.Table:
@@ -701,6 +704,7 @@ def import_files(paths, imap: ImportMap, drive: str | None = None, bus: bool = T
     if not paths:
         raise ImportFileError("no measurement file given")
     config = load_config(config)
+    drive_id = drive or paths[0].stem
     sources = []
     bar = progress_bar(len(imap.sensors) + (len(imap.bus) if bus else 0), "channels", progress, "import")
     try:
@@ -731,7 +735,8 @@ def import_files(paths, imap: ImportMap, drive: str | None = None, bus: bool = T
             else:
                 t, raw = _samples(sources, offsets, entry.channel, entry.key, can)
                 raw = _numeric(raw, entry.key, entry.channel)
-                value = _rcs(entry, raw, config.rcs_thresholds) if entry.name.startswith("rcs") else entry.convert(raw)
+                value = (_rcs(entry, raw, config.rcs_thresholds, notes) if entry.name.startswith("rcs")
+                         else entry.convert(raw))
                 scores = None
             counts[entry.name] = len(t)
             parts.append((t, entry.name, value, scores))
@@ -742,18 +747,18 @@ def import_files(paths, imap: ImportMap, drive: str | None = None, bus: bool = T
                 bar.update()
                 t, raw = _samples(sources, offsets, entry.channel, entry.key, can)
                 columns[entry.name] = (t, entry.convert(_numeric(raw, entry.key, entry.channel)))
-            drive_id = drive or paths[0].stem
             bus_table = _bus_table(imap, columns, drive_id, notes)
             counts["bus rows"] = bus_table.num_rows
     finally:
         bar.close()
         for s in sources:
             s.close()
-    drive_id = drive or paths[0].stem
-    return Imported(_event_table(parts, drive_id), bus_table, counts, notes, t0)
+    return Imported(drive_id, _event_table(parts, drive_id, t0), bus_table, counts, notes, t0)
 
 
-def _event_table(parts: list, drive: str) -> pa.Table:
+def _event_table(parts: list, drive: str, start: float | None) -> pa.Table:
+    """The event log, in time order; its schema metadata holds the recording's start (``roadbn.start``,
+    seconds since the epoch) when the files have one, so that ``t`` can be put back on the wall clock."""
     if not parts:
         t = np.empty(0)
         sensors, values, scores = [], np.empty(0), []
@@ -763,13 +768,14 @@ def _event_table(parts: list, drive: str) -> pa.Table:
         values = np.concatenate([p[2] for p in parts])
         scores = [row for p in parts for row in (p[3].tolist() if p[3] is not None else [None] * len(p[0]))]
     order = np.argsort(t, kind="stable")
+    meta = {"roadbn.start": repr(start)} if start is not None else None
     return pa.table({
         "drive": pa.array([drive] * len(t), pa.string()),
         "t": pa.array(t[order], pa.float64()),
         "sensor": pa.array([sensors[i] for i in order.tolist()], pa.string()).dictionary_encode(),
         "value": pa.array(values[order], pa.float64(), mask=np.isnan(values[order])),
         "scores": pa.array([scores[i] for i in order.tolist()], pa.list_(pa.float32())),
-    })
+    }, metadata=meta)
 
 
 EXAMPLE_MAP = '''\

@@ -126,7 +126,7 @@ def _open(path, columns: list | None = None):
     """(schema, number of rows or None, iterator of record batches of ``columns``, default all) of a file or
     a :class:`_Table`."""
     if isinstance(path, _Table):
-        table = path.table.select(columns) if columns else path.table
+        table = path.table.select([c for c in columns if c in path.table.column_names]) if columns else path.table
         return path.table.schema, table.num_rows, iter(table.to_batches(max_chunksize=IN_BATCH))
     if path.is_dir():
         raise LogError(f"{path}: is a folder, not an event log file")

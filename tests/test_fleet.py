@@ -14,7 +14,7 @@ import pytest
 
 from streams.cli import main
 from streams.fleet import Piece, plan, replay_dataset
-from streams.replay import replay_table
+from streams.replay import LogError, replay_table
 from streams.scenarios import simulate_drive
 
 
@@ -207,3 +207,42 @@ def test_bus_datasets_run_the_observer_per_drive(tmp_path):
         got = read_drive(tmp_path / "est", name)
         assert "friction_observer" in got.column("sensor").to_pylist()
         same(got, table.drop_columns(["drive"]))
+
+
+def test_drive_folders_named_files_and_overlaps(fleet, tmp_path, capsys):
+    root, logs, drives = fleet
+    # a glob into a hive partition keeps the partition's drive
+    counts = replay_dataset([str(logs / "more" / "*" / "*.parquet")], tmp_path / "a", jobs=1, progress=False)
+    assert counts["drives"] == 1 and (tmp_path / "a" / "drive=x%207" / "part-0.parquet").exists()
+    # two files of one name, neither with a drive id, would be one drive: refused
+    for sub in ("one", "two"):
+        (tmp_path / sub).mkdir()
+        pq.write_table(drives["r1"].drop_columns(["drive"]), tmp_path / sub / "log.parquet")
+    with pytest.raises(LogError, match="both would be drive 'log'"):
+        replay_dataset([tmp_path / "one", tmp_path / "two"], tmp_path / "b", jobs=1, progress=False)
+    # a file given twice is read once
+    twice = replay_dataset([logs / "r1.parquet", str(logs / "r*.parquet")], tmp_path / "c", jobs=1, progress=False)
+    assert twice["events"] == drives["r1"].num_rows
+    # an output folder inside the inputs is refused
+    with pytest.raises(LogError, match="the output folder is inside the input folder"):
+        replay_dataset([tmp_path / "c"], tmp_path / "c" / "x", jobs=1, progress=False)
+    # resuming with other settings is refused
+    with pytest.raises(LogError, match="computed with another configuration or other columns"):
+        replay_dataset([logs / "r1.parquet", logs / "w1.parquet"], tmp_path / "c", jobs=1, resume=True,
+                       float32=True, progress=False)
+
+
+def test_a_log_without_drive_ids_in_memory():
+    log = short_drive("rain", 60, "x", seconds=5.0).drop_columns(["drive"])
+    est = replay_table(log)
+    assert est.num_rows == log.num_rows and set(est.column("drive").to_pylist()) == {""}
+
+
+def test_evaluate_reads_a_dataset_folder(fleet, tmp_path):
+    from streams.evaluation import evaluate
+
+    root, logs, drives = fleet
+    replay_dataset([logs / "r1.parquet", logs / "numbered.parquet"], tmp_path / "est", jobs=1, progress=False)
+    truth = pa.table({"drive": ["r1", "17"], "t": [5.0, 5.0], "W": ["wet", "dry"]})
+    ev = evaluate(tmp_path / "est", truth)
+    assert set(ev.drives) == {"r1", "17"} and ev.pooled["samples"] == 2

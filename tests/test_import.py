@@ -58,6 +58,10 @@ def drive():
     scores = [[0.82 if j == int(v) else 0.03 for j in range(7)] if s == "camera" else None
               for s, v in zip(sensors, values)]
     log = log.set_column(log.column_names.index("scores"), "scores", pa.array(scores, pa.list_(pa.float32())))
+    # a frame is a label or scores: with scores, the label is left empty (import writes it so)
+    camera = np.array([s == "camera" for s in sensors])
+    log = log.set_column(log.column_names.index("value"), "value",
+                         pa.array(np.where(camera, np.nan, values), mask=camera))
     return ordered(log), bus
 
 
@@ -105,6 +109,8 @@ def assert_same_bus(got: pa.Table, want: pa.Table, t_tol: float):
 
 def assert_same_estimates(got: pa.Table, want: pa.Table, t_tol: float, p_tol: float):
     assert got.num_rows == want.num_rows
+    camera = np.array([s == "camera" for s in got.column("sensor").to_pylist()])
+    assert "rejected" not in set(np.array(got.column("status").to_pylist())[camera])  # the frames were read
     assert got.column("sensor").to_pylist() == want.column("sensor").to_pylist()
     assert got.column("status").to_pylist() == want.column("status").to_pylist()
     np.testing.assert_allclose(got.column("t").to_numpy(), want.column("t").to_numpy(), rtol=0, atol=t_tol)
@@ -159,8 +165,8 @@ scale = -1.0
 def raw_channels(log: pa.Table, bus: pa.Table) -> dict:
     """Every channel of the decoded-channel recordings: name -> (times, raw values), in the map's units."""
     out = {}
-    t, v, sc = columns(log, "camera")
-    out["RoadClass"] = (t, np.array(CLASS_CODES, float)[v.astype(int)])
+    t, _, sc = columns(log, "camera")
+    out["RoadClass"] = (t, np.array(CLASS_CODES, float)[np.argmax(sc, axis=1)])
     for j, n in enumerate(SCORE_NAMES):
         out[f"Score{n}"] = (t, np.array([s[j] for s in sc], np.float64) * 100)
     for sensor, name, f in (("rcs_left", "WetLeft", lambda x: x), ("rcs_right", "WetRight", lambda x: x),
@@ -282,9 +288,9 @@ def can_frames(db, log: pa.Table, bus: pa.Table):
         out = []
         for i in range(len(t)):
             if sensor == "camera":
-                d = send(t[i], "RoadCam", {"Class": int(v[i]), **{f"Score{n}": round(100 * sc[i][j])
-                                                                   for j, n in enumerate(SCORE_NAMES)}})
-                out.append(d["Class"])
+                send(t[i], "RoadCam", {"Class": int(np.argmax(sc[i])), **{f"Score{n}": round(100 * sc[i][j])
+                                                                           for j, n in enumerate(SCORE_NAMES)}})
+                out.append(math.nan)  # the scores are the reading
             elif sensor.startswith("rcs"):
                 out.append(send(t[i], "RcsLeft" if sensor == "rcs_left" else "RcsRight", {"Level": v[i]})["Level"])
             elif sensor == "air_temperature":
