@@ -110,10 +110,16 @@ def render(d: dict) -> list[str]:
              "| run | events/s | against --jobs 1 | peak memory MB (command / largest worker) | output bytes per "
              "input byte |", "|---|---:|---:|---:|---:|"]
     for name, r in d["runs"].items():
+        workers = "-" if "ray" in name else f"{r['worker_peak_rss_mb']:.0f}"  # Ray's workers are not its children
         lines.append(f"| {name} | {r['events_per_s']:,.0f} | {r['speedup']:.2f}x | {r['peak_rss_mb']:.0f} / "
-                     f"{r['worker_peak_rss_mb']:.0f} | {r['output_per_input_byte']:.1f} |")
+                     f"{workers} | {r['output_per_input_byte']:.1f} |")
     tt = d["test_track"]
     tg = d["targets"]
+    jobs2, ray = d["runs"].get("--jobs 2"), next((r for n, r in d["runs"].items() if "ray" in n), None)
+    if jobs2 and ray:
+        lines += ["", f"Ray against `--jobs 2` on the same two cores: {ray['events_per_s'] / jobs2['events_per_s']:.2f}x "
+                  "(the engine's overhead: starting the local cluster, shipping each unit's pieces and results); "
+                  "Ray's workers are its own processes, not the command's, so their memory is not in the table."]
     lines += ["", f"The test-track drive alone: its event log {tt['input_bytes'] / 1e3:.0f} kB, the estimate table "
               f"{tt['float64_ratio']:.1f}x that, {tt['float32_ratio']:.1f}x with `--float32` (target "
               f"{tg['float32_output_ratio']:.0f}x). Targets: two jobs at least {tg['two_job_speedup']}x one; memory "

@@ -154,8 +154,10 @@ def simulate(duration: float, speed: float, road, manoeuvres=(), params: Vehicle
             integral = 0.0
         else:
             err = target - x[6]
-            integral += err * BUS_DT
-            force = resist + m * min(max(1.0 * err + 0.2 * integral, -MAX_DECEL), MAX_ACCEL)
+            demand = 1.0 * err + 0.2 * (integral + err * BUS_DT)
+            if -MAX_DECEL < demand < MAX_ACCEL:  # anti-windup: the integral rests while the demand is clamped
+                integral += err * BUS_DT
+            force = resist + m * min(max(demand, -MAX_DECEL), MAX_ACCEL)
             if force >= 0:
                 torques[:2] = force * rad / 2
             else:

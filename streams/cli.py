@@ -121,9 +121,9 @@ def cmd_replay(args) -> int:
             skipped = f" ({c['skipped']:,} already there, skipped)" if c["skipped"] else ""
             print(f"wrote {c['drives']:,} drives, {c['rows']:,} rows to {out}{skipped}")
             return 0
-        if args.resume or args.jobs not in (None, 1) or args.engine != "local":
-            raise UsageError("--jobs, --resume and --engine are for a dataset folder: give -o a folder (no "
-                             ".parquet suffix)")
+        if args.resume or args.jobs not in (None, 1) or args.engine != "local" or args.address:
+            raise UsageError("--jobs, --resume, --engine and --address are for a dataset folder: give -o a folder "
+                             "(no .parquet suffix)")
         n = replay(args.inputs[0], out, progress=not args.quiet, bus=args.bus, **settings)
     except LogError as err:
         raise UsageError(str(err)) from None
@@ -482,10 +482,9 @@ def main(argv=None) -> int:
     except OutputError as err:
         return _fail(args, err, EXIT_OUTPUT)
     except KeyboardInterrupt:
-        return _fail(args, "interrupted; no output was left behind", 128 + signal.SIGINT)
+        return _fail(args, f"interrupted; {_left(args)}", 128 + signal.SIGINT)
     except Interrupted as err:
-        return _fail(args, f"stopped by {signal.Signals(err.signum).name}; no output was left behind",
-                     128 + err.signum)
+        return _fail(args, f"stopped by {signal.Signals(err.signum).name}; {_left(args)}", 128 + err.signum)
     except BrokenPipeError:  # the reader of stdout went away (roadbn ... | head)
         sys.stderr.close()
         return 0
@@ -503,6 +502,13 @@ def run() -> None:
         sys.stderr.flush()
         os._exit(code)
     raise SystemExit(code)
+
+
+def _left(args) -> str:
+    """What an interrupted command leaves: nothing half-written, and in a dataset folder the drives done."""
+    if args.command == "replay" and Path(args.out).is_dir():
+        return "the drives already written stay whole, no drive is half-written (--resume goes on)"
+    return "no output was left behind"
 
 
 def _fail(args, message, code: int) -> int:

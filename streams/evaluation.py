@@ -58,7 +58,7 @@ import pyarrow as pa
 from dbn.domain import hellinger_to_truth, wasserstein_to_truth
 from sensors.readings import MU_EDGES, PAVEMENTS, WEATHERS
 
-from .replay import TIME_UNITS, _seconds as seconds, read_table
+from .replay import TIME_UNITS, _seconds as seconds, drive_column, read_table
 
 STATES = {"R": PAVEMENTS, "W": WEATHERS}
 #: Seconds the arg-max must stay right for a change to count as detected.
@@ -241,14 +241,7 @@ def _seconds(table: pa.Table, path, time_unit: str | None) -> np.ndarray:
 def _drives(table: pa.Table, path) -> np.ndarray:
     if "drive" not in table.column_names:
         return np.full(table.num_rows, "", dtype=object)
-    col = table.column("drive")
-    kind = col.type.value_type if pa.types.is_dictionary(col.type) else col.type
-    if not (pa.types.is_string(kind) or pa.types.is_large_string(kind) or pa.types.is_integer(kind)):
-        raise EvaluationError(f"{path}: column 'drive' has type {col.type}; it must be string or integer")
-    if col.null_count:
-        bad = int(np.flatnonzero(col.is_null().to_numpy(zero_copy_only=False))[0])
-        raise EvaluationError(f"{path}: row {bad}: column 'drive' is empty")
-    return np.array([str(x) for x in col.to_pylist()], dtype=object)
+    return np.array(drive_column(table.column("drive"), path, EvaluationError).to_pylist(), dtype=object)
 
 
 def _states(table: pa.Table, path, var: str) -> np.ndarray:

@@ -38,7 +38,7 @@ import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
 from .files import OutputError, _alive, progress_bar
-from .replay import LogError, Replayer, parquet_options
+from .replay import LogError, Replayer, drive_column, parquet_options
 
 log = logging.getLogger(__name__)
 FORMATS = {".parquet": "parquet", ".arrow": "ipc", ".feather": "ipc", ".ipc": "ipc"}
@@ -103,14 +103,7 @@ def _drive_key(path: Path) -> str | None:
 
 
 def _drive_column(table: pa.Table, where: str) -> pa.ChunkedArray:
-    col = table.column("drive")
-    kind = col.type.value_type if pa.types.is_dictionary(col.type) else col.type
-    if not (pa.types.is_string(kind) or pa.types.is_large_string(kind) or pa.types.is_integer(kind)):
-        raise LogError(f"{where}: column 'drive' has type {col.type}; it must be string or integer")
-    if col.null_count:
-        bad = int(np.flatnonzero(col.is_null().to_numpy(zero_copy_only=False))[0])
-        raise LogError(f"{where}: row {bad}: column 'drive' is empty; give every row a drive id")
-    return col.cast(pa.string())
+    return drive_column(table.column("drive"), where)
 
 
 def pieces(inputs) -> list[tuple[Piece, list]]:

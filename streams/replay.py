@@ -249,6 +249,19 @@ def _column(batch: pa.RecordBatch, name: str) -> pa.Array | None:
     return batch.column(i) if i >= 0 else None
 
 
+def drive_column(col, where, error=None) -> pa.ChunkedArray:
+    """A ``drive`` column (string, dictionary or integer ids) as strings; ``error`` (default
+    :class:`LogError`) names ``where`` and the first empty row, or the wrong type."""
+    error = error or LogError
+    kind = col.type.value_type if pa.types.is_dictionary(col.type) else col.type
+    if not (pa.types.is_string(kind) or pa.types.is_large_string(kind) or pa.types.is_integer(kind)):
+        raise error(f"{where}: column 'drive' has type {col.type}; it must be string or integer")
+    if col.null_count:
+        bad = int(np.flatnonzero(col.is_null().to_numpy(zero_copy_only=False))[0])
+        raise error(f"{where}: row {bad}: column 'drive' is empty; give every row a drive id")
+    return col.cast(pa.string())
+
+
 def _drive_ids(path: Path, batch: pa.RecordBatch, row: int) -> list:
     col = _column(batch, "drive")
     if col is None:

@@ -16,6 +16,7 @@ from streams.cli import main
 from streams.fleet import Piece, plan, replay_dataset
 from streams.replay import LogError, replay_table
 from streams.scenarios import simulate_drive
+from tables import assert_same_rows
 
 
 def short_drive(scenario, seed, drive, seconds=20.0):
@@ -55,16 +56,6 @@ def read_drive(out, drive):
     return pq.read_table(out / f"drive={urllib.parse.quote(drive, safe='')}" / "part-0.parquet")
 
 
-def same(a: pa.Table, b: pa.Table):
-    assert a.column_names == b.column_names
-    for name in a.column_names:
-        x, y = a.column(name), b.column(name)
-        if pa.types.is_floating(x.type):
-            np.testing.assert_array_equal(x.to_numpy(), y.to_numpy(), err_msg=name)
-        else:
-            assert x.to_pylist() == y.to_pylist(), name
-
-
 def test_every_drive_equals_replay_table_on_it_alone_with_one_and_two_jobs(fleet, tmp_path):
     root, logs, drives = fleet
     for jobs in (1, 2):
@@ -73,7 +64,7 @@ def test_every_drive_equals_replay_table_on_it_alone_with_one_and_two_jobs(fleet
         assert counts["drives"] == len(drives) and counts["events"] == sum(t.num_rows for t in drives.values())
         for name, log in drives.items():
             alone = replay_table(log.set_column(0, "drive", pa.array([name] * log.num_rows)))
-            same(read_drive(out, name), alone.drop_columns(["drive"]))
+            assert_same_rows(read_drive(out, name), alone.drop_columns(["drive"]))
     whole = ds.dataset(tmp_path / "est2", format="parquet", partitioning="hive").to_table()
     assert sorted(set(whole.column("drive").to_pylist())) == sorted(drives)
 
@@ -100,7 +91,7 @@ def test_resume_redoes_only_the_missing_drives(fleet, tmp_path):
     assert counts == {"drives": 1, "skipped": 2, "rows": counts["rows"], "events": drives["w1"].num_rows}
     assert (out / "drive=r1" / "part-0.parquet").stat().st_mtime_ns == kept
     assert not stale.exists()
-    same(read_drive(out, "w1"), replay_table(drives["w1"]).drop_columns(["drive"]))
+    assert_same_rows(read_drive(out, "w1"), replay_table(drives["w1"]).drop_columns(["drive"]))
 
 
 def test_a_killed_replay_leaves_whole_drives_and_resumes(tmp_path):
@@ -131,7 +122,7 @@ def test_dataset_errors(fleet, tmp_path, capsys):
     assert main(["replay", str(tmp_path / "nothing*.parquet"), "-o", str(tmp_path / "est"), "-q"]) == 2
     assert "no file matches" in capsys.readouterr().err
     assert main(["replay", str(logs / "r1.parquet"), "-o", str(tmp_path / "one.parquet"), "--jobs", "2"]) == 2
-    assert "--jobs, --resume and --engine are for a dataset folder" in capsys.readouterr().err
+    assert "--jobs, --resume, --engine and --address are for a dataset folder" in capsys.readouterr().err
     os.makedirs(tmp_path / "empty")
     assert main(["replay", str(tmp_path / "empty"), "-o", str(tmp_path / "est"), "-q"]) == 2
     assert "a folder without Parquet or Arrow files" in capsys.readouterr().err
@@ -150,7 +141,7 @@ def test_a_local_ray_cluster_gives_the_same_rows(tmp_path):
     on_ray = replay_dataset([logs], tmp_path / "ray", jobs=2, engine="ray", progress=False)
     assert on_ray == local and local["drives"] == 50
     for i in range(50):
-        same(read_drive(tmp_path / "ray", f"car{i:02}"), read_drive(tmp_path / "local", f"car{i:02}"))
+        assert_same_rows(read_drive(tmp_path / "ray", f"car{i:02}"), read_drive(tmp_path / "local", f"car{i:02}"))
 
 
 def test_the_spark_recipe(tmp_path, monkeypatch):
@@ -181,10 +172,11 @@ def test_the_spark_recipe(tmp_path, monkeypatch):
                 .applyInArrow(estimates, schema=schema).toArrow())
     finally:
         spark.stop()
+    assert sorted(set(rows.column("drive").to_pylist())) == ["a", "b"]
     for d in ("a", "b"):
         got = rows.filter(pa.compute.equal(rows.column("drive"), d))
         want = replay_table(log.filter(pa.compute.equal(log.column("drive"), d)), float32=True)
-        same(got, want.set_column(3, "status", want.column("status").cast(pa.string())))
+        assert_same_rows(got, want.set_column(3, "status", want.column("status").cast(pa.string())))
 
 
 
@@ -206,7 +198,7 @@ def test_bus_datasets_run_the_observer_per_drive(tmp_path):
     for name, table in want.items():
         got = read_drive(tmp_path / "est", name)
         assert "friction_observer" in got.column("sensor").to_pylist()
-        same(got, table.drop_columns(["drive"]))
+        assert_same_rows(got, table.drop_columns(["drive"]))
 
 
 def test_drive_folders_named_files_and_overlaps(fleet, tmp_path, capsys):

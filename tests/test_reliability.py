@@ -238,8 +238,8 @@ def test_null_and_empty_values(tmp_path):
 
 def test_file_errors(tmp_path, capsys):
     out = tmp_path / "o.parquet"
-    write(tmp_path / "log.parquet", **GOOD)  # the folder holds a log, and is still not one
-    assert "is a folder, not an event log" in one_line_error(["replay", str(tmp_path), "-o", str(out)], capsys)
+    write(tmp_path / "log.parquet", **GOOD)  # a folder of logs replays into a folder, not a file
+    assert "replay into a folder" in one_line_error(["replay", str(tmp_path), "-o", str(out)], capsys)
     big = write(tmp_path / "ns.parquet", t=pa.array([1_700_000_000_000_000_000] * 4, pa.int64()),
                 sensor=GOOD["sensor"], value=GOOD["value"])
     assert "say their unit with --time-unit" in one_line_error(["replay", str(big), "-o", str(out)], capsys)
@@ -271,9 +271,11 @@ def test_file_errors(tmp_path, capsys):
 
 def test_output_paths(tmp_path, capsys):
     log = write(tmp_path / "log.parquet", **GOOD)
-    assert "is a folder" in one_line_error(["replay", str(log), "-o", str(tmp_path)], capsys)
-    (tmp_path / "d.parquet").mkdir()
-    assert "is a folder" in one_line_error(["replay", str(log), "-o", str(tmp_path / "d.parquet")], capsys)
+    # a folder is a dataset's output, but not one that holds the input
+    assert "is inside the output folder" in one_line_error(["replay", str(log), "-o", str(tmp_path)], capsys)
+    (tmp_path / "d.parquet").mkdir()  # an existing folder, whatever its name, takes a dataset
+    assert main(["replay", str(log), "-o", str(tmp_path / "d.parquet"), "-q"]) == 0
+    assert [p.name for p in (tmp_path / "d.parquet").iterdir()] == ["drive=log"]
     assert "is not a folder" in one_line_error(["replay", str(log), "-o", str(log / "x.parquet")], capsys)
     assert "is the input" in one_line_error(["replay", str(log), "-o", str(log)], capsys)
     assert pq.read_table(log).num_rows == 4  # the input is untouched

@@ -9,6 +9,7 @@ from streams import RoadFilter
 from streams.cli import main
 from streams.filter import apply_event
 from streams.replay import ESTIMATE_SCHEMA, LogError, replay, split_status
+from tables import assert_same_rows
 
 SEED = 1414
 
@@ -156,21 +157,10 @@ def test_replay_table_is_the_file_replay_in_memory(tmp_path):
     replay(tmp_path / "log.parquet", tmp_path / "est.parquet", bus=tmp_path / "bus.parquet", progress=False)
     from_file = pq.read_table(tmp_path / "est.parquet")
     in_memory = replay_table(log, bus=bus)
-    assert_same_table(in_memory, from_file)
+    assert_same_rows(in_memory, from_file, metadata=True)
     assert set(in_memory.column("drive").to_pylist()) == {sim.log.column("drive")[0].as_py(), "b"}
     worker = pickle.loads(pickle.dumps(Replayer()))
-    assert_same_table(worker(log, bus=bus), in_memory)
-
-
-def assert_same_table(a: pa.Table, b: pa.Table):
-    """Equal schemas (metadata included) and rows (NaN equal to NaN)."""
-    assert a.schema.equals(b.schema, check_metadata=True)
-    for name in a.column_names:
-        x, y = a.column(name), b.column(name)
-        if pa.types.is_floating(x.type):
-            np.testing.assert_array_equal(x.to_numpy(), y.to_numpy(), err_msg=name)
-        else:
-            assert x.to_pylist() == y.to_pylist(), name
+    assert_same_rows(worker(log, bus=bus), in_memory, metadata=True)
 
 
 def test_estimate_table_version_two(tmp_path):

@@ -67,10 +67,7 @@ def test_dynamic_filter_on_the_test_track(test_track, tmp_path):
     dyn, static, camera = m["dynamic"], m["static"], m["camera"]
     assert dyn["acc_W"] >= 0.95, m            # the paper's static network: 71.25 %
     assert dyn["acc_R"] >= camera["acc_R"], m  # the paper's camera: 98.34 %, its network 90.79 %
-    assert dyn["acc_W"] > static["acc_W"], m
-    # pavement: better in Hellinger distance, but scored on the truth's grid not always in accuracy: on this
-    # seed the filter holds cobblestone for 6 s into the wet concrete that the camera reads as snow (93.3 %
-    # against the static network's 94.6 %), the detection lag of a pavement change
+    assert dyn["acc_W"] > static["acc_W"] and dyn["acc_R"] > static["acc_R"], m
     assert dyn["hellinger_R"] < static["hellinger_R"], m
     assert dyn["hellinger_W"] < static["hellinger_W"] < camera["hellinger_W"], m
     assert dyn["coverage_mu90"] >= 0.9, m
