@@ -3,6 +3,11 @@
 ``cache=True`` writes compiled machine code next to the sources (or into
 ``NUMBA_CACHE_DIR``), so that a second process starts without compiling.
 """
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
 import numba
 
 JIT_OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
@@ -13,7 +18,7 @@ JIT_OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
 FAST_MATH = {"afn", "contract", "reassoc", "arcp", "nsz"}
 
 
-def jit(fn=None, *, fast: bool = False):
+def jit(fn: Callable[..., Any] | None = None, *, fast: bool = False) -> Callable[..., Any]:
     """Compile ``fn`` in nopython mode with the project's options (``fast``: with :data:`FAST_MATH`)."""
     options = {**JIT_OPTIONS, "fastmath": FAST_MATH} if fast else JIT_OPTIONS
     if fn is None:

@@ -8,6 +8,8 @@ variables written out densely.
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 
@@ -45,7 +47,8 @@ class DenseFilter:
             full[m.axis[n]] = m.shape[m.axis[n]]
         return np.broadcast_to(np.transpose(arr, order).reshape(full), m.shape).ravel()
 
-    def step(self, t, s, channel=None, value=None, scores=None):
+    def step(self, t: float, s: float, channel: str | None = None, value: str | int | None = None,
+             scores: Sequence[float] | np.ndarray | None = None) -> None:
         m = self.model
         if self.t is None:
             self.t, self.s = t, s
@@ -79,7 +82,7 @@ class DenseFilter:
         self.log_evidence = np.log(z)
         self.last[channel] = t
 
-    def marginals(self):
+    def marginals(self) -> dict[str, np.ndarray]:
         m = self.model
         out = {v: m.marginal(v, self.p) for v in m.persistent}
         for v in m.transient:

@@ -147,7 +147,8 @@ class DynamicNetwork:
         cpt = self.slice.cpts[node]
         return cpt.table.reshape(-1, var.card), tuple(p.name for p in cpt.parents)
 
-    def observation_vector(self, channel: str, value=None, scores=None) -> tuple[int, np.ndarray | None]:
+    def observation_vector(self, channel: str, value: str | int | None = None,
+                           scores: Sequence[float] | np.ndarray | None = None) -> tuple[int, np.ndarray | None]:
         """A reading as (state index, None) or (-1, likelihood vector over the node's states)."""
         ch = self.channel(channel)
         var = self.slice.variables[ch.node]
@@ -199,7 +200,8 @@ class DynamicNetwork:
             m = np.einsum(f"{src},{ker}->{dst}", m, self.transition_tensor(v, dt, ds))
         return m.reshape(self.size, self.size)
 
-    def dense_likelihood(self, channel: str, value=None, scores=None, power: float = 1.0) -> np.ndarray:
+    def dense_likelihood(self, channel: str, value: str | int | None = None,
+                         scores: Sequence[float] | np.ndarray | None = None, power: float = 1.0) -> np.ndarray:
         """One reading's likelihood over the state (N), with the outlier floor, in a fresh slice."""
         ch = self.channel(channel)
         obs, vec = self.observation_vector(channel, value, scores)
@@ -232,7 +234,8 @@ class DynamicNetwork:
         raise ValueError(f"{var!r} is not a state or transient variable of the model; those are {list(self.variables)}")
 
     # -- sampling ---------------------------------------------------------------
-    def sample(self, times, odometer, channels, rng: np.random.Generator):
+    def sample(self, times: Sequence[float] | np.ndarray, odometer: Sequence[float] | np.ndarray,
+               channels: Sequence[str | None], rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """Draw a state path and one reading per event from the model itself.
 
         ``channels`` holds a channel name per event (None to draw no reading).
@@ -469,7 +472,7 @@ class Compiled:
         state[self.belief] = self.model.prior()
         return state
 
-    def buffers(self):
+    def buffers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return (np.zeros(self.work_size), np.zeros(self.kmat_shape), np.zeros(self.state_size))
 
 
@@ -519,7 +522,8 @@ class ForwardFilter:
         """The joint over the state axes (a view: do not write)."""
         return self.state[self.compiled.belief]
 
-    def step(self, t: float, s: float, channel: str | None = None, value=None, scores=None) -> int:
+    def step(self, t: float, s: float, channel: str | None = None, value: str | int | None = None,
+             scores: Sequence[float] | np.ndarray | None = None) -> int:
         if channel is None:
             c, obs, soft = -1, 0, self._soft
         else:
@@ -534,7 +538,9 @@ class ForwardFilter:
         return K.step(self.compiled.mi, self.compiled.mf, self.state, float(t), float(s), c, obs, soft,
                       self._work, self._kmat, self._scratch)
 
-    def run(self, times, odometer, channels, values, soft=None, soft_rows=None):
+    def run(self, times: Sequence[float] | np.ndarray, odometer: Sequence[float] | np.ndarray,
+            channels: Sequence[int] | np.ndarray, values: Sequence[int] | np.ndarray, soft: np.ndarray | None = None,
+            soft_rows: Sequence[int] | np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The batch kernel: every event in one compiled loop.
 
         ``channels`` are channel indices (``compiled.channel_index``; -1 to

@@ -15,7 +15,7 @@ states); it refuses one with more than ``MAX_STATES``.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -75,7 +75,7 @@ class _Pattern:
         self.work = np.empty(size)
         self.out = np.empty(engine.n_codes[query])
 
-    def run(self, vectors) -> float:
+    def run(self, vectors: Iterable[np.ndarray]) -> float:
         for sl, vec in zip(self.slices, vectors):
             self.values[sl] = vec
         return posterior_counts(self.prior, self.maps, self.nodes, self.offsets, self.values,
@@ -153,7 +153,8 @@ class Engine:
         desc = ", ".join(f"{n}={i if i is not None else v.tolist()}" for n, i, v in evidence_items)
         return ValueError(f"the evidence has probability zero in this network ({desc})")
 
-    def query(self, variables, evidence=None) -> np.ndarray:
+    def query(self, variables: str | Sequence[str],
+              evidence: Mapping[str, object] | Iterable[tuple[str, object]] | None = None) -> np.ndarray:
         if isinstance(variables, str):
             self.net.variable(variables)
             return self._query_one(variables, parse_evidence(self.net, evidence))
@@ -218,7 +219,7 @@ class Engine:
             raise self._zero(items)
         return out / z
 
-    def evidence_probability(self, evidence) -> float:
+    def evidence_probability(self, evidence: Mapping[str, object] | Iterable[tuple[str, object]] | None) -> float:
         """P(evidence); for soft evidence, the expected likelihood."""
         items = parse_evidence(self.net, evidence)
         if not items:

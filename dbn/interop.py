@@ -1,10 +1,15 @@
 """Export a network to pyAgrum (an optional dependency), e.g. to check roadbn against it."""
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from .network import BayesNet
 
+if TYPE_CHECKING:
+    import pyagrum as gum
 
-def to_pyagrum(net: BayesNet):
+
+def to_pyagrum(net: BayesNet) -> gum.BayesNet:
     """The same network as a ``pyagrum.BayesNet`` (needs ``pip install pyagrum``)."""
     import pyagrum as gum
 

@@ -9,8 +9,14 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from numbers import Integral
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+    from .inference import Engine
 
 #: Largest deviation of a CPT row sum from 1 that validation accepts.
 ROW_SUM_TOL = 1e-9
@@ -37,7 +43,7 @@ class Variable:
     def card(self) -> int:
         return len(self.states)
 
-    def index(self, state) -> int:
+    def index(self, state: str | int) -> int:
         """Index of ``state``, given as its name or as an index."""
         if isinstance(state, str):
             try:
@@ -63,7 +69,7 @@ def row_label(parents: Sequence[Variable], config: tuple[int, ...]) -> str:
     return "/".join(p.states[i] for p, i in zip(parents, config))
 
 
-def check_table(name: str, variable: Variable, parents: Sequence[Variable], table) -> np.ndarray:
+def check_table(name: str, variable: Variable, parents: Sequence[Variable], table: ArrayLike) -> np.ndarray:
     """Validate a conditional probability table and return it as float64.
 
     ``table`` has one axis per parent, in order, and the variable's own axis
@@ -176,14 +182,15 @@ class BayesNet:
         return tuple(n for n in self.variables if n in blanket)
 
     @property
-    def engine(self):
+    def engine(self) -> Engine:
         if self._engine is None:
             from .inference import Engine
 
             self._engine = Engine(self)
         return self._engine
 
-    def query(self, variables: str | Sequence[str], evidence=None) -> np.ndarray:
+    def query(self, variables: str | Sequence[str],
+              evidence: Mapping[str, object] | Iterable[tuple[str, object]] | None = None) -> np.ndarray:
         """Exact posterior of ``variables`` given ``evidence``.
 
         One name gives a vector over its states; a sequence of names gives
@@ -191,7 +198,7 @@ class BayesNet:
         """
         return self.engine.query(variables, evidence)
 
-    def evidence_probability(self, evidence) -> float:
+    def evidence_probability(self, evidence: Mapping[str, object] | Iterable[tuple[str, object]] | None) -> float:
         """P(evidence): the likelihood of the evidence under the network."""
         return self.engine.evidence_probability(evidence)
 
@@ -212,7 +219,8 @@ def _topological_order(cpts: Mapping[str, CPT]) -> list[str]:
     return order
 
 
-def parse_evidence(net: BayesNet, evidence) -> list[tuple[str, int | None, np.ndarray | None]]:
+def parse_evidence(net: BayesNet, evidence: Mapping[str, object] | Iterable[tuple[str, object]] | None
+                   ) -> list[tuple[str, int | None, np.ndarray | None]]:
     """Evidence as a list of (node, hard index or None, likelihood vector or None).
 
     ``evidence`` is a mapping or an iterable of (node, value) pairs; a value is

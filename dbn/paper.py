@@ -12,10 +12,14 @@ import csv
 import itertools
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .network import CPT, BayesNet, Variable, check_table, row_label
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 DATA = Path(__file__).parent / "data"
 PAPER_FILE = DATA / "paper_network.json"
@@ -33,7 +37,7 @@ def camera_row(pavement: str, weather: str) -> int:
     return 6 if weather == "snow" else _CAMERA_OF[pavement, weather]
 
 
-def load_confusion_matrix(path, units: str | None = None) -> np.ndarray:
+def load_confusion_matrix(path: str | Path, units: str | None = None) -> np.ndarray:
     """Read a 7x7 camera confusion matrix (rows: true class, columns: predicted).
 
     JSON: ``{"units": ..., "classes": [...], "matrix": [[...], ...]}``. CSV: seven
@@ -72,7 +76,8 @@ def load_confusion_matrix(path, units: str | None = None) -> np.ndarray:
     return camera_matrix(matrix, units=units, name=str(path))
 
 
-def camera_matrix(matrix, units: str = "probability", name: str = "camera confusion matrix") -> np.ndarray:
+def camera_matrix(matrix: ArrayLike, units: str = "probability",
+                  name: str = "camera confusion matrix") -> np.ndarray:
     """Validate a 7x7 confusion matrix and return it as probabilities."""
     try:
         arr = np.array(matrix, dtype=np.float64)
@@ -131,7 +136,7 @@ def _table_from_rows(name: str, spec: dict, variable: Variable, parents: list[Va
     return table / 100.0
 
 
-def load_network(path=PAPER_FILE, camera=None) -> BayesNet:
+def load_network(path: str | Path = PAPER_FILE, camera: str | Path | ArrayLike | None = None) -> BayesNet:
     """Build a network from a data file in the format of ``paper_network.json``.
 
     ``camera`` replaces the camera confusion matrix: a path (see
@@ -162,7 +167,7 @@ def load_network(path=PAPER_FILE, camera=None) -> BayesNet:
     return BayesNet(cpts)
 
 
-def paper_network(camera=None) -> BayesNet:
+def paper_network(camera: str | Path | ArrayLike | None = None) -> BayesNet:
     """The paper's static network.
 
     Without ``camera`` it uses the shipped illustrative confusion matrix, which

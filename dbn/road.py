@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -31,6 +32,9 @@ from .dynamic import Channel, DynamicNetwork
 from .network import CPT, BayesNet, Variable
 from .paper import DATA, camera_matrix, camera_row, paper_network
 from .transitions import CTMC, Relaxation
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 ROAD_FILE = DATA / "road_model.json"
 _DOC = json.loads(Path(ROAD_FILE).read_text())
@@ -64,7 +68,8 @@ def _per_channel(value, defaults: Mapping[str, float], what: str) -> dict[str, f
 REPLACEABLE_TABLES = ("R", "P", "S_T", "T", "W", "mu_max", "S_FO", "S_RCS1", "S_RCS2")
 
 
-def paper_slice(camera=None, tables=None) -> BayesNet:
+def paper_slice(camera: str | Path | ArrayLike | None = None,
+                tables: Mapping[str, ArrayLike] | None = None) -> BayesNet:
     """The paper's static network with the camera matrix ``camera`` and the CPTs in ``tables``
     (node -> array, :data:`REPLACEABLE_TABLES`) in place of the paper's."""
     cpts = dict(paper_network(camera=camera).cpts)
@@ -77,8 +82,9 @@ def paper_slice(camera=None, tables=None) -> BayesNet:
 
 
 def road_model(rcs_lag: bool = True, camera_mode: bool = True, tempering: bool = True,
-               outlier=None, camera=None, decorrelation=None, degraded_camera=None, tables=None,
-               **params) -> DynamicNetwork:
+               outlier: float | Mapping[str, float] | None = None, camera: str | Path | ArrayLike | None = None,
+               decorrelation: float | Mapping[str, float] | None = None, degraded_camera: ArrayLike | None = None,
+               tables: Mapping[str, ArrayLike] | None = None, **params: float) -> DynamicNetwork:
     """The dynamic road model.
 
     ``outlier``: one probability for every channel or a mapping channel ->

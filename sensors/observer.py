@@ -27,6 +27,7 @@ repair a covariance.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -128,7 +129,7 @@ def _kalman_update(x, p, sigmas_f, sigmas_h, wm, wc, r, z, s_out, k_out, y_out):
 class CompiledSigmaPoints(MerweScaledSigmaPoints):
     """filterpy's scaled sigma points and weights, the points computed in one compiled call."""
 
-    def sigma_points(self, x, P):
+    def sigma_points(self, x: np.ndarray | Sequence[float], P: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=np.float64).ravel()
         if x.shape[0] != self.n:
             raise ValueError(f"expected size(x) {self.n}, but size is {x.shape[0]}")
@@ -138,7 +139,10 @@ class CompiledSigmaPoints(MerweScaledSigmaPoints):
         return out
 
 
-def compiled_unscented_transform(sigmas, Wm, Wc, noise_cov=None, mean_fn=None, residual_fn=None):
+def compiled_unscented_transform(sigmas: np.ndarray, Wm: np.ndarray, Wc: np.ndarray,
+                                 noise_cov: np.ndarray | None = None, mean_fn: Callable[..., np.ndarray] | None = None,
+                                 residual_fn: Callable[..., np.ndarray] | None = None
+                                 ) -> tuple[np.ndarray, np.ndarray]:
     """filterpy's ``unscented_transform`` for plain means and residuals, compiled."""
     if mean_fn is not None or (residual_fn is not None and residual_fn is not np.subtract):
         return unscented_transform(sigmas, Wm, Wc, noise_cov, mean_fn, residual_fn)
@@ -179,7 +183,8 @@ class GuardedUKF(UnscentedKalmanFilter):
             self.repairs += 1
             return self.points_fn.sigma_points(self.x, self.P)
 
-    def compute_process_sigmas(self, dt, fx=None, **fx_args):
+    def compute_process_sigmas(self, dt: float, fx: Callable[..., np.ndarray] | None = None,
+                               **fx_args: object) -> None:
         self._guard()
         sigmas = self._sigma_points()
         if self.fx_batch is not None and fx is None:
@@ -189,7 +194,8 @@ class GuardedUKF(UnscentedKalmanFilter):
         for i, s in enumerate(sigmas):
             self.sigmas_f[i] = fx(s, dt, **fx_args)
 
-    def predict(self, dt=None, UT=None, fx=None, **fx_args):
+    def predict(self, dt: float | None = None, UT: Callable[..., tuple[np.ndarray, np.ndarray]] | None = None,
+                fx: Callable[..., np.ndarray] | None = None, **fx_args: object) -> None:
         if self.fx_batch is None or UT is not None or fx is not None:
             self._guard()
             try:
@@ -208,7 +214,9 @@ class GuardedUKF(UnscentedKalmanFilter):
         self.x_prior = self.x.copy()
         self.P_prior = self.P.copy()
 
-    def update(self, z, R=None, UT=None, hx=None, **hx_args):
+    def update(self, z: np.ndarray | Sequence[float] | None, R: np.ndarray | float | None = None,
+               UT: Callable[..., tuple[np.ndarray, np.ndarray]] | None = None,
+               hx: Callable[..., np.ndarray] | None = None, **hx_args: object) -> None:
         if self.hx_batch is None or hx is not None or z is None or UT is not None:
             super().update(z, R, UT, hx, **hx_args)
             self._guard()
@@ -510,7 +518,8 @@ class FrictionObserver:
         self.ukf.x, self.ukf.P = x, np.diag(var)
         self.started = True
 
-    def step(self, steering, torques, omegas, yaw_rate, ax, ay, dt: float | None = None) -> Estimate | None:
+    def step(self, steering: float, torques: Sequence[float] | np.ndarray, omegas: Sequence[float] | np.ndarray,
+             yaw_rate: float, ax: float, ay: float, dt: float | None = None) -> Estimate | None:
         """One bus sample (steering [rad at the wheels], 4 torques [N m], 4 wheel speeds [rad/s],
         yaw rate [rad/s], a_x and a_y [m/s^2]) ``dt`` seconds after the previous one; returns an
         estimate or None."""

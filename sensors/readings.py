@@ -11,6 +11,7 @@ the node's CPT.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from numbers import Real
 
@@ -85,7 +86,8 @@ class Camera:
         object.__setattr__(self, "nominal", camera_matrix(self.nominal, name="camera nominal matrix"))
         object.__setattr__(self, "degraded", camera_matrix(self.degraded, name="camera degraded matrix"))
 
-    def evidence(self, value=None, scores=None) -> Evidence:
+    def evidence(self, value: str | float | None = None,
+                 scores: Sequence[float] | np.ndarray | None = None) -> Evidence:
         if scores is not None:
             return Evidence(self.channel, likelihood=_scores(self.channel, scores, 7))
         if isinstance(value, str):
@@ -130,13 +132,13 @@ class AcousticSensor:
         if not 0 < lo < hi <= 65535:
             raise ValueError(f"{self.channel}: thresholds {self.thresholds} must satisfy 0 < damp < wet <= 65535")
 
-    def classify(self, level) -> int:
+    def classify(self, level: float) -> int:
         x = _finite(self.channel, level, "level")
         if not 0 <= x <= 65535:
             raise ValueError(f"{self.channel}: level {level!r} is outside the 16-bit range 0..65535")
         return 0 if x < self.thresholds[0] else (1 if x < self.thresholds[1] else 2)
 
-    def evidence(self, level) -> Evidence:
+    def evidence(self, level: float) -> Evidence:
         return Evidence(self.channel, state=self.classify(level))
 
     def sample(self, wetness: str, pavement: str, rng: np.random.Generator) -> int:
@@ -165,7 +167,7 @@ class AirTemperature:
         if not self.noise > 0:
             raise ValueError(f"air temperature: noise must be > 0 degC, got {self.noise!r}")
 
-    def likelihood(self, celsius) -> np.ndarray:
+    def likelihood(self, celsius: float) -> np.ndarray:
         x = _finite(self.channel, celsius, "temperature")
         lo, hi = self.valid_range
         if not lo <= x <= hi:
@@ -176,7 +178,7 @@ class AirTemperature:
         lik = np.clip(cdf[:-1] - cdf[1:], 0.0, None)
         return lik / lik.sum()
 
-    def evidence(self, celsius) -> Evidence:
+    def evidence(self, celsius: float) -> Evidence:
         return Evidence(self.channel, likelihood=self.likelihood(celsius))
 
     def sample(self, celsius: float, rng: np.random.Generator) -> float:
@@ -195,17 +197,17 @@ class FrictionClass:
     channel: str = "friction_observer"
     valid_range: tuple[float, float] = (0.0, 2.0)
 
-    def classify(self, mu) -> int:
+    def classify(self, mu: float) -> int:
         x = _finite(self.channel, mu, "mu estimate")
         lo, hi = self.valid_range
         if not lo <= x <= hi:
             raise ValueError(f"friction observer: estimate {mu!r} is outside {lo}..{hi}")
         return min(int(x / 0.15), 7)
 
-    def evidence(self, mu) -> Evidence:
+    def evidence(self, mu: float) -> Evidence:
         return Evidence(self.channel, state=self.classify(mu))
 
-    def sample(self, mu_class: int, rng: np.random.Generator, table=None) -> float:
+    def sample(self, mu_class: int, rng: np.random.Generator, table: np.ndarray | None = None) -> float:
         """An estimate drawn through Table 5 from the true class, uniform within the drawn class."""
         table = dbn.paper_network().cpts["S_FO"].table if table is None else table
         cls = _draw(rng, table[mu_class])
@@ -228,7 +230,7 @@ class Speed:
         if not (lo == 0.0 and 0.0 < hi < math.inf):
             raise ValueError(f"speed: valid_range {self.valid_range} must be (0, a finite maximum in m/s)")
 
-    def value(self, speed) -> float:
+    def value(self, speed: float) -> float:
         x = _finite(self.channel, speed, "speed")
         lo, hi = self.valid_range
         if not lo <= x <= hi:

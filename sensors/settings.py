@@ -6,6 +6,7 @@ re-exports both.
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -97,7 +98,8 @@ class BusLimits:
         object.__setattr__(self, "bounds", np.array([self.steering] + [self.torque] * 4 + [self.omega] * 4
                                                      + [self.yaw_rate] + [self.accel] * 2))
 
-    def check(self, steering, torques, omegas, yaw_rate, ax, ay) -> np.ndarray:
+    def check(self, steering: float, torques: Sequence[float] | np.ndarray, omegas: Sequence[float] | np.ndarray,
+              yaw_rate: float, ax: float, ay: float) -> np.ndarray:
         """The sample as 12 float64 values (steering, 4 torques, 4 wheel speeds, yaw rate, a_x, a_y),
         or ``ValueError`` naming the signal that is missing, not a number, or out of range."""
         if all(type(v) in _NUMBERS for v in (steering, yaw_rate, ax, ay)) and _four(torques) and _four(omegas):

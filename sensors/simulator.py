@@ -25,6 +25,7 @@ yaw rate [rad/s, 0.002], a_x and a_y [m/s^2, 0.05], speed [m/s, 0.03].
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -43,7 +44,7 @@ MAX_ACCEL, MAX_DECEL = 2.0, 3.0
 TCS_SLIP, TCS_CUT = 0.08, 0.12
 
 
-def traction_control(torques: np.ndarray, omegas, speed: float, radius: float) -> None:
+def traction_control(torques: np.ndarray, omegas: np.ndarray, speed: float, radius: float) -> None:
     """Cut the drive torque of each wheel that spins (slip above ``TCS_SLIP``), in place, as a car's traction
     control does; braking torques are left alone."""
     ref = max(speed, 1.0)
@@ -84,7 +85,7 @@ class Drive:
         return self.signals[:, SIGNALS.index(name)]
 
 
-def road_mu(road, s: float) -> float:
+def road_mu(road: Sequence[tuple[float, float]], s: float) -> float:
     """mu_max at distance ``s`` of a road [(from_distance, mu), ...] sorted by distance."""
     mu = road[0][1]
     for start, value in road:
@@ -95,8 +96,8 @@ def road_mu(road, s: float) -> float:
     return mu
 
 
-def simulate(duration: float, speed: float, road, manoeuvres=(), params: VehicleParams | None = None,
-             seed: int = 0, noise: bool = True) -> Drive:
+def simulate(duration: float, speed: float, road: Iterable[tuple[float, float]], manoeuvres: Sequence[Manoeuvre] = (),
+             params: VehicleParams | None = None, seed: int = 0, noise: bool = True) -> Drive:
     """Drive for ``duration`` seconds from ``speed`` m/s on ``road``, doing ``manoeuvres``."""
     params = params or VehicleParams()
     p = params.array()

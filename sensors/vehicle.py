@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import astuple, dataclass, field, fields
+from typing import Any
 
 import numpy as np
 
@@ -43,12 +44,12 @@ AUX_AX, AUX_AY, AUX_SX, AUX_SY, AUX_FZ, AUX_FX, AUX_FY, AUX_LX, AUX_LY, AUX_LXD,
 N_AUX = 26
 
 
-def param(default, unit: str, doc: str, lo: float, hi: float):
+def param(default: float, unit: str, doc: str, lo: float, hi: float) -> Any:
     """A dataclass field with its unit, meaning and plausible range (closed), as the configuration shows them."""
     return field(default=default, metadata={"unit": unit, "doc": doc, "range": (lo, hi)})
 
 
-def check_fields(obj, name: str):
+def check_fields(obj: object, name: str) -> None:
     """``ValueError`` naming the first field of dataclass ``obj`` that is not a number in its range."""
     for f in fields(obj):
         if "range" not in f.metadata:

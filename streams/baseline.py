@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -42,13 +43,14 @@ class _Synchronised:
         self.speed = math.nan
         self.t = -math.inf
 
-    def check(self, t, sensor, value, scores) -> tuple:
+    def check(self, t: float, sensor: str, value: str | float | None,
+              scores: Sequence[float] | np.ndarray | None) -> tuple:
         """A reading as (sensor, speed or evidence), or ``ValueError``; nothing changes."""
         event_time(t)
         channel, state, lik = read(self.readers, sensor, value, scores)
         return sensor, (state if channel == "speed" else Evidence(channel, state, lik))
 
-    def take(self, t: float, reading: tuple):
+    def take(self, t: float, reading: tuple) -> None:
         t = float(t)
         sensor, x = reading
         if sensor == "speed":
@@ -59,7 +61,7 @@ class _Synchronised:
             self.latest[sensor] = (t, x)
         self.t = max(self.t, t)
 
-    def camera(self):
+    def camera(self) -> Evidence | None:
         """The frame that shows the road under the vehicle now: taken d_t = s / v_t ago."""
         delay = self.look_ahead / self.speed if self.speed > 0 else 0.0
         while len(self.frames) > 1 and self.frames[1][0] <= self.t - delay:
@@ -81,17 +83,19 @@ class _PerSample:
     def _posterior(self, status="ok") -> Posterior:
         raise NotImplementedError
 
-    def update(self, t, sensor, value=None, scores=None) -> Posterior:
+    def update(self, t: float, sensor: str, value: str | float | None = None,
+               scores: Sequence[float] | np.ndarray | None = None) -> Posterior:
         self.sync.take(t, self.sync.check(t, sensor, value, scores))
         return self._posterior()
 
-    def parse(self, t, sensor, value, scores=None):
+    def parse(self, t: float, sensor: str, value: str | float | None,
+              scores: Sequence[float] | np.ndarray | None = None) -> tuple | str:
         try:
             return self.sync.check(t, sensor, _value(value, scores), scores)
         except ValueError as err:
             return f"rejected: {err}"
 
-    def run_final(self, times, readings) -> Posteriors:
+    def run_final(self, times: Sequence[float] | np.ndarray, readings: list[tuple | str]) -> Posteriors:
         posts = []
         for t, reading in zip(np.asarray(times, dtype=np.float64).tolist(), readings):
             if isinstance(reading, str):
@@ -103,16 +107,18 @@ class _PerSample:
                 posts.append(self._posterior())
         return Posteriors.of(posts)
 
-    def update_many(self, times, sensors, values, scores=None) -> Posteriors:
+    def update_many(self, times: Sequence[float] | np.ndarray, sensors: Sequence[str] | np.ndarray,
+                    values: Sequence[str | float | None] | np.ndarray,
+                    scores: Sequence[Sequence[float] | np.ndarray | None] | None = None) -> Posteriors:
         scores = [None] * len(times) if scores is None else scores
         return Posteriors.of([apply_event(self, t, s, v, sc)
                               for t, s, v, sc in zip(np.asarray(times).tolist(), sensors, values, scores)])
 
-    def predict(self, t) -> Posterior:
+    def predict(self, t: float) -> Posterior:
         self.sync.t = max(self.sync.t, float(t))
         return self._posterior()
 
-    def current(self, status="ok") -> Posterior:
+    def current(self, status: str = "ok") -> Posterior:
         return self._posterior(status)
 
 

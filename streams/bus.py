@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow as pa
@@ -36,6 +37,9 @@ import pyarrow as pa
 from sensors import Speed
 
 from .config import Config
+
+if TYPE_CHECKING:
+    from sensors.observer import FrictionObserver
 
 WHEELS = ("fl", "fr", "rl", "rr")
 #: The largest plausible speed over ground [m/s], as ``sensors.Speed``'s.
@@ -62,7 +66,7 @@ class DriveBus:
     steering_ratio: float | None = None
 
 
-def check_bus_schema(schema: pa.Schema, path: Path, error) -> None:
+def check_bus_schema(schema: pa.Schema, path: Path, error: type[Exception]) -> None:
     """Raise ``error`` (an exception class) naming a missing or mistyped column of a bus table."""
     names = set(schema.names)
     steer = "steering" if "steering" in names else ("steering_wheel" if "steering_wheel" in names else None)
@@ -125,7 +129,7 @@ def _reasons(bus: DriveBus, limits, max_time: float) -> list:
     return reasons
 
 
-def observe(bus: DriveBus, observer, max_time: float) -> tuple[np.ndarray, list, list]:
+def observe(bus: DriveBus, observer: FrictionObserver, max_time: float) -> tuple[np.ndarray, list, list]:
     """The observer over one drive's samples, in sample order: (times, sensors, readings), one per
     sample. A reading is the estimate (a float) of a ``friction_observer`` event, ``SILENT`` for a
     sample without an estimate (the road filter advances to its time and writes no row),

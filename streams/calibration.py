@@ -20,11 +20,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 
 from sensors.observer import FrictionObserver, stiffness_factor
 
-from .bus import OBSERVER_RESET, observe
+from .bus import OBSERVER_RESET, DriveBus, observe
 from .config import Config, load_config
 from .filter import MAX_TIME
 
@@ -40,7 +42,8 @@ class Calibration:
     drives: int          # drives that gave a factor
 
 
-def calibrate(buses: dict, config=None, mu: float = 1.0) -> Calibration:
+def calibrate(buses: dict[str, DriveBus], config: str | Path | Mapping[str, object] | Config | None = None,
+              mu: float = 1.0) -> Calibration:
     """Calibrate the slip stiffness of ``config``'s car on ``buses`` (drive -> ``streams.bus.DriveBus``,
     as ``streams.replay.read_bus`` gives), assuming mu_max ``mu`` (a dry road)."""
     cfg = load_config(config)

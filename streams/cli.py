@@ -14,10 +14,15 @@ import logging
 import os
 import signal
 import sys
+from collections.abc import Iterable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .files import OutputError, OutputPathError, atomic_file, check_output, write_table, write_table_atomic
 from .plots import MissingExtra
+
+if TYPE_CHECKING:
+    from dbn.domain import DomainResult
 
 EXIT_OUTPUT = 1
 EXIT_USAGE = 2
@@ -39,7 +44,7 @@ class UsageError(Exception):
     """A problem with the user's input: printed as one line, exit code 2."""
 
 
-def write_csv_atomic(path: Path, header, rows) -> None:
+def write_csv_atomic(path: Path, header: Iterable[str], rows: Iterable[Iterable[object]]) -> None:
     """Write a CSV file so that a failure leaves no partial file behind."""
     with atomic_file(path) as tmp, tmp.open("w", newline="") as fh:
         writer = csv.writer(fh)
@@ -51,7 +56,7 @@ def _check_output(path: str | None, suffix: str) -> Path | None:
     return None if path is None else check_output(path, (suffix,))
 
 
-def cmd_domain(args) -> int:
+def cmd_domain(args: argparse.Namespace) -> int:
     import dbn
     from dbn.domain import evaluate
 
@@ -84,7 +89,7 @@ def _n_assignments(net) -> int:
     return int((full_joint(net) > 0).sum())
 
 
-def format_domain_table(results) -> str:
+def format_domain_table(results: Sequence[DomainResult]) -> str:
     targets = list(dict.fromkeys(r.target for r in results))
     subsets = list(dict.fromkeys(r.sensors_label for r in results))
     value = {(r.target, r.sensors_label): r for r in results}
@@ -97,7 +102,7 @@ def format_domain_table(results) -> str:
     return "\n".join(lines)
 
 
-def cmd_replay(args) -> int:
+def cmd_replay(args: argparse.Namespace) -> int:
     import glob
 
     import pyarrow as pa
@@ -140,7 +145,7 @@ def _config(path):
         raise UsageError(str(err)) from None
 
 
-def cmd_config(args) -> int:
+def cmd_config(args: argparse.Namespace) -> int:
     from .config import default_toml, to_toml
 
     if args.check:
@@ -161,7 +166,7 @@ def cmd_config(args) -> int:
     return 0
 
 
-def cmd_calibrate(args) -> int:
+def cmd_calibrate(args: argparse.Namespace) -> int:
     from .calibration import calibrate
     from .config import to_toml
     from .replay import LogError, read_bus
@@ -187,7 +192,7 @@ def cmd_calibrate(args) -> int:
     return 0
 
 
-def cmd_simulate(args) -> int:
+def cmd_simulate(args: argparse.Namespace) -> int:
     from .scenarios import describe, simulate_drive
 
     if args.list:
@@ -227,7 +232,7 @@ def cmd_simulate(args) -> int:
     return 0
 
 
-def cmd_demo(args) -> int:
+def cmd_demo(args: argparse.Namespace) -> int:
     from .demo import format_table, run_demo
 
     config = _config(args.config)
@@ -251,7 +256,7 @@ def cmd_demo(args) -> int:
     return 0
 
 
-def cmd_evaluate(args) -> int:
+def cmd_evaluate(args: argparse.Namespace) -> int:
     from .evaluation import EvaluationError, evaluate
     from .replay import LogError
 
@@ -281,7 +286,7 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
-def cmd_import(args) -> int:
+def cmd_import(args: argparse.Namespace) -> int:
     from .importing import EXAMPLE_MAP, ImportFileError, import_files, load_map
 
     if args.example_map:
@@ -465,7 +470,7 @@ def _logging(level: int) -> None:
     logger.setLevel(level)
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     _logging(logging.ERROR if args.quiet else logging.INFO if args.verbose else logging.WARNING)

@@ -37,6 +37,7 @@ import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -48,6 +49,9 @@ from dbn.road import (_DOC as ROAD_DOC, CHANNEL_NODES, DEFAULT_DECORRELATION, DE
 from sensors import AcousticSensor, AirTemperature, Camera, FrictionClass, Speed
 from sensors.settings import ObserverSettings
 from sensors.vehicle import VehicleParams
+
+if TYPE_CHECKING:
+    from sensors.observer import FrictionObserver
 
 #: Upper bounds of the filter's settings: a longer reorder window keeps unbounded history,
 #: a longer look-ahead is no camera's.
@@ -124,7 +128,7 @@ class Config:
                 "air_temperature": AirTemperature(self.air_noise), "friction_observer": FrictionClass(),
                 "speed": Speed()}
 
-    def friction_observer(self):
+    def friction_observer(self) -> FrictionObserver:
         """A fresh friction observer of this car."""
         from sensors.observer import FrictionObserver
 
@@ -158,7 +162,7 @@ def _table_rows(name: str, table: np.ndarray) -> dict:
 
 # -- reading -------------------------------------------------------------------------------------
 
-def load_config(source=None) -> Config:
+def load_config(source: str | Path | Mapping[str, object] | Config | None = None) -> Config:
     """A :class:`Config` from a TOML file's path, a mapping of its tables, a Config, or None (defaults)."""
     if source is None:
         return Config()

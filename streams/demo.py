@@ -18,23 +18,28 @@ one sensor, where ``evaluate`` scores what the estimate says).
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pyarrow.parquet as pq
 
 from .baseline import CameraOnly, StaticBaseline
-from .config import load_config
+from .config import Config, load_config
 from .evaluation import evaluate
 from .files import progress_bar, write_table_atomic
 from .filter import RoadFilter
 from .replay import replay
 from .scenarios import simulate_drive
 
+if TYPE_CHECKING:
+    import pyarrow as pa
+
 METHODS = {"camera": CameraOnly, "static": StaticBaseline, "dynamic": RoadFilter}
 LABELS = {"camera": "Camera alone", "static": "Static BN (paper)", "dynamic": "Dynamic BN (roadbn)"}
 
 
-def score(truth, estimates: dict) -> dict:
+def score(truth: str | Path | pa.Table, estimates: dict[str, pa.Table]) -> dict:
     """The figures of :func:`streams.evaluation.evaluate` for each method's estimate table."""
     return {method: evaluate(table, truth).pooled for method, table in estimates.items()}
 
@@ -50,8 +55,8 @@ def format_table(metrics: dict) -> str:
     return "\n".join(lines)
 
 
-def run_demo(out_dir, seed: int = 0, plot: bool = True, progress: bool = False,
-             scenario: str = "test-track", config=None) -> dict:
+def run_demo(out_dir: str | Path, seed: int = 0, plot: bool = True, progress: bool = False,
+             scenario: str = "test-track", config: str | Path | Mapping[str, object] | Config | None = None) -> dict:
     """Simulate ``scenario`` with the car of ``config`` (its event log without observer events,
     and its bus table), replay it three ways with the friction observer running on the bus table
     inside each replay, and score them; returns the metrics and the files written."""

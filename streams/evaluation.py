@@ -302,7 +302,8 @@ def _read_estimates(path: Path) -> pa.Table:
         raise EvaluationError(f"{path}: not a dataset of estimate tables ({str(err).splitlines()[0]})") from None
 
 
-def evaluate(estimates, truth, time_unit: str | None = None, hold: float = HOLD) -> Evaluation:
+def evaluate(estimates: str | Path | pa.Table, truth: str | Path | pa.Table, time_unit: str | None = None,
+             hold: float = HOLD) -> Evaluation:
     """Score ``estimates`` (an estimate table: a path or a ``pyarrow.Table``) against ``truth`` (a truth
     table: a path or a table); ``time_unit`` is the unit of integer times in the truth's ``t``."""
     est_path, truth_path = ("estimates" if isinstance(estimates, pa.Table) else estimates,

@@ -13,8 +13,14 @@ from __future__ import annotations
 import os
 import re
 import tempfile
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import pyarrow as pa
+    from tqdm import tqdm
 
 
 class OutputError(Exception):
@@ -31,7 +37,7 @@ def _umask() -> int:
     return mask
 
 
-def check_output(path, suffixes: tuple[str, ...], inputs=()) -> Path:
+def check_output(path: str | Path, suffixes: tuple[str, ...], inputs: Iterable[str | Path] = ()) -> Path:
     """``path`` as an output file: its name ends in one of ``suffixes``, it is not a folder nor one of
     ``inputs``, and its folder exists and can be written. Raises :class:`OutputPathError` otherwise."""
     out = Path(path)
@@ -102,7 +108,7 @@ def commit(tmp: Path, path: Path) -> None:
 
 
 @contextmanager
-def atomic_file(path: Path):
+def atomic_file(path: Path) -> Iterator[Path]:
     """Yield a temporary path; on success it replaces ``path``, on any failure it is removed and an
     ``OSError`` becomes :class:`OutputError` (``path`` keeps its previous content)."""
     tmp = temp_beside(path)
@@ -117,7 +123,7 @@ def atomic_file(path: Path):
     commit(tmp, path)
 
 
-def write_table(table, tmp: Path, path: Path) -> None:
+def write_table(table: pa.Table, tmp: Path, path: Path) -> None:
     """Write an Arrow table to ``tmp``: as Arrow IPC when ``path`` ends in .arrow or .feather, else as Parquet."""
     if Path(path).suffix.lower() in (".arrow", ".feather"):
         import pyarrow.ipc as ipc
@@ -130,13 +136,13 @@ def write_table(table, tmp: Path, path: Path) -> None:
         pq.write_table(table, tmp)
 
 
-def write_table_atomic(table, path: Path) -> None:
+def write_table_atomic(table: pa.Table, path: Path) -> None:
     """Write an Arrow table (Parquet, or Arrow IPC by the suffix), whole or not at all."""
     with atomic_file(Path(path)) as tmp:
         write_table(table, tmp, path)
 
 
-def progress_bar(total=None, unit: str = "events", enabled: bool = True, desc: str = ""):
+def progress_bar(total: float | None = None, unit: str = "events", enabled: bool = True, desc: str = "") -> tqdm:
     """A tqdm progress bar on stderr with rate and time left, shown only on a terminal (and when ``enabled``)."""
     import sys
 

@@ -34,9 +34,11 @@ import copy
 import dataclasses
 import math
 from collections import deque
+from collections.abc import Iterable, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from numbers import Real
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -45,6 +47,12 @@ from dbn.dynamic import STATUS_TEXT
 from sensors import AcousticSensor, AirTemperature, Camera, Speed, readings
 
 from .config import MAX_LOOK_AHEAD, MAX_REORDER_WINDOW, Config, load_config
+
+if TYPE_CHECKING:
+    import pandas as pd
+    import pyarrow as pa
+
+    from .baseline import CameraOnly, StaticBaseline
 
 #: Events per call of the batch kernel in ``update_many``.
 BATCH_SPAN = 16384
@@ -57,7 +65,8 @@ STATE_NAMES = {"R": readings.PAVEMENTS, "W": readings.WEATHERS, "T": ("T1", "T2"
 MAX_TIME = 1e10
 
 
-def read(readers: dict, sensor, value, scores=None) -> tuple:
+def read(readers: dict, sensor: str, value: str | float | None,
+         scores: Sequence[float] | np.ndarray | None = None) -> tuple:
     """A sensor's raw reading through its reading model (``readers``, as ``Config.readers()``):
     (channel, state, likelihood), or ('speed', m/s, None); ``ValueError`` names what is wrong."""
     if not isinstance(sensor, str) or sensor not in SENSORS:
@@ -76,7 +85,7 @@ def read(readers: dict, sensor, value, scores=None) -> tuple:
     return ev.channel, ev.state, ev.likelihood
 
 
-def number(name: str, value, lo: float, hi: float) -> float:
+def number(name: str, value: object, lo: float, hi: float) -> float:
     """``value`` as a float in [lo, hi], or ``ValueError`` naming ``name`` and the range."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (Real, np.integer, np.floating)):
         raise ValueError(f"{name} {value!r} is not a number")
@@ -88,7 +97,7 @@ def number(name: str, value, lo: float, hi: float) -> float:
     return x
 
 
-def event_time(t) -> float:
+def event_time(t: float) -> float:
     """An event time in seconds, finite and within +-``MAX_TIME``."""
     return number("event time", t, -MAX_TIME, MAX_TIME)
 
@@ -191,7 +200,7 @@ class Posteriors:
     def mu_interval(self, mass: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
         return mu_intervals(self.mu, mass)
 
-    def to_arrow(self, drive: str = "", sensors=None):
+    def to_arrow(self, drive: str = "", sensors: Iterable[str] | None = None) -> pa.Table:
         """The beliefs as an estimate table (``streams.replay.ESTIMATE_SCHEMA``): ``drive`` on every row,
         ``sensors`` per row (default empty)."""
         from .replay import estimate_batch
@@ -203,7 +212,7 @@ class Posteriors:
                                self.status, num)
         return pa.Table.from_batches([batch])
 
-    def to_pandas(self, drive: str = "", sensors=None):
+    def to_pandas(self, drive: str = "", sensors: Iterable[str] | None = None) -> pd.DataFrame:
         """:meth:`to_arrow` as a pandas DataFrame (pandas must be installed)."""
         return self.to_arrow(drive, sensors).to_pandas()
 
@@ -224,7 +233,8 @@ def _value(value, scores):
     return value
 
 
-def apply_event(f, t: float, sensor: str, value, scores=None) -> Posterior:
+def apply_event(f: RoadFilter | StaticBaseline | CameraOnly, t: float, sensor: str, value: str | float | None,
+                scores: Sequence[float] | np.ndarray | None = None) -> Posterior:
     """One event through a filter; a reading it refuses becomes a rejected posterior (the latest belief)."""
     try:
         return f.update(t, sensor, _value(value, scores), scores)
@@ -232,7 +242,7 @@ def apply_event(f, t: float, sensor: str, value, scores=None) -> Posterior:
         return rejected(f.current(), t, f"rejected: {err}")
 
 
-def rejected(latest: Posterior, t, status: str) -> Posterior:
+def rejected(latest: Posterior, t: object, status: str) -> Posterior:
     """A rejected event's row: the latest belief, at the event's own time, without log-evidence."""
     t = float(t) if isinstance(t, (Real, np.integer, np.floating)) and not isinstance(t, bool) else math.nan
     return Posterior(t, latest.R, latest.W, latest.T, latest.P, latest.mu, math.nan, status)
@@ -284,10 +294,10 @@ class _Dynamic:
     def first(self) -> tuple:
         return self.frames[self.head]
 
-    def pop(self):
+    def pop(self) -> None:
         self.head += 1
 
-    def push(self, frame: tuple):
+    def push(self, frame: tuple) -> None:
         if self.tail != len(self.frames) or (self.head > 1024 and 2 * self.head > self.tail):
             self.frames = self.frames[self.head:self.tail]  # a new list: other copies keep theirs
             self.tail -= self.head
@@ -427,13 +437,15 @@ class RoadFilter:
             st.reasons[kind] = st.reasons.get(kind, 0) + 1
 
     # -- the public API -------------------------------------------------------
-    def update(self, t: float, sensor: str, value=None, scores=None) -> Posterior:
+    def update(self, t: float, sensor: str, value: str | float | None = None,
+               scores: Sequence[float] | np.ndarray | None = None) -> Posterior:
         """Take one event; returns the belief at ``t`` (for a late event: at the latest time)."""
         t = event_time(t)
         _not_predict(sensor)
         return self._take(_Event(t, sensor, value, scores))
 
-    def update_bus(self, t: float, steering: float, torques, omegas, yaw_rate: float, ax: float,
+    def update_bus(self, t: float, steering: float, torques: Sequence[float] | np.ndarray,
+                   omegas: Sequence[float] | np.ndarray, yaw_rate: float, ax: float,
                    ay: float, speed: float | None = None) -> Posterior:
         """A sample of the vehicle bus (units and signs in :mod:`sensors.vehicle`; steering at the wheels).
 
@@ -521,7 +533,9 @@ class RoadFilter:
             self._dyn, self._history, self.status = saved[1:]
             raise
 
-    def update_many(self, times, sensors, values, scores=None) -> Posteriors:
+    def update_many(self, times: Sequence[float] | np.ndarray, sensors: Sequence[str] | np.ndarray,
+                    values: Sequence[str | float | None] | np.ndarray,
+                    scores: Sequence[Sequence[float] | np.ndarray | None] | None = None) -> Posteriors:
         """Many events at once: the same beliefs, statuses and final state as ``update`` on each in turn.
 
         A reading ``update`` would refuse with ``ValueError`` gets the status
@@ -557,7 +571,7 @@ class RoadFilter:
                     i += 1
         return Posteriors(*out)
 
-    def run_final(self, times, readings: list) -> Posteriors:
+    def run_final(self, times: Sequence[float] | np.ndarray, readings: list) -> Posteriors:
         """Parsed events (:meth:`parse`) that are final: the valid ones in time order from the latest,
         and no later event older than them will come. All run through the compiled kernel, and the
         reorder history is dropped (a later event older than the latest is rejected). Row i holds
@@ -578,7 +592,8 @@ class RoadFilter:
             self._history.clear()
         return Posteriors(*out)
 
-    def parse(self, t: float, sensor, value, scores=None):
+    def parse(self, t: float, sensor: str, value: str | float | None,
+              scores: Sequence[float] | np.ndarray | None = None) -> tuple | str:
         """An event's reading for :meth:`run_final`, or the text of its rejection (``update``'s
         ``ValueError``); nothing changes."""
         try:

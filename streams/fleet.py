@@ -27,6 +27,7 @@ import logging
 import os
 import shutil
 import urllib.parse
+from collections.abc import Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -65,7 +66,7 @@ class Unit:
     pieces: list = field(default_factory=list)
 
 
-def expand(inputs) -> list[Path]:
+def expand(inputs: Iterable[str | Path]) -> list[Path]:
     """Every data file of ``inputs`` (files, folders, globs) in order, each once, as absolute paths."""
     out, seen = [], set()
     for item in inputs:
@@ -106,7 +107,7 @@ def _drive_column(table: pa.Table, where: str) -> pa.ChunkedArray:
     return drive_column(table.column("drive"), where)
 
 
-def pieces(inputs) -> list[tuple[Piece, list]]:
+def pieces(inputs: Iterable[str | Path]) -> list[tuple[Piece, list]]:
     """Every piece of the inputs with the drives it holds (in order of first appearance). A file without
     a drive column or a ``drive=`` folder is one drive named after the file; two such files of one name
     are refused (their rows would be taken for one drive)."""
@@ -294,8 +295,9 @@ def _settings_of(out: Path, schema: pa.Schema) -> None:
             return
 
 
-def replay_dataset(inputs, out, jobs: int | None = None, resume: bool = False, bus=None, progress: bool = True,
-                   engine: str = "local", address: str | None = None, **settings) -> dict:
+def replay_dataset(inputs: Sequence[str | Path], out: str | Path, jobs: int | None = None, resume: bool = False,
+                   bus: str | Path | Sequence[str | Path] | None = None, progress: bool = True,
+                   engine: str = "local", address: str | None = None, **settings: object) -> dict:
     """Replay every drive of ``inputs`` into the dataset folder ``out`` in ``jobs`` processes (default: every
     core), or on a Ray cluster (``engine="ray"``: the cluster at ``address``, or a local one of ``jobs``
     workers); ``settings`` as :class:`~streams.replay.Replayer`'s. Returns counts: drives, skipped, rows,

@@ -37,8 +37,10 @@ import gc
 import math
 import sys
 import tomllib
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow as pa
@@ -46,6 +48,9 @@ import pyarrow as pa
 from .bus import SIGNALS
 from .filter import SENSORS
 from .plots import MissingExtra
+
+if TYPE_CHECKING:
+    from .config import Config
 
 #: The extra that holds this module's dependencies.
 EXTRA = "pip install 'roadbn[import]'"
@@ -214,7 +219,7 @@ def _entry(section: str, name: str, spec, where: str) -> Entry:
     return entry
 
 
-def load_map(source) -> ImportMap:
+def load_map(source: str | Path | dict) -> ImportMap:
     """An :class:`ImportMap` from a TOML file (a path) or an already parsed mapping."""
     if isinstance(source, dict):
         doc, path, where = source, None, "map"
@@ -371,11 +376,11 @@ class _Source:
     def names(self) -> list[str]:
         return []
 
-    def decoded(self, name: str):
+    def decoded(self, name: str) -> tuple[np.ndarray, np.ndarray] | None:
         """(t, values) of a decoded channel, or None when the file has none of that name."""
         return None
 
-    def channel(self, name: str, can: _CanDecoder | None):
+    def channel(self, name: str, can: _CanDecoder | None) -> tuple[np.ndarray, np.ndarray]:
         if can is not None and self.frames is not None and can.knows(name):
             return can.signal(self.frames, name, str(self.path))
         got = self.decoded(name)
@@ -388,7 +393,7 @@ class _Source:
         close = difflib.get_close_matches(name, self.names(), n=3)
         raise _Missing(f"no channel {name!r} in {self.path}" + (f" (close: {', '.join(close)})" if close else ""))
 
-    def close(self):
+    def close(self) -> None:
         pass
 
 
@@ -424,10 +429,10 @@ class _Csv(_Source):
             raise ImportFileError(f"{path}: line {int(bad[0]) + 2}: the time column {imap.csv_time!r} is empty or "
                                   "not a number")
 
-    def names(self):
+    def names(self) -> list[str]:
         return self.table.column_names
 
-    def decoded(self, name):
+    def decoded(self, name: str) -> tuple[np.ndarray, np.ndarray] | None:
         if name not in self.table.column_names:
             return None
         col = self.table.column(name).combine_chunks()
@@ -499,10 +504,10 @@ class _Mdf(_Source):
         self.start = self.mdf.header.abs_time / 1e9 if getattr(self.mdf.header, "abs_time", None) else None
         self.frames = _mdf_frames(self.mdf)
 
-    def names(self):
+    def names(self) -> list[str]:
         return [n for n in self.mdf.channels_db if not n.startswith("CAN_DataFrame")]
 
-    def decoded(self, name):
+    def decoded(self, name: str) -> tuple[np.ndarray, np.ndarray] | None:
         where = self.mdf.channels_db.get(name)
         if not where:
             return None
@@ -517,7 +522,7 @@ class _Mdf(_Source):
             samples = np.array([s.decode() if isinstance(s, bytes) else str(s) for s in samples], dtype=object)
         return np.asarray(sig.timestamps, np.float64), samples
 
-    def close(self):
+    def close(self) -> None:
         self.mdf.close()
 
 
@@ -570,7 +575,7 @@ def _asc_start(path: Path, can) -> float | None:
     return None
 
 
-def open_source(path, imap: ImportMap) -> _Source:
+def open_source(path: str | Path, imap: ImportMap) -> _Source:
     path = Path(path)
     fmt = FORMATS.get(path.suffix.lower())
     if fmt is None:
@@ -693,8 +698,8 @@ def _bus_table(imap: ImportMap, columns: dict, drive: str, notes: list) -> pa.Ta
     return pa.table(cols)
 
 
-def import_files(paths, imap: ImportMap, drive: str | None = None, bus: bool = True, config=None,
-                 progress: bool = False) -> Imported:
+def import_files(paths: Iterable[str | Path], imap: ImportMap, drive: str | None = None, bus: bool = True,
+                 config: str | Path | Mapping[str, object] | Config | None = None, progress: bool = False) -> Imported:
     """Read the measurement files ``paths`` (one drive, maybe split over several files) through ``imap``;
     ``progress`` shows a bar over the map's entries on a terminal."""
     from .config import load_config

@@ -1,9 +1,18 @@
 """Figures. matplotlib is an optional dependency (the ``plots`` extra)."""
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .files import atomic_file
+
+if TYPE_CHECKING:
+    import pyarrow as pa
+
+    from dbn.domain import DomainResult
+
+    from .evaluation import Evaluation
 
 
 class MissingExtra(ImportError):
@@ -26,7 +35,7 @@ def _pyplot():
     return plt
 
 
-def plot_domain(results, path: Path, title: str = "") -> None:
+def plot_domain(results: Sequence[DomainResult], path: Path, title: str = "") -> None:
     """Three panels like the paper's Fig. 5: one bar per sensor subset, per target."""
     plt = _pyplot()
     targets = list(dict.fromkeys(r.target for r in results))
@@ -50,7 +59,7 @@ def plot_domain(results, path: Path, title: str = "") -> None:
     plt.close(fig)
 
 
-def plot_drive(truth, estimates: dict, path: Path, labels: dict, title: str = "") -> None:
+def plot_drive(truth: pa.Table, estimates: dict[str, pa.Table], path: Path, labels: dict, title: str = "") -> None:
     """The drive over distance: pavement and weather probabilities and the mu_max band of each
     method, with the truth as a coloured strip beneath."""
     import numpy as np
@@ -94,7 +103,7 @@ def plot_drive(truth, estimates: dict, path: Path, labels: dict, title: str = ""
     plt.close(fig)
 
 
-def plot_evaluation(ev, drive: str, path: Path) -> None:
+def plot_evaluation(ev: Evaluation, drive: str, path: Path) -> None:
     """``roadbn evaluate --plot``: one drive's truth against its posteriors over time (as scored, on the
     truth's grid), and the reliability diagram of pavement and weather pooled over every drive."""
     import numpy as np

@@ -10,8 +10,10 @@ drive as the bus carries it, rounded to each signal's resolution.
 """
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow as pa
@@ -19,6 +21,9 @@ import pyarrow as pa
 from .bus import WHEELS
 from .files import atomic_file
 from .importing import _need
+
+if TYPE_CHECKING:
+    from cantools.database import Database
 
 #: The recording's start (a fixed date: the same drive gives the same file).
 START = datetime(2026, 1, 1, 8, 0, 0, tzinfo=timezone.utc)
@@ -75,7 +80,7 @@ unit = "m/s^2"
 '''
 
 
-def vehicle_dbc(messages=MESSAGES):
+def vehicle_dbc(messages: Iterable[tuple[int, str, int, bool, Sequence[tuple]]] = MESSAGES) -> Database:
     """A cantools database of ``messages`` (as :data:`MESSAGES`: little-endian integer signals whose range
     is their bit width's); by default the recording's DBC."""
     _need("cantools")
@@ -94,7 +99,7 @@ def vehicle_dbc(messages=MESSAGES):
                               for fid, name, length, ext, sigs in messages])
 
 
-def can_frames(db, log: pa.Table, bus: pa.Table | None, steering_ratio: float) -> list[tuple]:
+def can_frames(db: Database, log: pa.Table, bus: pa.Table | None, steering_ratio: float) -> list[tuple]:
     """The drive's events (camera labels, not scores) and bus samples as CAN frames ``(t, message name,
     data)`` in time order (frames at the same time in the log's order, then the bus). A value beyond a
     signal's range is clipped to it, as a sender would saturate it."""
@@ -130,7 +135,7 @@ def can_frames(db, log: pa.Table, bus: pa.Table | None, steering_ratio: float) -
     return [frames[k] for k in order]
 
 
-def write_mdf_bus_logging(path: Path, db, frames: list[tuple], start: datetime = START) -> None:
+def write_mdf_bus_logging(path: Path, db: Database, frames: list[tuple], start: datetime = START) -> None:
     """Write ``frames`` as an MDF4 file with CAN bus logging (one ``CAN_DataFrame`` group, CAN channel 1)."""
     asammdf = _need("asammdf")
     from asammdf.blocks.source_utils import Source
@@ -154,7 +159,8 @@ def write_mdf_bus_logging(path: Path, db, frames: list[tuple], start: datetime =
     mdf.close()
 
 
-def write_recording(folder, name: str, log: pa.Table, bus: pa.Table | None, steering_ratio: float) -> list[Path]:
+def write_recording(folder: str | Path, name: str, log: pa.Table, bus: pa.Table | None,
+                    steering_ratio: float) -> list[Path]:
     """``folder/NAME.mf4``, ``folder/vehicle.dbc`` and ``folder/map.toml`` of a simulated drive."""
     cantools = _need("cantools")
     folder = Path(folder)

@@ -26,8 +26,9 @@ The output appears whole or not at all (:mod:`streams.files`).
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Collection, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow as pa
@@ -37,6 +38,10 @@ import pyarrow.parquet as pq
 from .bus import OBSERVER_RESET, SILENT
 from .files import OutputError, check_output, commit, progress_bar, temp_beside
 from .filter import SENSORS, RoadFilter, mu_intervals, mu_means, valid_mask
+
+if TYPE_CHECKING:
+    from .baseline import CameraOnly, StaticBaseline
+    from .config import Config
 
 STATES = {"R": ("asphalt", "concrete", "cobblestone"), "W": ("dry", "wet", "snow"),
           "T": ("1", "2", "3", "4"), "P": ("yes", "no")}
@@ -56,7 +61,7 @@ _STATUS_DICTIONARY = pa.array(STATUSES, pa.string())
 SCHEMA_VERSION = "2"
 
 
-def estimate_schema(float32: bool = False, columns=None) -> pa.Schema:
+def estimate_schema(float32: bool = False, columns: Collection[str] | None = None) -> pa.Schema:
     """The estimate table's schema: ``drive``, ``t``, ``sensor``, ``status``, ``detail`` and the posterior
     columns ``columns`` (default all, :data:`VALUE_COLUMNS` order); ``float32`` stores the probabilities and
     mu_max's mean and interval as float32 (``log_evidence`` stays float64)."""
@@ -67,7 +72,7 @@ def estimate_schema(float32: bool = False, columns=None) -> pa.Schema:
                      + [(c, pa.float64() if c == "log_evidence" else real) for c in VALUE_COLUMNS if c in keep])
 
 
-def parse_columns(spec) -> tuple[str, ...]:
+def parse_columns(spec: str | Iterable[str]) -> tuple[str, ...]:
     """``--columns``: names of posterior columns or groups (R, W, T, P, mu, mu_stats), comma-separated or a
     list; the columns in table order. Raises :class:`LogError` naming an unknown one."""
     names = [x.strip() for x in (spec.split(",") if isinstance(spec, str) else spec) if x.strip()]
@@ -177,7 +182,7 @@ def _batches(path: Path, batches) -> Iterator[tuple[int, pa.RecordBatch]]:
         row += batch.num_rows
 
 
-def read_table(path) -> pa.Table:
+def read_table(path: str | Path) -> pa.Table:
     """A whole Parquet or Arrow IPC file as a table; :class:`LogError` naming the file when it cannot be read."""
     path = Path(path)
     schema, _, raw = _open(path)
@@ -249,7 +254,8 @@ def _column(batch: pa.RecordBatch, name: str) -> pa.Array | None:
     return batch.column(i) if i >= 0 else None
 
 
-def drive_column(col, where, error=None) -> pa.ChunkedArray:
+def drive_column(col: pa.ChunkedArray | pa.Array, where: str | Path,
+                 error: type[Exception] | None = None) -> pa.ChunkedArray:
     """A ``drive`` column (string, dictionary or integer ids) as strings; ``error`` (default
     :class:`LogError`) names ``where`` and the first empty row, or the wrong type."""
     error = error or LogError
@@ -273,7 +279,8 @@ def _drive_ids(path: Path, batch: pa.RecordBatch, row: int) -> list:
     return col.cast(pa.string()).to_pylist()
 
 
-def read_events(path, time_unit: str | None = None, batches=None) -> Iterator[tuple]:
+def read_events(path: str | Path | pa.Table | _Table, time_unit: str | None = None,
+                batches: Iterable[tuple[int, pa.RecordBatch, np.ndarray | None]] | None = None) -> Iterator[tuple]:
     """Batches of (first row number, drives, times, sensors, values, scores) from an event log.
 
     ``batches`` replaces the file's own, for a log grouped by drive: ``(row, record batch, the
@@ -377,7 +384,7 @@ class _DriveReplay:
         self.g0 = math.nan
         self.last_applied = -math.inf
 
-    def parse(self, times: np.ndarray, sensors: list, values, scores: list) -> list:
+    def parse(self, times: np.ndarray, sensors: list, values: Sequence[float], scores: list) -> list:
         """The readings of events (``RoadFilter.parse``: a reading, or the text of its rejection)."""
         return [self.f.parse(t, s, v, sc) for t, s, v, sc in zip(times.tolist(), sensors, values, scores)]
 
@@ -524,7 +531,7 @@ def _grid_range(g0: float, every: float, bound: np.ndarray) -> np.ndarray:
 _CODES = {c: i for i, c in enumerate(STATUSES)}
 
 
-def estimate_batch(drive: str, t, sensors: list, status: list, num: np.ndarray,
+def estimate_batch(drive: str, t: Sequence[float] | np.ndarray, sensors: list, status: list, num: np.ndarray,
                    schema: pa.Schema = ESTIMATE_SCHEMA) -> pa.RecordBatch:
     """Estimate rows as a record batch of ``schema`` (:func:`estimate_schema`): ``status`` holds the filter's
     status texts, ``num`` the 20 probabilities and the log-evidence."""
@@ -572,19 +579,19 @@ class _Writer:
         self.pending = 0
         self.count = 0
 
-    def write(self, batch: pa.RecordBatch):
+    def write(self, batch: pa.RecordBatch) -> None:
         self.batches.append(batch)
         self.pending += batch.num_rows
         if self.pending >= OUT_ROWS:
             self.flush()
 
-    def flush(self):
+    def flush(self) -> None:
         if self.batches:
             self.writer.write_table(pa.Table.from_batches(self.batches, schema=self.schema))
             self.count += self.pending
             self.batches, self.pending = [], 0
 
-    def close(self, ok: bool):
+    def close(self, ok: bool) -> None:
         """Finish the file and rename it onto the output (``ok``), or remove it."""
         try:
             if ok:
@@ -620,7 +627,8 @@ class _BusRows:
         self.k = 0
         self.latest = -math.inf
 
-    def merge(self, times, sensors, readings, parse):
+    def merge(self, times: np.ndarray, sensors: list, readings: list,
+              parse: Callable[[float, str, float], tuple | str]) -> tuple[np.ndarray, list, list, list | None]:
         """The events of a batch (times, sensors, parsed readings) with the bus rows due before them, and
         the ``rows`` list of ``_DriveReplay.push``; ``parse`` reads an observer estimate as an event.
         Only valid events count for the running latest time, as in ``push``."""
@@ -633,7 +641,7 @@ class _BusRows:
         n_bus = int(np.searchsorted(pos, len(times), side="left"))  # rows due within this batch
         return self._merged(times, sensors, readings, pos[:n_bus], parse)
 
-    def rest(self, parse):
+    def rest(self, parse: Callable[[float, str, float], tuple | str]) -> tuple[np.ndarray, list, list, list | None]:
         return self._merged(np.empty(0), [], [], np.zeros(len(self.t) - self.k, np.int64), parse)
 
     def _merged(self, times, sensors, readings, pos, parse):
@@ -661,7 +669,7 @@ class _BusRows:
 PREDICT = ("predict", None, None)
 
 
-def read_bus(path, config, time_unit: str | None = None) -> dict:
+def read_bus(path: str | Path | pa.Table | _Table, config: Config, time_unit: str | None = None) -> dict:
     """A bus table (``streams.bus``) by drive: drive id -> :class:`~streams.bus.DriveBus` ('' without
     a drive column). Raises :class:`LogError` naming the file and the column."""
     from .bus import DriveBus, bus_speed, bus_values, check_bus_schema
@@ -792,9 +800,11 @@ def _estimates(log, bus, cfg, schema, make_filter, every, max_gap, time_unit, bu
         yield from finish()
 
 
-def replay_table(events: pa.Table, config=None, every: float | None = None, bus: pa.Table | None = None,
+def replay_table(events: pa.Table, config: str | Path | Mapping[str, object] | Config | None = None,
+                 every: float | None = None, bus: pa.Table | None = None,
                  max_gap: float = MAX_GAP, time_unit: str | None = None, bus_time_unit: str | None = None,
-                 float32: bool = False, columns=None, make_filter=None) -> pa.Table:
+                 float32: bool = False, columns: str | Iterable[str] | None = None,
+                 make_filter: Callable[[], RoadFilter | StaticBaseline | CameraOnly] | None = None) -> pa.Table:
     """The estimate table of an event log in memory: one drive or many in, their rows out, exactly the rows
     :func:`replay` writes for the same log in a file. No files are touched; every argument but
     ``make_filter`` pickles, and the model is built once per process (cached by the configuration), so
@@ -826,9 +836,11 @@ class Replayer:
         return replay_table(events, self.config, bus=bus, **self.kwargs)
 
 
-def replay(log, out, every: float | None = None, make_filter=None, progress: bool = True,
-           time_unit: str | None = None, max_gap: float = MAX_GAP, bus=None, config=None,
-           bus_time_unit: str | None = None, float32: bool = False, columns=None) -> int:
+def replay(log: str | Path, out: str | Path, every: float | None = None,
+           make_filter: Callable[[], RoadFilter | StaticBaseline | CameraOnly] | None = None, progress: bool = True,
+           time_unit: str | None = None, max_gap: float = MAX_GAP, bus: str | Path | None = None,
+           config: str | Path | Mapping[str, object] | Config | None = None,
+           bus_time_unit: str | None = None, float32: bool = False, columns: str | Iterable[str] | None = None) -> int:
     """Replay ``log`` into the estimate table ``out``; returns the number of rows written.
 
     ``config`` is the car's configuration (``streams.config``: a TOML path, a mapping or a

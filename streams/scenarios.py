@@ -16,7 +16,9 @@ the true mu value).
 from __future__ import annotations
 
 import copy
+from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
@@ -25,7 +27,7 @@ from dbn.paper import CAMERA_CLASSES
 from sensors.simulator import SIGNALS, Manoeuvre, simulate
 
 from .bus import WHEELS
-from .config import load_config
+from .config import Config, load_config
 
 RATES = {"camera": 15.0, "rcs": 10.0, "air_temperature": 1.0, "speed": 50.0}
 
@@ -110,13 +112,15 @@ class Simulated:
     bus: pa.Table
 
 
-def simulate_scenario(name: str, seed: int = 0, drive: str | None = None, config=None):
+def simulate_scenario(name: str, seed: int = 0, drive: str | None = None,
+                      config: str | Path | Mapping[str, object] | Config | None = None) -> tuple[pa.Table, pa.Table]:
     """(event log, truth table) of a scenario, as pyarrow Tables (columns as in the module docstring)."""
     sim = simulate_drive(name, seed, drive, config)
     return sim.log, sim.truth
 
 
-def simulate_drive(name: str, seed: int = 0, drive: str | None = None, config=None,
+def simulate_drive(name: str, seed: int = 0, drive: str | None = None,
+                   config: str | Path | Mapping[str, object] | Config | None = None,
                    observer_events: bool = True) -> Simulated:
     """A scenario simulated with the car and sensors of ``config`` (``streams.config``; default: the
     defaults). With ``observer_events`` the event log holds the friction observer's estimates (at
