@@ -35,7 +35,7 @@ from pathlib import Path
 import multiprocessing
 import numpy as np
 import pyarrow as pa
-import pyarrow.dataset as ds
+import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
 from .files import OutputError, _alive, progress_bar
@@ -120,12 +120,12 @@ def pieces(inputs: Iterable[str | Path]) -> list[tuple[Piece, list]]:
                 names = pf.schema_arrow.names
                 groups = range(pf.num_row_groups)
             else:
-                names = ds.dataset(path, format="ipc").schema.names
+                whole = _read_ipc(path)
+                names = whole.column_names
                 groups = [None]
             for g in groups:
                 if "drive" in names:
-                    table = (pf.read_row_group(g, columns=["drive"]) if g is not None
-                             else ds.dataset(path, format="ipc").to_table(columns=["drive"]))
+                    table = pf.read_row_group(g, columns=["drive"]) if g is not None else whole.select(["drive"])
                     drives = list(dict.fromkeys(_drive_column(table, f"{path}" + (
                         f" (row group {g})" if g is not None else "")).to_pylist()))
                     out.append((Piece(str(path), fmt, g, None, len(table)), drives))
@@ -137,8 +137,7 @@ def pieces(inputs: Iterable[str | Path]) -> list[tuple[Piece, list]]:
                         if other != path:
                             raise LogError(f"{path}: has no drive column and no drive= folder, and neither has "
                                            f"{other}: both would be drive {drive!r}; give them drive ids")
-                    rows = pf.metadata.row_group(g).num_rows if g is not None else ds.dataset(
-                        path, format="ipc").count_rows()
+                    rows = pf.metadata.row_group(g).num_rows if g is not None else whole.num_rows
                     out.append((Piece(str(path), fmt, g, drive, rows), [drive]))
         except (pa.ArrowException, OSError) as err:
             raise LogError(f"{path}: not a Parquet or Arrow IPC file, or damaged ({str(err).splitlines()[0]})") \
@@ -175,12 +174,20 @@ def plan(found: list[tuple[Piece, list]]) -> list[Unit]:
     return list(units.values())
 
 
+def _read_ipc(path: Path) -> pa.Table:
+    """An Arrow IPC file or stream, whole (its batches are not addressable one by one as row groups are)."""
+    with path.open("rb") as fh:
+        head = fh.read(6)
+    reader = ipc.open_file(path) if head == b"ARROW1" else ipc.open_stream(path)
+    return reader.read_all()
+
+
 def read_piece(piece: Piece) -> pa.Table:
     """A piece's rows, with its drive as a string column ``drive``."""
     if piece.fmt == "parquet":
         table = pq.ParquetFile(piece.path).read_row_group(piece.row_group)
     else:
-        table = ds.dataset(piece.path, format="ipc").to_table()
+        table = _read_ipc(Path(piece.path))
     if piece.drive is not None:
         if "drive" in table.column_names:
             table = table.drop_columns(["drive"])

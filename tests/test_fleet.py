@@ -238,3 +238,17 @@ def test_evaluate_reads_a_dataset_folder(fleet, tmp_path):
     truth = pa.table({"drive": ["r1", "17"], "t": [5.0, 5.0], "W": ["wet", "dry"]})
     ev = evaluate(tmp_path / "est", truth)
     assert set(ev.drives) == {"r1", "17"} and ev.pooled["samples"] == 2
+
+
+def test_arrow_ipc_files_and_streams(tmp_path):
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    a, b = short_drive("rain", 70, "f", 5.0), short_drive("winter", 71, "s", 5.0)
+    with pa.ipc.new_file(logs / "f.arrow", a.schema) as w:
+        w.write_table(a)
+    with pa.ipc.new_stream(logs / "s.arrow", b.schema) as w:
+        w.write_table(b)
+    replay_dataset([logs], tmp_path / "est", jobs=1, progress=False)
+    for log in (a, b):
+        name = log.column("drive")[0].as_py()
+        assert_same_rows(read_drive(tmp_path / "est", name), replay_table(log).drop_columns(["drive"]))
