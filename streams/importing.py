@@ -82,7 +82,7 @@ UNITS = {
 KIND_NAMES = {"speed": "a speed", "angle": "an angle", "angular_rate": "an angular rate",
               "acceleration": "an acceleration", "torque": "a torque", "temperature": "a temperature",
               "fraction": "a score (1 or %)", "level": "a raw level (unit 1)", "friction": "a friction coefficient"}
-ENTRY_KEYS = {"channel", "unit", "scale", "offset"}
+ENTRY_KEYS = {"channel", "unit", "scale", "offset", "can_channel"}
 EXTRA_KEYS = {"camera": {"classes", "scores"}, "rcs_left": {"levels"}, "rcs_right": {"levels"},
               "steering": {"ratio"}}
 TOP_KEYS = {"dbc", "sensors", "bus", "csv"}
@@ -123,6 +123,7 @@ class Entry:
     scores: list | None = None
     levels: list | None = None
     ratio: float | None = None
+    can_channel: int | None = None
 
     def convert(self, raw: np.ndarray) -> np.ndarray:
         with np.errstate(over="ignore", invalid="ignore"):
@@ -194,6 +195,11 @@ def _entry(section: str, name: str, spec, where: str) -> Entry:
                   _number(spec.get("scale", 1.0), f"{at} scale"), _number(spec.get("offset", 0.0), f"{at} offset"))
     if "ratio" in spec:
         entry.ratio = _number(spec["ratio"], f"{at} ratio", positive=True)
+    if "can_channel" in spec:
+        bus = spec["can_channel"]
+        if isinstance(bus, bool) or not isinstance(bus, int) or bus < 1:
+            _fail(f"{at} can_channel", f"{bus!r} must be the CAN channel's number, counted from 1 (CAN1 is 1)")
+        entry.can_channel = bus
     if "classes" in spec:
         classes = spec["classes"]
         if (not isinstance(classes, list) or len(classes) != 7 or len(set(map(str, classes))) != 7
@@ -303,13 +309,14 @@ class _Missing(Exception):
 @dataclass
 class Frames:
     """Raw CAN frames: times [s since the file's start], 29-bit or 11-bit ids, the extended-id flag,
-    data bytes (n, width) and each frame's data length."""
+    data bytes (n, width), each frame's data length and its CAN channel."""
 
     t: np.ndarray
     ids: np.ndarray
     ext: np.ndarray
     data: np.ndarray
     length: np.ndarray
+    bus: np.ndarray  # the CAN channel, counted from 1 as loggers name them (CAN1, CAN2); 0 where unknown
 
 
 class _CanDecoder:
@@ -334,17 +341,26 @@ class _CanDecoder:
     def knows(self, channel: str) -> bool:
         return "." in channel and channel.split(".", 1)[0] in self.messages
 
-    def signal(self, frames: Frames, channel: str, where: str) -> tuple[np.ndarray, np.ndarray]:
+    def signal(self, frames: Frames, channel: str, where: str, bus: int | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
         name, sig = channel.split(".", 1)
         msg = self.messages[name]
         if sig not in {s.name for s in msg.signals}:
             raise _Missing(f"the DBC's message {name} has no signal {sig} (it has "
                            f"{', '.join(s.name for s in msg.signals)})")
-        if (where, name) not in self._cache:
-            pick = np.flatnonzero((frames.ids == msg.frame_id) & (frames.ext == msg.is_extended_frame))
+        if (where, name, bus) not in self._cache:
+            mine = (frames.ids == msg.frame_id) & (frames.ext == msg.is_extended_frame)
+            if bus is not None:
+                mine &= frames.bus == bus
+            pick = np.flatnonzero(mine)
             if len(pick) == 0:
                 raise _Missing(f"no frame of the DBC's message {name} (id 0x{msg.frame_id:X}"
-                               f"{', extended' if msg.is_extended_frame else ''}) in the log")
+                               f"{', extended' if msg.is_extended_frame else ''}"
+                               f"{f', CAN channel {bus}' if bus is not None else ''}) in the log")
+            buses = sorted(set(frames.bus[pick].tolist()) - {0})
+            if bus is None and len(buses) > 1:
+                raise _Missing(f"frames of id 0x{msg.frame_id:X} ({name}) come from CAN channels "
+                               f"{', '.join(map(str, buses))}; say which one carries {name} with can_channel = N")
             values = {s.name: np.full(len(pick), math.nan) for s in msg.signals}
             present = {s.name: np.zeros(len(pick), bool) for s in msg.signals}  # multiplexed signals come and go
             for j, i in enumerate(pick.tolist()):
@@ -357,8 +373,8 @@ class _CanDecoder:
                 for k, v in decoded.items():
                     values[k][j] = v
                     present[k][j] = True
-            self._cache[(where, name)] = (frames.t[pick], values, present)
-        t, values, present = self._cache[(where, name)]
+            self._cache[(where, name, bus)] = (frames.t[pick], values, present)
+        t, values, present = self._cache[(where, name, bus)]
         return t[present[sig]], values[sig][present[sig]]
 
 
@@ -380,9 +396,9 @@ class _Source:
         """(t, values) of a decoded channel, or None when the file has none of that name."""
         return None
 
-    def channel(self, name: str, can: _CanDecoder | None) -> tuple[np.ndarray, np.ndarray]:
+    def channel(self, name: str, can: _CanDecoder | None, bus: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         if can is not None and self.frames is not None and can.knows(name):
-            return can.signal(self.frames, name, str(self.path))
+            return can.signal(self.frames, name, str(self.path), bus)
         got = self.decoded(name)
         if got is not None:
             return got
@@ -470,8 +486,10 @@ def _mdf_frames(mdf) -> Frames | None:
         length = col("DataLength") if col("DataLength") is not None else col("DLC")
         length = (np.full(len(raw_id), data.shape[1]) if length is None
                   else np.minimum(length.astype(np.int64), data.shape[1]))
+        bus = col("BusChannel")
+        bus = np.zeros(len(raw_id), np.int64) if bus is None else bus.astype(np.int64)
         parts.append(Frames(np.asarray(sig.timestamps, np.float64), (raw_id & 0x1FFFFFFF).astype(np.uint32), ext,
-                            data, length))
+                            data, length, bus))
     if not parts:
         return None
     width = max(p.data.shape[1] for p in parts)
@@ -480,7 +498,7 @@ def _mdf_frames(mdf) -> Frames | None:
     order = np.argsort(t, kind="stable")
     return Frames(t[order], np.concatenate([p.ids for p in parts])[order],
                   np.concatenate([p.ext for p in parts])[order], data[order],
-                  np.concatenate([p.length for p in parts])[order])
+                  np.concatenate([p.length for p in parts])[order], np.concatenate([p.bus for p in parts])[order])
 
 
 class _Mdf(_Source):
@@ -555,9 +573,11 @@ class _CanLog(_Source):
         if fmt == "blf":
             t = t - start
         self.start = start
+        # python-can counts channels from 0; loggers (and MDF's BusChannel) from 1
         self.frames = Frames(t, np.array([m.arbitration_id for m in msgs], np.uint32),
                              np.array([m.is_extended_id for m in msgs], bool), data,
-                             np.array([len(m.data) for m in msgs], np.int64))
+                             np.array([len(m.data) for m in msgs], np.int64),
+                             np.array([m.channel + 1 if isinstance(m.channel, int) else 0 for m in msgs], np.int64))
 
 
 def _asc_start(path: Path, can) -> float | None:
@@ -603,12 +623,14 @@ class Imported:
     start: float | None
 
 
-def _samples(sources: list[_Source], offsets: list[float], channel: str, key: str, can) -> tuple:
-    """(times, values) of ``channel`` over every file, placed by the files' start times, in time order."""
+def _samples(sources: list[_Source], offsets: list[float], channel: str, key: str, can,
+             bus: int | None = None) -> tuple:
+    """(times, values) of ``channel`` (on CAN channel ``bus``, if given) over every file, placed by the
+    files' start times, in time order."""
     ts, vs = [], []
     for src, off in zip(sources, offsets):
         try:
-            t, v = src.channel(channel, can)
+            t, v = src.channel(channel, can, bus)
         except (_Missing, ImportFileError) as err:
             raise ImportFileError(f"map key {key}: channel {channel!r}: {err}") from None
         ts.append(np.asarray(t, np.float64) + off)
@@ -628,7 +650,7 @@ def _numeric(values: np.ndarray, key: str, channel: str) -> np.ndarray:
 def _camera(entry: Entry, sources, offsets, can, notes) -> tuple:
     t = value = scores = None
     if entry.channel is not None:
-        t, raw = _samples(sources, offsets, entry.channel, entry.key, can)
+        t, raw = _samples(sources, offsets, entry.channel, entry.key, can, entry.can_channel)
         codes = {str(c) if isinstance(c, str) else float(c): i for i, c in enumerate(entry.classes)}
         text = raw.dtype == object or raw.dtype.kind in "SU"
         value = np.array([codes.get(str(x).strip() if text else float(x), math.nan) for x in raw.tolist()])
@@ -640,7 +662,7 @@ def _camera(entry: Entry, sources, offsets, can, notes) -> tuple:
     if entry.scores is not None:
         cols = []
         for j, ch in enumerate(entry.scores):
-            ts, v = _samples(sources, offsets, ch, f"{entry.key}.scores[{j}]", can)
+            ts, v = _samples(sources, offsets, ch, f"{entry.key}.scores[{j}]", can, entry.can_channel)
             if t is None:
                 t = ts
             elif len(ts) != len(t) or not np.array_equal(ts, t):
@@ -738,7 +760,7 @@ def import_files(paths: Iterable[str | Path], imap: ImportMap, drive: str | None
             if entry.name == "camera":
                 t, value, scores = _camera(entry, sources, offsets, can, notes)
             else:
-                t, raw = _samples(sources, offsets, entry.channel, entry.key, can)
+                t, raw = _samples(sources, offsets, entry.channel, entry.key, can, entry.can_channel)
                 raw = _numeric(raw, entry.key, entry.channel)
                 value = (_rcs(entry, raw, config.rcs_thresholds, notes) if entry.name.startswith("rcs")
                          else entry.convert(raw))
@@ -750,7 +772,7 @@ def import_files(paths: Iterable[str | Path], imap: ImportMap, drive: str | None
             columns = {}
             for entry in imap.bus:
                 bar.update()
-                t, raw = _samples(sources, offsets, entry.channel, entry.key, can)
+                t, raw = _samples(sources, offsets, entry.channel, entry.key, can, entry.can_channel)
                 columns[entry.name] = (t, entry.convert(_numeric(raw, entry.key, entry.channel)))
             bus_table = _bus_table(imap, columns, drive_id, notes)
             counts["bus rows"] = bus_table.num_rows
@@ -819,6 +841,7 @@ offset = -40.0
 [sensors.speed]                # the vehicle speed
 channel = "ESP.VehSpeed"
 unit = "km/h"                  # m/s, km/h, mph or kn
+# can_channel = 1              # a raw CAN log of several buses: the one that carries this message (CAN1 is 1)
 
 # [sensors.friction_observer]  # a friction estimate of the car's own (roadbn runs its observer on the bus)
 # channel = "Chassis.MuEstimate"

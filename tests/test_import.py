@@ -537,3 +537,24 @@ def test_multiplexed_signals_are_sampled_only_in_their_frames(tmp_path):
     assert got.column("sensor").to_pylist() == ["speed", "air_temperature", "speed"]
     np.testing.assert_allclose(got.column("t").to_numpy(), [0.0, 0.05, 0.1], atol=1e-6)
     np.testing.assert_allclose(got.column("value").to_numpy(), [10.0, 8.0, 20.0])
+
+
+def test_one_id_on_two_buses_needs_its_can_channel(tmp_path, capsys):
+    from cantools.database import Database
+    from cantools.database.can import Message, Signal
+
+    cantools.database.dump_file(Database(messages=[Message(0x300, "Esp", 2, [Signal("VehSpd", 0, 16, unit="km/h")])]),
+                                str(tmp_path / "two.dbc"))
+    msg = cantools.database.load_file(str(tmp_path / "two.dbc")).get_message_by_name("Esp")
+    with can.BLFWriter(str(tmp_path / "two.blf")) as w:
+        for i in range(4):  # the same id on CAN1 (python-can's channel 0) and on CAN2, meaning different things
+            t0 = START.timestamp() + 0.1 * i
+            w.on_message_received(can.Message(timestamp=t0, arbitration_id=0x300, is_extended_id=False,
+                                              data=msg.encode({"VehSpd": 36}), channel=0))
+            w.on_message_received(can.Message(timestamp=t0 + 0.01, arbitration_id=0x300, is_extended_id=False,
+                                              data=msg.encode({"VehSpd": 999}), channel=1))
+    entry = 'dbc = "two.dbc"\n[sensors.speed]\nchannel = "Esp.VehSpd"\nunit = "km/h"\n'
+    assert run_import(tmp_path, entry, tmp_path / "two.blf") == 2
+    assert "come from CAN channels 1, 2; say which one carries Esp with can_channel = N" in capsys.readouterr().err
+    assert run_import(tmp_path, entry + "can_channel = 1\n", tmp_path / "two.blf") == 0
+    assert pq.read_table(tmp_path / "ev.parquet").column("value").to_pylist() == [10.0] * 4
