@@ -55,7 +55,6 @@ if TYPE_CHECKING:
 #: The extra that holds this module's dependencies.
 EXTRA = "pip install 'roadbn[import]'"
 FORMATS = {".mf4": "mdf", ".mdf": "mdf", ".blf": "blf", ".asc": "asc", ".csv": "csv"}
-CAN_FORMATS = ("blf", "asc")
 #: The kind of quantity of each roadbn sensor's value and each bus column.
 SENSOR_KINDS = {"camera": "fraction", "rcs_left": "level", "rcs_right": "level", "air_temperature": "temperature",
                 "friction_observer": "friction", "speed": "speed"}
