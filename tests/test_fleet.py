@@ -252,3 +252,33 @@ def test_arrow_ipc_files_and_streams(tmp_path):
     for log in (a, b):
         name = log.column("drive")[0].as_py()
         assert_same_rows(read_drive(tmp_path / "est", name), replay_table(log).drop_columns(["drive"]))
+
+
+def test_a_full_disk_leaves_no_half_drive(fleet, tmp_path, monkeypatch, capsys):
+    """The disk fills up while the third drive is written: exit 1, the drives before it whole, no trace of
+    the third, and --resume finishes the job once there is room."""
+    import errno
+
+    import streams.fleet as fleet_module
+
+    root, logs, drives = fleet
+    inputs = [logs / "r1.parquet", logs / "w1.parquet", logs / "t1.parquet"]
+    real = fleet_module.pq.write_table
+    calls = []
+
+    def full(table, where, **kw):
+        calls.append(where)
+        if len(calls) == 3:
+            real(table.slice(0, 10), where, **kw)  # part of the file reaches the disk, then it is full
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(table, where, **kw)
+
+    monkeypatch.setattr(fleet_module.pq, "write_table", full)
+    out = tmp_path / "est"
+    assert main(["replay", *map(str, inputs), "-o", str(out), "--jobs", "1", "-q"]) == 1
+    err = capsys.readouterr().err
+    assert "cannot be written (No space left on device)" in err and len(err.splitlines()) == 1
+    assert sorted(p.name for p in out.iterdir()) == ["drive=r1", "drive=w1"]  # no temporary folder either
+    monkeypatch.setattr(fleet_module.pq, "write_table", real)
+    assert main(["replay", *map(str, inputs), "-o", str(out), "--jobs", "1", "--resume", "-q"]) == 0
+    assert_same_rows(read_drive(out, "t1"), replay_table(drives["t1"]).drop_columns(["drive"]))
