@@ -145,12 +145,18 @@ def mu_class(mu: np.ndarray) -> np.ndarray:
     return np.searchsorted(np.asarray(MU_EDGES[1:-1]), mu, side="right")
 
 
+def calibration_bins(confidence: np.ndarray, correct: np.ndarray, bins: int = ECE_BINS) -> tuple:
+    """Per bin of ``bins`` equal bins of the confidence on [0, 1]: (samples, sum of the confidences, samples
+    right), the reliability diagram's counts."""
+    b = np.minimum((confidence * bins).astype(np.int64), bins - 1)
+    return (np.bincount(b, minlength=bins), np.bincount(b, weights=confidence, minlength=bins),
+            np.bincount(b, weights=correct.astype(float), minlength=bins))
+
+
 def expected_calibration_error(confidence: np.ndarray, correct: np.ndarray, bins: int = ECE_BINS) -> float:
     """sum_b n_b / n |accuracy_b - mean confidence_b| over ``bins`` equal bins of the confidence on [0, 1]."""
-    b = np.minimum((confidence * bins).astype(np.int64), bins - 1)
-    gap = np.bincount(b, weights=correct.astype(float), minlength=bins) - np.bincount(b, weights=confidence,
-                                                                                       minlength=bins)
-    return float(np.abs(gap).sum() / max(len(confidence), 1))
+    _, conf_sum, right = calibration_bins(confidence, correct, bins)
+    return float(np.abs(right - conf_sum).sum() / max(len(confidence), 1))
 
 
 def detection_delays(t: np.ndarray, true: np.ndarray, predicted: np.ndarray, hold: float = HOLD) -> np.ndarray:

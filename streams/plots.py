@@ -15,6 +15,11 @@ if TYPE_CHECKING:
     from .evaluation import Evaluation
 
 
+#: The colour of each pavement and weather state in every figure.
+COLOURS = {"asphalt": "0.3", "concrete": "tab:orange", "cobblestone": "tab:brown",
+           "dry": "gold", "wet": "tab:blue", "snow": "lightsteelblue"}
+
+
 class MissingExtra(ImportError):
     """An optional dependency that a command needs is not installed; the message says which extra."""
 
@@ -69,8 +74,6 @@ def plot_drive(truth: pa.Table, estimates: dict[str, pa.Table], path: Path, labe
     dist = truth.column("distance").to_numpy()
     methods = list(estimates)
     fig, axes = plt.subplots(3, len(methods), figsize=(5 * len(methods), 8.4), sharex=True, squeeze=False)
-    colours = {"asphalt": "0.3", "concrete": "tab:orange", "cobblestone": "tab:brown",
-               "dry": "gold", "wet": "tab:blue", "snow": "lightsteelblue"}
     for j, method in enumerate(methods):
         table = estimates[method]
         s = np.interp(table.column("t").to_numpy(), t_truth, dist)
@@ -78,9 +81,9 @@ def plot_drive(truth: pa.Table, estimates: dict[str, pa.Table], path: Path, labe
                                              ("W", ("dry", "wet", "snow")))):
             ax = axes[row, j]
             probs = [table.column(f"p_{var}_{st}").to_numpy() for st in states]
-            ax.stackplot(s, probs, labels=states, colors=[colours[st] for st in states], alpha=0.85)
+            ax.stackplot(s, probs, labels=states, colors=[COLOURS[st] for st in states], alpha=0.85)
             truth_states = truth.column(var).to_pylist()
-            ax.scatter(dist, np.full(len(dist), -0.1), c=[colours[x] for x in truth_states], s=3, marker="s",
+            ax.scatter(dist, np.full(len(dist), -0.1), c=[COLOURS[x] for x in truth_states], s=3, marker="s",
                        linewidths=0)
             ax.text(dist[0], -0.19, "truth", fontsize=7, va="bottom")
             ax.set_ylim(-0.2, 1.0)
@@ -108,7 +111,7 @@ def plot_evaluation(ev: Evaluation, drive: str, path: Path) -> None:
     truth's grid), and the reliability diagram of pavement and weather pooled over every drive."""
     import numpy as np
 
-    from .evaluation import ECE_BINS, STATES
+    from .evaluation import ECE_BINS, STATES, calibration_bins
 
     plt = _pyplot()
     s = ev.scored[drive]
@@ -117,11 +120,9 @@ def plot_evaluation(ev: Evaluation, drive: str, path: Path) -> None:
     fig, axes = plt.subplots(len(panels) + has_mu + 1, 1, figsize=(10, 2.4 * (len(panels) + has_mu + 1)),
                              squeeze=False)
     axes = axes[:, 0]
-    colours = {"asphalt": "0.3", "concrete": "tab:orange", "cobblestone": "tab:brown",
-               "dry": "gold", "wet": "tab:blue", "snow": "lightsteelblue"}
     for ax, var in zip(axes, panels):
         states = STATES[var]
-        ax.stackplot(s.t, s.post[var].T, labels=states, colors=[colours[x] for x in states], alpha=0.85)
+        ax.stackplot(s.t, s.post[var].T, labels=states, colors=[COLOURS[x] for x in states], alpha=0.85)
         known = s.true[var] >= 0
         ax.plot(s.t[known], -0.08 - 0.04 * s.true[var][known], "k.", ms=1)
         ax.set_ylim(-0.2, 1.0)
@@ -147,12 +148,9 @@ def plot_evaluation(ev: Evaluation, drive: str, path: Path) -> None:
             conf.append(post.max(axis=1))
             right.append(post.argmax(axis=1) == part.true[var][keep])
         conf, right = np.concatenate(conf), np.concatenate(right)
-        b = np.minimum((conf * ECE_BINS).astype(int), ECE_BINS - 1)
-        n = np.bincount(b, minlength=ECE_BINS)
+        n, conf_sum, right_sum = calibration_bins(conf, right)
         used = n > 0
-        acc = np.bincount(b, weights=right, minlength=ECE_BINS)[used] / n[used]
-        mean_conf = np.bincount(b, weights=conf, minlength=ECE_BINS)[used] / n[used]
-        ax.plot(mean_conf, acc, "o-", ms=3, label=f"{var} (pooled)")
+        ax.plot(conf_sum[used] / n[used], right_sum[used] / n[used], "o-", ms=3, label=f"{var} (pooled)")
     ax.set_xticks(edges[::2])
     ax.set_xlabel("arg-max probability")
     ax.set_ylabel("fraction right")
