@@ -270,3 +270,23 @@ def test_update_many_edge_cases():
     posts = f.update_many([0.0, float("nan"), 0.2], ["speed", "camera", "camera"], [10.0, 2, 2])
     assert posts.status[1] == "rejected: event time nan is not finite"
     assert posts.status[2].startswith("deferred") and f.status.applied == 1 and f.status.deferred == 1
+
+
+def test_posteriors_as_arrow_and_reprs_with_labelled_states():
+    import pyarrow as pa
+
+    from streams.replay import ESTIMATE_SCHEMA
+
+    f = RoadFilter()
+    assert repr(f).startswith("RoadFilter(reorder window 0.5 s, look-ahead 6.3 m, 0 events applied")
+    posts = f.update_many([0.0, 0.1, 0.2], ["speed", "rcs_left", "air_temperature"], [10.0, 30000.0, 4.0])
+    table = posts.to_arrow(drive="d", sensors=["speed", "rcs_left", "air_temperature"])
+    assert table.schema.equals(ESTIMATE_SCHEMA) and table.num_rows == 3
+    assert table.column("drive").to_pylist() == ["d"] * 3 and table.column("status").to_pylist() == ["ok"] * 3
+    np.testing.assert_array_equal(table.column("p_W_wet").to_numpy(), posts.W[:, 1])
+    np.testing.assert_array_equal(table.column("mu_mean").to_numpy(), posts.mu_mean)
+    text = repr(posts[1])
+    for label in ("asphalt", "cobblestone", "dry", "wet", "snow", "T1", "T4", "mu_max", "status 'ok'"):
+        assert label in text, label
+    assert "events applied; t=0.2 s; R: asphalt" in repr(f)
+    assert repr(posts) == "Posteriors(3 rows, t 0..0.2 s)" and isinstance(table, pa.Table)
