@@ -282,3 +282,17 @@ def test_a_full_disk_leaves_no_half_drive(fleet, tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(fleet_module.pq, "write_table", real)
     assert main(["replay", *map(str, inputs), "-o", str(out), "--jobs", "1", "--resume", "-q"]) == 0
     assert_same_rows(read_drive(out, "t1"), replay_table(drives["t1"]).drop_columns(["drive"]))
+
+
+def test_version_and_verbosity(fleet, tmp_path, capsys):
+    from streams import __version__
+
+    with pytest.raises(SystemExit) as done:
+        main(["--version"])
+    assert done.value.code == 0 and capsys.readouterr().out.strip() == f"roadbn {__version__}"
+    root, logs, _ = fleet
+    assert main(["replay", str(logs / "r1.parquet"), "-o", str(tmp_path / "est"), "--jobs", "1", "-v"]) == 0
+    err = capsys.readouterr().err
+    assert "roadbn: 1 drives replayed into" in err
+    assert main(["replay", str(logs / "r1.parquet"), "-o", str(tmp_path / "est2"), "--jobs", "1", "-q"]) == 0
+    assert capsys.readouterr().err == ""
