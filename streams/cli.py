@@ -336,7 +336,8 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("-v", "--verbose", action="store_true", help="also say what is being done (logging INFO)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    p = sub.add_parser("domain", parents=[common], help="the paper's model evaluation over the whole domain (section 5)",
+    p = sub.add_parser("domain", parents=[common],
+                       help="the paper's model evaluation over the whole domain (section 5)",
                        description="Average Hellinger (R, W) and Wasserstein (mu_max) distance over every "
                                    "assignment with p > 0, for every subset of the sensor groups C, T, RCS, FO.")
     p.add_argument("--out", metavar="FILE.csv", help="write the table as CSV (target, sensors, metric, value)")
@@ -345,7 +346,8 @@ def build_parser() -> argparse.ArgumentParser:
                                                        "instead of the illustrative one")
     p.set_defaults(func=cmd_domain)
 
-    p = sub.add_parser("replay", parents=[common], help="filter a logged drive: event log in, estimate table out",
+    p = sub.add_parser("replay", parents=[common],
+                       help="filter a logged drive: event log in, estimate table out",
                        description="Replay an event log (Parquet or Arrow IPC) through the dynamic filter, "
                                    "each drive on its own, and write the estimate table (one row per event).")
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="the event log(s): files, folders (Parquet or Arrow "
@@ -371,12 +373,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bus-time-unit", choices=["s", "ms", "us", "ns"],
                    help="the unit of numeric times in the bus table's column t (default: --time-unit)")
     p.add_argument("--config", metavar="CAR.toml", help="the car's configuration (see roadbn config)")
-    p.add_argument("--float32", action="store_true", help="store the probabilities as float32 (half the size)")
+    p.add_argument("--float32", action="store_true", help="store the probabilities as float32 (a smaller table)")
     p.add_argument("--columns", metavar="LIST", help="keep only these posterior columns or groups, comma-separated: "
                                                      "R, W, T, P, mu, mu_stats, log_evidence or column names")
     p.set_defaults(func=cmd_replay)
 
-    p = sub.add_parser("simulate", parents=[common], help="simulate a scenario into an event log and a truth table",
+    p = sub.add_parser("simulate", parents=[common],
+                       help="simulate a scenario into an event log and a truth table",
                        description="Simulate a drive (the vehicle, its sensors and the friction observer) "
                                    "and write its event log and truth table as Parquet.")
     p.add_argument("--scenario", metavar="NAME", help="test-track, winter, rain or dropouts (see --list)")
@@ -391,7 +394,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--list", action="store_true", help="name and describe the scenarios")
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser("demo", parents=[common], help="the paper's experiment: simulate the test track, replay it three ways",
+    p = sub.add_parser("demo", parents=[common],
+                       help="the paper's experiment: simulate the test track, replay it three ways",
                        description="Simulate the paper's test-track drive, replay it with the camera alone, "
                                    "the paper's static network and the dynamic filter, print the paper's "
                                    "Table 7 for all three, and write the tables and a picture of the drive.")
@@ -402,7 +406,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="CAR.toml", help="simulate and replay this car and its sensors")
     p.set_defaults(func=cmd_demo)
 
-    p = sub.add_parser("import", parents=[common], help="turn measurement files (MDF4, BLF, ASC, CSV) into an event log and a bus table",
+    p = sub.add_parser("import", parents=[common],
+                       help="turn measurement files (MDF4, BLF, ASC, CSV) into an event log and a bus table",
                        description="Read a drive's measurement files (MDF4 with decoded channels or CAN bus "
                                    "logging, BLF and ASC CAN logs through a DBC, CSV) through a map file that "
                                    "names each sensor's and bus column's channel and its conversion, and write "
@@ -418,7 +423,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--example-map", action="store_true", help="print a complete, commented map")
     p.set_defaults(func=cmd_import)
 
-    p = sub.add_parser("evaluate", parents=[common], help="score an estimate table against a reference (truth) table",
+    p = sub.add_parser("evaluate", parents=[common],
+                       help="score an estimate table against a reference (truth) table",
                        description="Score the estimates of each drive on the truth table's own time grid (the "
                                    "latest estimate at or before each truth sample): the paper's Table 7 "
                                    "(accuracy and Hellinger distance of pavement and weather), mu_max's "
@@ -436,7 +442,8 @@ def build_parser() -> argparse.ArgumentParser:
                                                                        "truth's column t")
     p.set_defaults(func=cmd_evaluate)
 
-    p = sub.add_parser("calibrate", parents=[common], help="calibrate a car's slip stiffness from its bus signals",
+    p = sub.add_parser("calibrate", parents=[common],
+                       help="calibrate a car's slip stiffness from its bus signals",
                        description="Estimate the car's slip stiffness from a bus table of ordinary driving "
                                    "(speeding up and braking gently on a dry road, far from the limit) and write "
                                    "the configuration with it.")
@@ -447,7 +454,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-unit", choices=["s", "ms", "us", "ns"], help="the unit of integer times in column t")
     p.set_defaults(func=cmd_calibrate)
 
-    p = sub.add_parser("config", parents=[common], help="print the complete default configuration file (or check one)",
+    p = sub.add_parser("config", parents=[common],
+                       help="print the complete default configuration file (or check one)",
                        description="Print the configuration file of a car: every table and key with its unit, "
                                    "meaning and allowed range. With --config, the file's values resolved "
                                    "(the rest at their defaults); with --check, only validate it.")

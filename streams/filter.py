@@ -130,7 +130,8 @@ class Posterior:
             return " ".join(f"{n} {x:.3f}" for n, x in zip(names, p))
 
         lo, hi = self.mu_interval(0.9)
-        return (f"Posterior(t={self.t:g} s; R: {states(STATE_NAMES['R'], self.R)}; W: {states(STATE_NAMES['W'], self.W)}; "
+        return (f"Posterior(t={self.t:g} s; R: {states(STATE_NAMES['R'], self.R)}; "
+                f"W: {states(STATE_NAMES['W'], self.W)}; "
                 f"T: {states(STATE_NAMES['T'], self.T)}; P: {states(STATE_NAMES['P'], self.P)}; "
                 f"mu_max {self.mu_mean:.3f} [{lo:.3f}, {hi:.3f}] (90 %); status {self.status!r})")
 
@@ -217,7 +218,9 @@ class Posteriors:
         return self.to_arrow(drive, sensors).to_pandas()
 
     def __repr__(self) -> str:
-        return f"Posteriors({len(self)} rows, t {self.t.min():g}..{self.t.max():g} s)" if len(self) else "Posteriors(0 rows)"
+        if not len(self):
+            return "Posteriors(0 rows)"
+        return f"Posteriors({len(self)} rows, t {self.t.min():g}..{self.t.max():g} s)"
 
 
 def _not_predict(sensor: str):

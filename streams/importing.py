@@ -650,6 +650,7 @@ def _camera(entry: Entry, sources, offsets, can, notes) -> tuple:
     t = value = scores = None
     if entry.channel is not None:
         t, raw = _samples(sources, offsets, entry.channel, entry.key, can, entry.can_channel)
+    if entry.channel is not None and entry.scores is None:  # with scores, the class channel only times the frames
         codes = {str(c) if isinstance(c, str) else float(c): i for i, c in enumerate(entry.classes)}
         text = raw.dtype == object or raw.dtype.kind in "SU"
         value = np.array([codes.get(str(x).strip() if text else float(x), math.nan) for x in raw.tolist()])
@@ -673,7 +674,6 @@ def _camera(entry: Entry, sources, offsets, can, notes) -> tuple:
         total = scores.sum(axis=1, keepdims=True)
         with np.errstate(invalid="ignore", divide="ignore"):
             scores = np.where(total > 0, scores / total, scores)  # quantised on the bus, they rarely sum to 1
-        value = None  # the scores are the reading (a frame is a label or scores, not both)
     return t, value if value is not None else np.full(len(t), math.nan), scores
 
 

@@ -86,8 +86,8 @@ def parse_columns(spec: str | Iterable[str]) -> tuple[str, ...]:
         elif name in VALUE_COLUMNS:
             keep.add(name)
         else:
-            raise LogError(f"--columns: unknown column {name!r}; give posterior columns ({', '.join(VALUE_COLUMNS[:3])}, "
-                           f"..., log_evidence) or groups ({', '.join(COLUMN_GROUPS)})")
+            raise LogError(f"--columns: unknown column {name!r}; give posterior columns "
+                           f"({', '.join(VALUE_COLUMNS[:3])}, ..., log_evidence) or groups ({', '.join(COLUMN_GROUPS)})")
     return tuple(c for c in VALUE_COLUMNS if c in keep)
 
 
@@ -558,11 +558,12 @@ def estimate_batch(drive: str, t: Sequence[float] | np.ndarray, sensors: list, s
 # -- writing -------------------------------------------------------------------
 def parquet_options(schema: pa.Schema) -> dict:
     """How estimate tables are written to Parquet: the numbers split into byte streams (probabilities near 0
-    and 1 share their high bytes) and zstd, about half the size of plain snappy (bench/README.md); the
-    text columns dictionary-encoded."""
+    and 1 share their high bytes) and zstd; the text columns dictionary-encoded."""
     numbers = [f.name for f in schema if pa.types.is_floating(f.type)]
     return dict(compression="zstd", use_byte_stream_split=numbers,
                 use_dictionary=[f.name for f in schema if f.name not in numbers])
+
+
 class _Writer:
     """Estimate batches to a temporary file, renamed onto the output only when complete."""
 
@@ -810,11 +811,7 @@ def replay_table(events: pa.Table, config: str | Path | Mapping[str, object] | C
     ``make_filter`` pickles, and the model is built once per process (cached by the configuration), so
     that any engine (local processes, Ray, Spark's ``applyInArrow``) can call it on a drive or a group of
     drives. Raises :class:`LogError` for a bad log or argument."""
-    _check_args(every, max_gap, time_unit, bus_time_unit)
-    cfg, schema = _settings(config, float32, columns)
-    batches = list(_estimates(_Table(events, "events"), None if bus is None else _Table(bus, "bus"), cfg, schema,
-                              make_filter, every, max_gap, time_unit, bus_time_unit))
-    return pa.Table.from_batches(batches, schema=schema)
+    return Replayer(config, every, max_gap, time_unit, bus_time_unit, float32, columns)(events, bus, make_filter)
 
 
 class Replayer:
@@ -824,16 +821,16 @@ class Replayer:
     def __init__(self, config=None, every: float | None = None, max_gap: float = MAX_GAP,
                  time_unit: str | None = None, bus_time_unit: str | None = None, float32: bool = False,
                  columns=None):
-        from .config import load_config
-
         _check_args(every, max_gap, time_unit, bus_time_unit)
-        self.config = load_config(config)
-        self.kwargs = dict(every=every, max_gap=max_gap, time_unit=time_unit, bus_time_unit=bus_time_unit,
-                           float32=float32, columns=columns)
-        self.schema = _settings(self.config, float32, columns)[1]
+        self.config, self.schema = _settings(config, float32, columns)  # once, not per table
+        self.every, self.max_gap, self.time_unit, self.bus_time_unit = every, max_gap, time_unit, bus_time_unit
 
-    def __call__(self, events: pa.Table, bus: pa.Table | None = None) -> pa.Table:
-        return replay_table(events, self.config, bus=bus, **self.kwargs)
+    def __call__(self, events: pa.Table, bus: pa.Table | None = None,
+                 make_filter: Callable[[], RoadFilter | StaticBaseline | CameraOnly] | None = None) -> pa.Table:
+        batches = list(_estimates(_Table(events, "events"), None if bus is None else _Table(bus, "bus"),
+                                  self.config, self.schema, make_filter, self.every, self.max_gap, self.time_unit,
+                                  self.bus_time_unit))
+        return pa.Table.from_batches(batches, schema=self.schema)
 
 
 def replay(log: str | Path, out: str | Path, every: float | None = None,
