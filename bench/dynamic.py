@@ -10,7 +10,6 @@ physical limit the kernel is compared with.
 """
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
@@ -31,7 +30,7 @@ def multiply_adds(model) -> dict:
     ops = {}
     for op in range(c.mi[K.I_NOPS]):
         r = c.mi[K.I_OPS] + op * K.OP_W
-        ops[model.order[op]] = 3 * n if c.mi[r] == K.OP_RELAX else int(c.mi[r + 1]) * n
+        ops[model.order[op]] = 3 * n if c.mi[r] == K.OP_RELAX else int(c.mi[r + 1]) * n  # a chain: K per entry
     predict = sum(ops.values())
     return {"state_size": n, "predict": predict, "per_transition": ops, "update": 2 * n, "marginals": n,
             "per_event": predict + 3 * n}
@@ -66,20 +65,8 @@ def _one_part(mi, mf, state, work, kmat, part, dt, ds, reps):
     soft = np.zeros(1)
     for rep in range(reps):
         if part >= 0:
-            r = mi[K.I_OPS] + part * K.OP_W
-            k, outer, inner = mi[r + 1], mi[r + 2], mi[r + 3]
-            if mi[r] == K.OP_RELAX:
-                h = dt * mf[mi[r + 9]] + ds * mf[mi[r + 9] + 1]
-                K.relax(p, outer, k, inner, math.exp(-h), -math.expm1(-h), mf, mi[r + 6], mi[r + 4], mi,
-                        mi[r + 5], mi[r + 7], work)
-            else:
-                q = kmat[k:2 * k, :k]
-                for a in range(k):
-                    for b in range(k):
-                        q[a, b] = mf[mi[r + 7] + a * k + b]
-                K.expm_small(q, k, dt if mi[r + 8] == 0 else ds, kmat[:k, :k], kmat[2 * k:3 * k, :k],
-                             kmat[3 * k:4 * k, :k])
-                K.apply_matrix(p, outer, k, inner, kmat, work)
+            f = 1.0 + (rep % 2) * 1e-9  # a new step each time: a chain's kernels are recomputed
+            K.transition(mi, mf, part, p, dt * f, ds * f, work, kmat)
         elif part == -1:
             K.update(mi, mf, state, 0, 0, soft, 1.0 + rep * dt, work)
         else:

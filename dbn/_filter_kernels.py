@@ -20,8 +20,11 @@ from ._numba import jit
  I_BCFG) = range(14)
 HEADER = 14
 # transition rows: kind, k, outer, inner, n_cfg, cfg_off (parent configuration at each
-# (outer, inner) position), tab_off (C, n_cfg x k), full_off (relaxation: C laid out like
-# the state; chain: its generator), clock (chain: 0 time, 1 distance), rate_off (1/tau, 1/L)
+# (outer, inner) position; a chain whose parents are all outer axes: at each outer index),
+# then for a relaxation: tab_off (C, n_cfg x k), full_off (C laid out like the state), -,
+# rate_off (1/tau, 1/L); for a chain: kmat_row (its cached kernels: a row holding the clock
+# value they are for, then n_cfg k x k matrices), gen_off (n_cfg generators), clock (0 time,
+# 1 distance), per_outer (1: cfg_off is indexed by the outer index alone)
 OP_W = 10
 OP_RELAX, OP_CHAIN = 0, 1
 # channel rows: k_obs, n_rows (of its table), code_off (its rows' code at each state entry),
@@ -290,36 +293,82 @@ def apply_matrix4(p, outer, inner, kmat):
 
 
 @jit
+def chain_kernels(mi, mf, r, tt, kmat):
+    """The chain's kernels expm(Q_cfg tt) for every parent configuration, into its kmat rows.
+
+    They are kept with the clock value they were computed for, so that a
+    repeated step (a sensor's fixed sample time) costs no exponential."""
+    k = mi[r + 1]
+    base = mi[r + 6]
+    if kmat[base, 0] == tt:
+        return
+    gen = mi[r + 7]
+    q = kmat[k:2 * k, :k]
+    for cfg in range(mi[r + 4]):
+        for a in range(k):
+            for b in range(k):
+                q[a, b] = mf[gen + (cfg * k + a) * k + b]
+        at = base + 1 + cfg * k
+        expm_small(q, k, tt, kmat[at:at + k, :k], kmat[2 * k:3 * k, :k], kmat[3 * k:4 * k, :k])
+    kmat[base, 0] = tt
+
+
+@jit
+def apply_chain(mi, r, p, work, kmat):
+    """p[o, :, i] <- p[o, :, i] @ K_cfg(o, i), with the kernels of ``chain_kernels``."""
+    k = mi[r + 1]
+    outer = mi[r + 2]
+    inner = mi[r + 3]
+    ncfg = mi[r + 4]
+    codes = mi[r + 5]
+    base = mi[r + 6] + 1
+    if ncfg == 1:
+        apply_matrix(p, outer, k, inner, kmat[base:base + k, :k], work)
+    elif mi[r + 9] == 1:
+        for o in range(outer):
+            at = base + mi[codes + o] * k
+            apply_matrix(p[o * k * inner:(o + 1) * k * inner], 1, k, inner, kmat[at:at + k, :k], work)
+    else:
+        for o in range(outer):
+            for i in range(inner):
+                at = base + mi[codes + o * inner + i] * k
+                for xn in range(k):
+                    acc = 0.0
+                    for x in range(k):
+                        acc += p[(o * k + x) * inner + i] * kmat[at + x, xn]
+                    work[xn] = acc
+                for xn in range(k):
+                    p[(o * k + xn) * inner + i] = work[xn]
+
+
+@jit
+def transition(mi, mf, op, p, dt, ds, work, kmat):
+    """Apply transition ``op`` for (dt, ds) to the belief ``p`` in place."""
+    r = mi[I_OPS] + op * OP_W
+    if mi[r] == OP_RELAX:
+        rate = mi[r + 9]
+        h = 0.0
+        if dt > 0.0:
+            h += dt * mf[rate]
+        if ds > 0.0:
+            h += ds * mf[rate + 1]
+        if h == 0.0:
+            return
+        relax(p, mi[r + 2], mi[r + 1], mi[r + 3], math.exp(-h), -math.expm1(-h), mf, mi[r + 6], mi[r + 4], mi,
+              mi[r + 5], mi[r + 7], work)
+        return
+    tt = dt if mi[r + 8] == 0 else ds
+    if tt <= 0.0:
+        return
+    chain_kernels(mi, mf, r, tt, kmat)
+    apply_chain(mi, r, p, work, kmat)
+
+
+@jit
 def predict(mi, mf, p, dt, ds, work, kmat):
     """Apply every transition for (dt, ds) to the belief ``p`` in place, in topological order."""
     for op in range(mi[I_NOPS]):
-        r = mi[I_OPS] + op * OP_W
-        kind = mi[r]
-        k = mi[r + 1]
-        outer = mi[r + 2]
-        inner = mi[r + 3]
-        if kind == OP_RELAX:
-            rate = mi[r + 9]
-            h = 0.0
-            if dt > 0.0:
-                h += dt * mf[rate]
-            if ds > 0.0:
-                h += ds * mf[rate + 1]
-            if h == 0.0:
-                continue
-            relax(p, outer, k, inner, math.exp(-h), -math.expm1(-h), mf, mi[r + 6], mi[r + 4], mi, mi[r + 5],
-                  mi[r + 7], work)
-            continue
-        tt = dt if mi[r + 8] == 0 else ds
-        if tt <= 0.0:
-            continue
-        gen = mi[r + 7]
-        q = kmat[k:2 * k, :k]
-        for a in range(k):
-            for b in range(k):
-                q[a, b] = mf[gen + a * k + b]
-        expm_small(q, k, tt, kmat[:k, :k], kmat[2 * k:3 * k, :k], kmat[3 * k:4 * k, :k])
-        apply_matrix(p, outer, k, inner, kmat, work)
+        transition(mi, mf, op, p, dt, ds, work, kmat)
 
 
 @jit

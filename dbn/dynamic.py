@@ -30,7 +30,7 @@ import numpy as np
 from . import _filter_kernels as K
 from .inference import expand
 from .network import BayesNet
-from .transitions import CTMC, Relaxation
+from .transitions import CTMC, BirthDeath, Relaxation
 
 
 @dataclass(frozen=True)
@@ -59,7 +59,7 @@ class Channel:
 class DynamicNetwork:
     """A two-slice network: a slice, transitions of its persistent variables, channels."""
 
-    def __init__(self, slice_net: BayesNet, transitions: Mapping[str, CTMC | Relaxation],
+    def __init__(self, slice_net: BayesNet, transitions: Mapping[str, CTMC | Relaxation | BirthDeath],
                  channels: Sequence[Channel]):
         self.slice = slice_net
         self.transitions = dict(transitions)
@@ -76,13 +76,24 @@ class DynamicNetwork:
                 bad = [p for p in slice_net.parents(n) if p not in self.transitions]
                 if bad:
                     raise ValueError(f"persistent variable {n} has parents {bad} without a transition")
-                if isinstance(self.transitions[n], CTMC):
-                    tr = self.transitions[n]
+                tr = self.transitions[n]
+                if isinstance(tr, CTMC):
                     if slice_net.parents(n):
-                        raise ValueError(f"{n} has slice parents, so its transition must be a Relaxation, not a CTMC")
+                        raise ValueError(f"{n} has slice parents, so its transition must be a Relaxation or a "
+                                         "BirthDeath, not a CTMC")
                     if tr.card != slice_net.variables[n].card:
                         raise ValueError(f"the generator of {n} is {tr.card}x{tr.card}, but {n} has "
                                          f"{slice_net.variables[n].card} states")
+                elif isinstance(tr, BirthDeath):
+                    table = slice_net.cpts[n].table
+                    for cfg in np.ndindex(table.shape[:-1]):
+                        try:
+                            tr.generator(table[cfg])
+                        except ValueError as err:
+                            raise ValueError(f"{n}: {err}") from None
+                elif not isinstance(tr, Relaxation):
+                    raise ValueError(f"the transition of {n} must be a CTMC, a Relaxation or a BirthDeath, "
+                                     f"not {type(tr).__name__}")
             elif n in self.transient:
                 if any(slice_net.children(c) for c in slice_net.children(n)):
                     raise ValueError(f"{n} has no transition, so its children must be evidence nodes")
@@ -107,13 +118,17 @@ class DynamicNetwork:
         self._compiled = None
 
     def _layout_rank(self, var: str):
-        """Outer axes first: general chains, then relaxations with parents (most
-        parent configurations first), then the cheap ones without parents."""
+        """Outer axes first: general chains (those without parents first, so that
+        a birth-death chain's parents are outer to it), then relaxations with
+        parents (most parent configurations first), then the cheap ones
+        without parents."""
         tr = self.transitions[var]
         card = self.slice.variables[var].card
-        if isinstance(tr, CTMC) and tr._relaxation is None:
-            return (0, -card)
         n_cfg = math.prod(p.card for p in self.slice.cpts[var].parents)
+        if isinstance(tr, CTMC) and tr._relaxation is None:
+            return (0, 0, -card)
+        if isinstance(tr, BirthDeath):
+            return (0, n_cfg, -card)
         return (1, -n_cfg, -card) if n_cfg > 1 else (2, -card)
 
     # -- structure --------------------------------------------------------
@@ -263,8 +278,12 @@ class DynamicNetwork:
                     for v in self.order:
                         a = self.axis[v]
                         tr = self.transitions[v]
-                        if isinstance(tr, CTMC):  # the chain's own jumps over the elapsed clock
-                            q = tr.generator
+                        if isinstance(tr, (CTMC, BirthDeath)):  # the chain's own jumps over the elapsed clock
+                            if isinstance(tr, CTMC):
+                                q = tr.generator
+                            else:
+                                q = tr.generator(net.cpts[v].table[tuple(state[self.axis[p.name]]
+                                                                         for p in net.cpts[v].parents)])
                             left = dt if tr.clock == "time" else ds
                             x = state[a]
                             while -q[x, x] > 0:
@@ -348,6 +367,8 @@ class Compiled:
             off += k
         n_out = off
 
+        kmax = max([model.slice.variables[v].card for v in model.persistent] + [1])
+        kmat_rows = 4 * kmax  # scratch for the exponentials, then each chain's cached kernels
         ops = []
         for v in model.order:
             a = model.axis[v]
@@ -372,7 +393,7 @@ class Compiled:
                     cfg = codes([p.name for p in cpt.parents])
                     row[5] = put_i(cfg.reshape(outer, k, inner)[:, 0, :])
                     row[7] = put_f(table[cfg, grids[a]])
-            elif tr._relaxation is not None:
+            elif isinstance(tr, CTMC) and tr._relaxation is not None:
                 rate, pi = tr._relaxation
                 row[0] = K.OP_RELAX
                 row[4] = 1
@@ -380,7 +401,20 @@ class Compiled:
                 row[9] = put_f([rate, 0.0] if tr.clock == "time" else [0.0, rate])
             else:
                 row[0] = K.OP_CHAIN
-                row[7] = put_f(tr.generator)
+                if isinstance(tr, CTMC):
+                    gens = [tr.generator]
+                else:
+                    cpt = model.slice.cpts[v]
+                    gens = [tr.generator(r) for r in cpt.table.reshape(-1, k)]
+                    if len(gens) > 1:
+                        cfg = codes([p.name for p in cpt.parents]).reshape(outer, k, inner)[:, 0, :]
+                        per_outer = bool(np.all(cfg == cfg[:, :1]))
+                        row[5] = put_i(cfg[:, 0] if per_outer else cfg)
+                        row[9] = int(per_outer)
+                row[4] = len(gens)
+                row[6] = kmat_rows
+                kmat_rows += 1 + len(gens) * k
+                row[7] = put_f(gens)
                 row[8] = 0 if tr.clock == "time" else 1
             ops.append(row)
 
@@ -458,11 +492,10 @@ class Compiled:
         self.n_out = n_out
         self.state_size = state_off + n
         self.belief = slice(state_off, state_off + n)
-        kmax = max([model.slice.variables[v].card for v in model.persistent] + [1])
         widths = [r[1] * r[3] for r in ops] + [n] + [r[1] for r in chans]
         n_cfg = max([t[1] for t in transients] + [0])
         self.work_size = max(max(widths) + n_cfg, work_off + block + n_cfg) + 8
-        self.kmat_shape = (4 * kmax + 1, kmax)
+        self.kmat_shape = (kmat_rows + 1, kmax)
         self.kmax_obs = max([r[0] for r in chans] + [1])
 
     def initial_state(self) -> np.ndarray:

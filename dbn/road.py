@@ -15,8 +15,10 @@ network) plus, with the extensions on:
 
 Transitions (defaults and their reasoning in ``data/road_model.json``): R is a
 chain in distance with uniform jumps; P and S_T are chains in time with
-uniform stationary laws; T, W and W_RCS relax toward their slice CPTs (Tables
-2 and 3, and W itself); mu_max is transient, drawn from Table 4 given (R, W)
+uniform stationary laws (S_T steps between neighbouring classes only); T is a
+birth-death chain given S_T whose stationary law is Table 2, so it too moves
+between neighbouring classes only; W and W_RCS relax toward their slice CPTs
+(Table 3, and W itself); mu_max is transient, drawn from Table 4 given (R, W)
 at every slice, as in the paper's slice.
 """
 from __future__ import annotations
@@ -31,7 +33,7 @@ import numpy as np
 from .dynamic import Channel, DynamicNetwork
 from .network import CPT, BayesNet, Variable
 from .paper import DATA, camera_matrix, camera_row, paper_network
-from .transitions import CTMC, Relaxation
+from .transitions import CTMC, BirthDeath, Relaxation
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
@@ -120,7 +122,7 @@ def road_model(rcs_lag: bool = True, camera_mode: bool = True, tempering: bool =
         "R": CTMC.uniform_jumps(3, par["segment_length"], clock="distance"),
         "P": CTMC.uniform_jumps(2, par["precipitation_dwell"]),
         "S_T": CTMC.birth_death(4, par["air_class_dwell"]),
-        "T": Relaxation(tau=par["pavement_tau"]),
+        "T": BirthDeath(tau=par["pavement_tau"]),
         "W": Relaxation(tau=par["weather_tau"], length=par["weather_length"]),
     }
     if rcs_lag:

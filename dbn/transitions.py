@@ -2,7 +2,7 @@
 
 Each persistent variable has its own previous value as a parent, plus parents
 in the current slice. Its kernel over an elapsed time ``dt >= 0`` (seconds)
-and distance ``ds >= 0`` (metres) takes one of two forms:
+and distance ``ds >= 0`` (metres) takes one of three forms:
 
 * :class:`CTMC` -- a continuous-time Markov chain with generator ``Q`` on one
   clock, time or distance: ``K = expm(Q * dt)`` (or ``ds``). No parents.
@@ -10,8 +10,13 @@ and distance ``ds >= 0`` (metres) takes one of two forms:
   hazard ``h = dt / tau + ds / length``: the variable keeps its value, or, at
   rate ``h``, is redrawn from the conditional ``C`` given its current-slice
   parents. ``C`` is the slice CPT, so the chain returns to the paper's table.
+  A redraw may land on any state: right for a road that changes at a stroke.
+* :class:`BirthDeath` -- a chain on ordered states that steps to a
+  neighbouring state only, with rates that make the slice CPT's row ``C``
+  (given the current-slice parents) its stationary law: right for a
+  quantity that changes continuously, such as a temperature class.
 
-Both are exact for any ``dt, ds >= 0``; ``K(0, 0)`` is the identity.
+All are exact for any ``dt, ds >= 0``; ``K(0, 0)`` is the identity.
 """
 from __future__ import annotations
 
@@ -140,3 +145,52 @@ class Relaxation:
         h = self.hazard(dt, ds)
         k = target_row.shape[0]
         return math.exp(-h) * np.eye(k) - math.expm1(-h) * np.broadcast_to(target_row, (k, k))
+
+
+@dataclass(frozen=True, eq=False)
+class BirthDeath:
+    """Step between neighbouring states only, toward the slice CPT's row ``pi``.
+
+    Metropolis rates on one clock: ``q[i, i +- 1] = min(1, pi[i +- 1] / pi[i]) / tau``
+    (per second, or per metre with ``clock='distance'``). A step toward a
+    state at least as likely as the current one comes after ``tau`` on
+    average, a step toward a less likely one proportionally later. The chain
+    is reversible with stationary law ``pi``, so without evidence the
+    variable returns to the slice CPT; crossing ``m`` states takes at least
+    ``m`` steps, so its probability within ``t << tau`` is of order
+    ``(t / tau)^m / m!``. Every row of the CPT must give a contiguous run of
+    states a positive probability (a state the chain cannot cross would cut
+    the chain in two).
+    """
+
+    tau: float
+    clock: str = "time"
+    source: str = ""
+
+    def __post_init__(self):
+        if not (isinstance(self.tau, (int, float)) and 0 < self.tau < math.inf):
+            raise ValueError(f"a birth-death chain's tau must be a finite number > 0, got {self.tau!r}")
+        if self.clock not in ("time", "distance"):
+            raise ValueError(f"a birth-death chain's clock is 'time' or 'distance', not {self.clock!r}")
+
+    def generator(self, target_row: np.ndarray) -> np.ndarray:
+        """Q for one configuration of the parents, whose CPT row is ``target_row``."""
+        pi = np.asarray(target_row, dtype=np.float64)
+        k = pi.shape[0]
+        support = np.flatnonzero(pi > 0)
+        if support.size == 0 or support[-1] - support[0] + 1 != support.size:
+            raise ValueError(f"a birth-death chain needs the states of positive probability to be contiguous; "
+                             f"the row {pi.tolist()} has a zero between two positive entries")
+        q = np.zeros((k, k))
+        for i in range(k):
+            for j in (i - 1, i + 1):
+                if 0 <= j < k and pi[j] > 0:
+                    q[i, j] = 1.0 if pi[i] == 0 else min(1.0, pi[j] / pi[i])
+        np.fill_diagonal(q, -q.sum(axis=1))
+        return q / self.tau
+
+    def matrix(self, dt: float, ds: float, target_row: np.ndarray) -> np.ndarray:
+        """K[x_old, x_new] for one configuration of the parents by scipy's expm (the reference)."""
+        import scipy.linalg  # only for the dense views: the compiled filter has its own
+
+        return scipy.linalg.expm(self.generator(target_row) * (dt if self.clock == "time" else ds))

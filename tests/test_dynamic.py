@@ -11,7 +11,7 @@ from dbn import _filter_kernels as K
 from dbn.dense import DenseFilter
 from dbn.dynamic import Channel, DynamicNetwork
 from dbn.network import CPT, BayesNet, Variable
-from dbn.transitions import CTMC, Relaxation
+from dbn.transitions import CTMC, BirthDeath, Relaxation
 
 SEED = 31337
 ROAD_CHANNELS = {"camera": 7, "rcs_left": 3, "rcs_right": 3, "air_temperature": 4, "friction_observer": 8}
@@ -88,7 +88,7 @@ def test_batch_kernel_equals_single_steps():
 
 # -- brute force over every state path of a small model ---------------------
 
-def small_model(outlier=0.1, decorrelation=0.0):
+def small_model(outlier=0.1, decorrelation=0.0, c_transition=None):
     a = Variable("A", ["a0", "a1"])
     b = Variable("B", ["b0", "b1", "b2"])
     c = Variable("C", ["c0", "c1"])
@@ -108,7 +108,7 @@ def small_model(outlier=0.1, decorrelation=0.0):
         "A": CTMC(np.array([[-0.3, 0.3], [0.5, -0.5]])),
         # not reversible: complex eigenvalues
         "B": CTMC(np.array([[-1.0, 0.9, 0.1], [0.1, -1.0, 0.9], [0.9, 0.1, -1.0]]), clock="distance"),
-        "C": Relaxation(tau=2.0, length=3.0),
+        "C": c_transition or Relaxation(tau=2.0, length=3.0),
     }
     channels = [Channel("e1", "E1", outlier, decorrelation), Channel("e2", "E2", outlier, decorrelation),
                 Channel("direct", "B", outlier, decorrelation)]
@@ -203,9 +203,12 @@ def brute_force(model, events):
     return results
 
 
-@pytest.mark.parametrize("seed, decorrelation", [(1, 0.0), (2, 0.0), (3, 0.8), (4, 0.8)])
-def test_filter_equals_brute_force_over_paths(seed, decorrelation):
-    model = small_model(decorrelation=decorrelation)
+@pytest.mark.parametrize("seed, decorrelation, c_transition", [
+    (1, 0.0, None), (2, 0.0, None), (3, 0.8, None), (4, 0.8, None),
+    (5, 0.0, BirthDeath(tau=1.5)), (6, 0.8, BirthDeath(tau=0.7, clock="distance")),
+])
+def test_filter_equals_brute_force_over_paths(seed, decorrelation, c_transition):
+    model = small_model(decorrelation=decorrelation, c_transition=c_transition)
     rng = np.random.default_rng(SEED + seed)
     events = []
     t = s = 0.0
@@ -229,6 +232,67 @@ def test_filter_equals_brute_force_over_paths(seed, decorrelation):
         for v in marg:
             np.testing.assert_allclose(got[v], marg[v], rtol=0, atol=1e-12, err_msg=f"{v} seed {seed}")
         assert total == pytest.approx(log_z, abs=1e-11)
+
+
+def test_birth_death_chain_with_parents_anywhere_equals_dense_filter():
+    """Chains given parents that are outer axes (one kernel per outer block) and inner ones
+    (one per entry), on a state where both occur, against the dense filter."""
+    rng = np.random.default_rng(SEED)
+
+    def rows(*shape):
+        t = rng.random(shape) + 0.05
+        return t / t.sum(axis=-1, keepdims=True)
+
+    a, b = Variable("A", ["a0", "a1", "a2"]), Variable("B", ["b0", "b1"])
+    d, e = Variable("D", ["d0", "d1", "d2", "d3"]), Variable("E", ["e0", "e1", "e2"])
+    obs = Variable("O", ["o0", "o1", "o2"])
+    net = BayesNet([CPT(a, (), rows(3)), CPT(b, (a,), rows(3, 2)), CPT(d, (a,), rows(3, 4)),
+                    CPT(e, (b,), rows(2, 3)), CPT(obs, (d, e), rows(4, 3, 3))])
+    transitions = {"A": CTMC(np.array([[-0.4, 0.3, 0.1], [0.2, -0.2, 0.0], [0.5, 0.5, -1.0]])),
+                   "B": Relaxation(tau=3.0), "D": BirthDeath(tau=2.0), "E": BirthDeath(tau=1.0, clock="distance")}
+    model = DynamicNetwork(net, transitions, [Channel("o", "O", 0.05, 0.3), Channel("direct", "D", 0.02, 0.0)])
+    mi = model.compiled.mi
+    ops = mi[mi[K.I_OPS]:mi[K.I_OPS] + K.OP_W * len(model.order)].reshape(-1, K.OP_W)
+    per_outer = {v: int(ops[i][9]) for i, v in enumerate(model.order)}
+    assert per_outer["D"] == 1 and per_outer["E"] == 0, model.persistent  # both paths are taken
+    fast, dense = model.filter(), DenseFilter(model)
+    for i, (t, s, ch, value, scores) in enumerate(random_stream(rng, model, 80)):
+        assert fast.step(t, s, ch, value, scores) == K.OK
+        dense.step(t, s, ch, value, scores)
+        assert_same(fast, dense, f"event {i}")
+
+
+def test_birth_death_rates_and_bad_rows():
+    pi = np.array([0.5, 0.3, 0.2, 0.0])
+    q = BirthDeath(tau=10.0).generator(pi)
+    assert np.all(q[np.abs(np.subtract.outer(range(4), range(4))) > 1] == 0)  # neighbours only
+    np.testing.assert_allclose(pi @ q, 0.0, atol=1e-15)  # pi is stationary
+    assert q[1, 0] == pytest.approx(0.1) and q[0, 1] == pytest.approx(0.1 * 0.3 / 0.5)
+    assert q[2, 3] == 0.0  # never into a state of probability zero
+    with pytest.raises(ValueError, match="contiguous"):
+        BirthDeath(tau=1.0).generator([0.5, 0.0, 0.5])
+    with pytest.raises(ValueError, match="finite number > 0"):
+        BirthDeath(tau=0.0)
+    var, par = Variable("Z", ["z0", "z1", "z2"]), Variable("Y", ["y0", "y1"])
+    net = BayesNet([CPT(par, (), [0.5, 0.5]), CPT(var, (par,), [[0.5, 0.5, 0.0], [0.4, 0.0, 0.6]])])
+    with pytest.raises(ValueError, match="Z: a birth-death chain needs"):
+        DynamicNetwork(net, {"Y": CTMC.uniform_jumps(2, 1.0), "Z": BirthDeath(tau=1.0)}, [])
+
+
+def test_no_transition_freezes_a_warm_pavement_within_seconds():
+    """T and S_T step between neighbouring classes only, so from T1 (above 5 degC) to T3 or T4
+    (below 0 degC) takes two steps: its prior probability grows as (t / tau)^2 / 2, below 1e-4
+    within 10 s whatever the air temperature class (a relaxation toward Table 2 would allow
+    1e-4 per second), while a single step stays possible and T returns to Table 2 in the long run."""
+    model = dbn.road_model()
+    for var in ("T", "S_T"):
+        k = model.transition_tensor(var, 10.0, 100.0)
+        assert k[..., 0, 2:].max() < 1e-4, var
+        assert k[..., 0, 1].max() > 1e-3, var
+        assert model.transition_tensor(var, 60.0, 600.0)[..., 0, 2:].max() < 2e-3, var
+    long = model.transition_tensor("T", 1e6, 0.0)
+    np.testing.assert_allclose(long, np.broadcast_to(model.slice.cpts["T"].table[:, None, :], long.shape),
+                               atol=1e-9)
 
 
 # -- the static network as a special case -------------------------------------
