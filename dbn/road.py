@@ -11,15 +11,27 @@ network) plus, with the extensions on:
   transitions; the camera CPT is the nominal confusion matrix in mode nominal
   and a documented degraded matrix in mode degraded;
 * ``tempering``: each channel's readings are tempered by its decorrelation
-  time (see :class:`~dbn.dynamic.Channel`).
+  time (see :class:`~dbn.dynamic.Channel`);
+* ``persistent_friction``: a hidden node ``mu_rank``, the road's rank within
+  Table 4's row: mu_max given (R, W, mu_rank) is the part of the row between
+  the quantiles mu_rank / 8 and (mu_rank + 1) / 8 (:func:`quantile_rows`), so
+  that averaged over the uniform rank it is Table 4 itself. mu_rank keeps its
+  value along the road and is redrawn, uniformly, over ``friction_length``
+  metres (and ``friction_tau`` seconds at a standstill); mu_max stays
+  transient. A friction-observer estimate then narrows mu_max over the
+  stretch after it, and a change of pavement or weather still changes mu_max
+  at once (the rank carries over, the row is the new one's). The state grows
+  by the rank's 8 states (1,728 to 13,824 entries in the default model), and
+  the time per event with it.
 
 Transitions (defaults and their reasoning in ``data/road_model.json``): R is a
 chain in distance with uniform jumps; P and S_T are chains in time with
 uniform stationary laws (S_T steps between neighbouring classes only); T is a
 birth-death chain given S_T whose stationary law is Table 2, so it too moves
 between neighbouring classes only; W and W_RCS relax toward their slice CPTs
-(Table 3, and W itself); mu_max is transient, drawn from Table 4 given (R, W)
-at every slice, as in the paper's slice.
+(Table 3, and W itself); mu_rank relaxes toward uniform; mu_max is
+transient, drawn from Table 4 given (R, W) (and the rank) at every slice, as
+in the paper's slice.
 """
 from __future__ import annotations
 
@@ -47,6 +59,22 @@ DEFAULT_DECORRELATION: dict[str, float] = {k: v for k, v in _DOC["decorrelation"
 #: Evidence channels and the node each observes.
 CHANNEL_NODES = {"camera": "S_C", "rcs_left": "S_RCS1", "rcs_right": "S_RCS2",
                  "air_temperature": "S_T", "friction_observer": "S_FO"}
+
+
+#: States of the friction rank ``mu_rank`` (``persistent_friction``): equal parts of Table 4's rows.
+FRICTION_RANKS = 8
+
+
+def quantile_rows(table: np.ndarray, ranks: int) -> np.ndarray:
+    """P(mu | parents, rank): the part of each row between its quantiles rank / ranks and
+    (rank + 1) / ranks, scaled to sum to 1, so that the mean over the ranks is the row itself
+    (a class straddling a quantile is shared between the ranks on either side)."""
+    cdf = np.concatenate([np.zeros(table.shape[:-1] + (1,)), np.cumsum(table, axis=-1)], axis=-1)
+    cdf /= cdf[..., -1:]
+    u = np.arange(ranks + 1) / ranks
+    lo, hi = u[:-1, None], u[1:, None]  # (ranks, 1) against the classes' cdf steps
+    part = np.clip(np.minimum(cdf[..., None, 1:], hi) - np.maximum(cdf[..., None, :-1], lo), 0.0, None)
+    return part / part.sum(axis=-1, keepdims=True)
 
 
 def degraded_camera_matrix() -> np.ndarray:
@@ -84,7 +112,7 @@ def paper_slice(camera: str | Path | ArrayLike | None = None,
 
 
 def road_model(rcs_lag: bool = True, camera_mode: bool = True, tempering: bool = True,
-               outlier: float | Mapping[str, float] | None = None, camera: str | Path | ArrayLike | None = None,
+               persistent_friction: bool = False, outlier: float | Mapping[str, float] | None = None, camera: str | Path | ArrayLike | None = None,
                decorrelation: float | Mapping[str, float] | None = None, degraded_camera: ArrayLike | None = None,
                tables: Mapping[str, ArrayLike] | None = None, **params: float) -> DynamicNetwork:
     """The dynamic road model.
@@ -127,6 +155,13 @@ def road_model(rcs_lag: bool = True, camera_mode: bool = True, tempering: bool =
     }
     if rcs_lag:
         transitions["W_RCS"] = Relaxation(tau=par["rcs_tau"])
+    if persistent_friction:
+        rank = Variable("mu_rank", tuple(f"q{i + 1}" for i in range(FRICTION_RANKS)))
+        cpts["mu_rank"] = CPT(rank, (), np.full(rank.card, 1.0 / rank.card), source="uniform: a rank")
+        old = cpts["mu_max"]
+        cpts["mu_max"] = CPT(old.variable, (*old.parents, rank), quantile_rows(old.table, rank.card),
+                             source=old.source + "; the road's rank within the row (mu_rank) picks its part")
+        transitions["mu_rank"] = Relaxation(tau=par["friction_tau"], length=par["friction_length"])
     if camera_mode:
         mode_chain = CTMC.two_state((par["camera_nominal_dwell"], par["camera_degraded_dwell"]))
         mode = Variable("M", ("nominal", "degraded"))

@@ -13,7 +13,7 @@ A TOML file (every table and key optional; a missing key keeps its default):
   the acoustic sensors' level becomes damp and wet;
 * ``[air_temperature]``: ``noise``, the sensor's standard deviation in degC;
 * ``[model]``: every parameter of ``dbn.road_model``: the switches
-  ``rcs_lag``, ``camera_mode``, ``tempering``, the time and distance
+  ``rcs_lag``, ``camera_mode``, ``tempering``, ``persistent_friction``, the time and distance
   constants, and the subtables ``[model.outlier]`` and
   ``[model.decorrelation]`` (one value per channel);
 * ``[tables.NODE]``: replacements of the paper's tables, one key per row (the
@@ -59,7 +59,8 @@ MAX_REORDER_WINDOW = 60.0
 MAX_LOOK_AHEAD = 1000.0
 #: Largest deviation of a configured matrix or table row from a sum of 1.
 CONFIG_ROW_TOL = 1e-6
-SWITCHES = ("rcs_lag", "camera_mode", "tempering")
+#: The road model's switches and their defaults (``dbn.road_model``'s).
+SWITCHES = {"rcs_lag": True, "camera_mode": True, "tempering": True, "persistent_friction": False}
 SECTIONS = ("vehicle", "observer", "camera", "rcs", "air_temperature", "model", "tables", "filter")
 
 
@@ -77,7 +78,7 @@ class Config:
     degraded_matrix: np.ndarray = field(default_factory=degraded_camera_matrix)
     rcs_thresholds: tuple = (1500, 8000)
     air_noise: float = 0.5
-    switches: dict = field(default_factory=lambda: {k: True for k in SWITCHES})
+    switches: dict = field(default_factory=lambda: dict(SWITCHES))
     parameters: dict = field(default_factory=lambda: dict(DEFAULTS))
     outlier: dict = field(default_factory=lambda: dict(DEFAULT_OUTLIER))
     decorrelation: dict = field(default_factory=lambda: dict(DEFAULT_DECORRELATION))
@@ -302,7 +303,7 @@ def _thresholds(value) -> tuple:
 def _model_section(section: dict) -> dict:
     allowed = [*SWITCHES, *DEFAULTS, "outlier", "decorrelation"]
     _keys(section, "model", allowed)
-    switches = {k: True for k in SWITCHES}
+    switches = dict(SWITCHES)
     parameters = dict(DEFAULTS)
     for k in SWITCHES:
         if k in section:
@@ -405,7 +406,10 @@ def to_toml(config: Config | None = None, header: str | None = None) -> str:
             "model": {**{k: f"switch: {t}" for k, t in (
                 ("rcs_lag", "the acoustic sensors' latency node W_RCS"),
                 ("camera_mode", "the camera-mode node M (nominal or degraded)"),
-                ("tempering", "readings tempered by their channel's decorrelation time"))},
+                ("tempering", "readings tempered by their channel's decorrelation time"),
+                ("persistent_friction", "the road's friction rank mu_rank persists along the road, so that "
+                                        "a friction-observer estimate narrows mu_max over the stretch after "
+                                        "it (8 times the state); off: mu_max drawn afresh at every slice"))},
                       **{k: f"[{v['unit']}] {v['why']}" for k, v in ROAD_DOC["parameters"].items()}},
             "filter": {"reorder_window": "how late an event may arrive and still be put in its place [s]; 0..60",
                        "look_ahead": "distance ahead of the vehicle that the camera's frame shows [m]; 0..1000"}}

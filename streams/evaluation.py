@@ -30,7 +30,15 @@ sample of every drive, and every change of every drive):
 - ``wasserstein_mu``: the mean Wasserstein distance of the mu_max posterior
   to the true mu_max's class, in class units (paper eq. 8); ``coverage_mu90``
   and ``width_mu90``: how often the 90 % credible interval holds the true
-  mu_max, and its mean width.
+  mu_max, and its mean width; ``coverage_mu90_fo``, ``width_mu90_fo`` the
+  same over the samples within 100 m (``FO_RANGE``) after a friction-observer
+  estimate that the filter used (an estimate row of sensor
+  ``friction_observer`` with status ``ok``, ``applied_at_once`` or
+  ``reordered``), ``table4_width_mu90_fo`` the width of the paper's Table 4
+  given the true pavement and weather at those samples (what the model knows
+  without the observer) and ``narrowing_mu90_fo`` = 1 - width / Table 4's
+  width. They need the truth's ``distance`` (m) and the estimates' ``sensor``
+  and ``status`` columns.
 - ``ece_R``, ``ece_W``: the expected calibration error of the arg-max's
   probability (10 equal bins on [0, 1]; ``ece_R`` over the pavement samples);
   ``confident_wrong_R``, ``confident_wrong_W``: the fraction of samples whose
@@ -55,9 +63,11 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
+from dbn import paper_network
 from dbn.domain import hellinger_to_truth, wasserstein_to_truth
 from sensors.readings import MU_EDGES, PAVEMENTS, WEATHERS
 
+from .filter import mu_intervals
 from .replay import TIME_UNITS, _seconds as seconds, drive_column, read_table
 
 STATES = {"R": PAVEMENTS, "W": WEATHERS}
@@ -70,10 +80,15 @@ CONFIDENT = 0.9
 FIGURES = ("samples", "unscored", "pavement_samples",
            "acc_R", "acc_W", "hellinger_R", "hellinger_W",
            "wasserstein_mu", "coverage_mu90", "width_mu90",
+           "coverage_mu90_fo", "width_mu90_fo", "table4_width_mu90_fo", "narrowing_mu90_fo",
            "ece_R", "ece_W", "confident_wrong_R", "confident_wrong_W",
            "changes_R", "detected_R", "delay_R_median", "delay_R_max",
            "changes_W", "detected_W", "delay_W_median", "delay_W_max")
 POOLED = "(pooled)"
+#: Metres after a friction-observer estimate over which the ``*_fo`` figures are taken.
+FO_RANGE = 100.0
+#: Statuses of an estimate row whose reading the filter used.
+USED = ("ok", "applied_at_once", "reordered")
 
 
 class EvaluationError(ValueError):
@@ -90,6 +105,7 @@ class Scored:
     true: dict                      # "R", "W" -> int array (-1 unknown), "mu" -> float array (NaN unknown)
     post: dict                      # "R", "W", "mu" -> (n, k) array, "lo", "hi" -> (n,) arrays
     unscored: int = 0
+    since_fo: np.ndarray | None = None  # metres since the last used observer estimate (inf: none yet)
 
     def pavement_mask(self) -> np.ndarray:
         """Samples where the true pavement is known and not under snow."""
@@ -224,7 +240,42 @@ def figures(parts: list[Scored], hold: float = HOLD) -> dict:
             hi = np.concatenate([p.post["hi"][k] for p, k in zip(parts, known)])
             fig["coverage_mu90"] = _mean((mu >= lo) & (mu <= hi))
             fig["width_mu90"] = _mean(hi - lo)
+            if all(p.since_fo is not None and "R" in p.true and "W" in p.true for p in parts):
+                near = np.concatenate([(p.since_fo <= FO_RANGE)[k] for p, k in zip(parts, known)])
+                rw = [np.stack([p.true["R"][k], p.true["W"][k]], 1) for p, k in zip(parts, known)]
+                rw = np.concatenate(rw)
+                near &= (rw >= 0).all(axis=1)
+                if near.any():
+                    table4 = TABLE4_WIDTH[rw[near, 0], rw[near, 1]]
+                    fig["coverage_mu90_fo"] = _mean(((mu >= lo) & (mu <= hi))[near])
+                    fig["width_mu90_fo"] = _mean((hi - lo)[near])
+                    fig["table4_width_mu90_fo"] = _mean(table4)
+                    fig["narrowing_mu90_fo"] = 1.0 - fig["width_mu90_fo"] / fig["table4_width_mu90_fo"]
     return fig
+
+
+def _table4_width() -> np.ndarray:
+    """The width of the 90 % interval of the paper's Table 4 row, per (R, W)."""
+    rows = paper_network().cpts["mu_max"].table
+    lo, hi = mu_intervals(rows.reshape(-1, rows.shape[-1]), 0.9)
+    return (hi - lo).reshape(rows.shape[:2])
+
+
+TABLE4_WIDTH = _table4_width()
+
+
+def _since_observer(est: pa.Table, rows: np.ndarray, t_est: np.ndarray, t_true: np.ndarray,
+                    dist: np.ndarray) -> np.ndarray:
+    """Metres driven from the last used friction-observer estimate (estimate ``rows``) to each truth
+    sample (times ``t_true``, odometer ``dist``); inf before the first."""
+    sensor = np.array(est.column("sensor").cast(pa.string()).take(pa.array(rows)).to_pylist(), dtype=object)
+    status = np.array(est.column("status").cast(pa.string()).take(pa.array(rows)).to_pylist(), dtype=object)
+    fo = np.sort(t_est[rows][(sensor == "friction_observer") & np.isin(status, USED)])
+    k = np.searchsorted(fo, t_true, side="right") - 1
+    out = np.full(len(t_true), np.inf)
+    seen = k >= 0
+    out[seen] = dist[seen] - np.interp(fo[k[seen]], t_true, dist)
+    return out
 
 
 # --- tables in ----------------------------------------------------------------------------------------
@@ -268,6 +319,17 @@ def _states(table: pa.Table, path, var: str) -> np.ndarray:
                                   f"{', '.join(STATES[var])} (or null where unknown)")
         out[row] = i
     return out
+
+
+def _distance(table: pa.Table, path) -> np.ndarray:
+    col = table.column("distance")
+    if not (pa.types.is_floating(col.type) or pa.types.is_integer(col.type)):
+        raise EvaluationError(f"{path}: column 'distance' has type {col.type}; it must be float metres")
+    d = col.cast(pa.float64()).to_numpy(zero_copy_only=False)
+    bad = np.flatnonzero(~np.isfinite(d))
+    if len(bad):
+        raise EvaluationError(f"{path}: row {int(bad[0])}: column 'distance' is empty or not finite")
+    return d
 
 
 def _truth_mu(table: pa.Table, path) -> np.ndarray:
@@ -330,6 +392,7 @@ def evaluate(estimates: str | Path | pa.Table, truth: str | Path | pa.Table, tim
     if "mu_max" in vars_:
         true_all["mu"] = _truth_mu(ref, truth_path)
     t_true, t_est = _seconds(ref, truth_path, time_unit), _seconds(est, est_path, None)
+    dist_all = _distance(ref, truth_path) if "distance" in ref.column_names else None
     d_true, d_est = _drives(ref, truth_path), _drives(est, est_path)
     post_all, missing = _estimate_posteriors(est)
     belief = np.ones(est.num_rows, bool)
@@ -361,8 +424,12 @@ def evaluate(estimates: str | Path | pa.Table, truth: str | Path | pa.Table, tim
             notes.append(f"drive {drive!r}: {int((~ok).sum()):,} truth samples before the first estimate are "
                          "not scored")
         pick = er[k[ok]]
+        since = None
+        if dist_all is not None and {"sensor", "status"} <= set(est.column_names):
+            since = _since_observer(est, np.flatnonzero(d_est == drive), t_est, t_true[rows], dist_all[rows])[ok]
         scored[drive] = Scored(t_true[rows[ok]], {v: a[rows[ok]] for v, a in true_all.items()},
-                               {key: a[pick] for key, a in post_all.items()}, unscored=int((~ok).sum()))
+                               {key: a[pick] for key, a in post_all.items()}, unscored=int((~ok).sum()),
+                               since_fo=since)
     for drive in est_drives:
         if drive not in scored and drive not in set(d_true):
             notes.append(f"drive {drive!r}: estimates without truth, not scored")
@@ -389,7 +456,8 @@ def format_text(ev: Evaluation) -> str:
          [("Acc(R)", "acc_R", True), ("Acc(W)", "acc_W", True), ("H(R)", "hellinger_R", False),
           ("H(W)", "hellinger_W", False)]),
         ("mu_max", [("W1(mu)", "wasserstein_mu", False), ("cov90", "coverage_mu90", True),
-                    ("width90", "width_mu90", False)]),
+                    ("width90", "width_mu90", False), ("cov90 FO", "coverage_mu90_fo", True),
+                    ("width90 FO", "width_mu90_fo", False), ("narrower", "narrowing_mu90_fo", True)]),
         ("calibration", [("ECE(R)", "ece_R", False), ("ECE(W)", "ece_W", False),
                          ("wrong>0.9 R", "confident_wrong_R", True), ("wrong>0.9 W", "confident_wrong_W", True)]),
     ]

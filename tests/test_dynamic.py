@@ -11,6 +11,7 @@ from dbn import _filter_kernels as K
 from dbn.dense import DenseFilter
 from dbn.dynamic import Channel, DynamicNetwork
 from dbn.network import CPT, BayesNet, Variable
+from dbn.road import quantile_rows
 from dbn.transitions import CTMC, BirthDeath, Relaxation
 
 SEED = 31337
@@ -50,6 +51,7 @@ def assert_same(fast, dense, context):
     (dict(rcs_lag=True, camera_mode=False, outlier=0.05), 6, 40),
     (dict(rcs_lag=False, camera_mode=True, tempering=False), 6, 40),
     (dict(), 2, 25),
+    (dict(rcs_lag=False, camera_mode=False, persistent_friction=True), 2, 25),
 ])
 def test_compiled_filter_equals_dense_filter(options, n_streams, length):
     model = dbn.road_model(**options)
@@ -293,6 +295,56 @@ def test_no_transition_freezes_a_warm_pavement_within_seconds():
     long = model.transition_tensor("T", 1e6, 0.0)
     np.testing.assert_allclose(long, np.broadcast_to(model.slice.cpts["T"].table[:, None, :], long.shape),
                                atol=1e-9)
+
+
+def test_friction_ranks_split_table_4_into_equal_parts():
+    table = dbn.paper_network().cpts["mu_max"].table
+    parts = quantile_rows(table, 8)
+    np.testing.assert_allclose(parts.sum(axis=-1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(parts.mean(axis=-2), table, atol=1e-12)  # the uniform rank gives the row back
+    # each rank holds the row's mass between two quantiles: a monotone coupling of rank and friction
+    means = parts @ np.arange(8)
+    assert np.all(np.diff(means, axis=-1) >= -1e-12)
+    np.testing.assert_allclose(quantile_rows(np.array([0.5, 0.5]), 4), [[1, 0], [1, 0], [0, 1], [0, 1]])
+
+
+def _mu_width(f):
+    from streams.filter import mu_intervals
+    lo, hi = mu_intervals(f.marginals()["mu_max"][None, :], 0.9)
+    return float(hi[0] - lo[0])
+
+
+def test_a_friction_estimate_narrows_mu_max_over_the_road_after_it():
+    """With persistent_friction an observer burst on dry asphalt narrows the mu_max interval for
+    the next tens of metres, the narrowing fades over friction_length back to Table 4, and a
+    change of pavement changes mu_max at once; without it the burst informs only its instant."""
+    widths = {}
+    for persistent in (True, False):
+        model = dbn.road_model(persistent_friction=persistent)
+        f = model.filter()
+        t = s = 0.0
+        for _ in range(300):  # 10 s of dry asphalt at 10 m/s
+            f.step(t, s, "camera", "AD")
+            t, s = t + 1 / 30, s + 1 / 3
+        table4 = _mu_width(f)
+        for _ in range(100):  # 2 s of observer estimates in class mu6
+            f.step(t, s, "friction_observer", "FO6")
+            t, s = t + 0.02, s + 0.2
+        got, start = {}, s
+        for metres in (20, 50, 1500):
+            while s < start + metres:
+                f.step(t, s, "camera", "AD")
+                t, s = t + 1 / 30, s + 1 / 3
+            got[metres] = _mu_width(f) / table4
+        widths[persistent] = got
+        mu = f.marginals()["mu_max"]
+        for _ in range(60):  # the pavement turns to wet cobblestone
+            f.step(t, s, "camera", "CbW")
+            t, s = t + 1 / 30, s + 1 / 3
+        assert f.marginals()["mu_max"][:4].sum() > 0.5 > mu[:4].sum()
+    assert widths[True][20] < 0.6 and widths[True][50] < 0.7, widths
+    assert widths[True][1500] == pytest.approx(1.0, abs=0.05), widths
+    assert widths[False][20] > 0.95 and widths[False][1500] == pytest.approx(1.0, abs=0.05), widths
 
 
 # -- the static network as a special case -------------------------------------

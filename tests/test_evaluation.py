@@ -10,7 +10,7 @@ import pytest
 from scipy.stats import wasserstein_distance
 
 from streams.cli import main
-from streams.evaluation import (EvaluationError, detection_delays, evaluate, expected_calibration_error,
+from streams.evaluation import (TABLE4_WIDTH, EvaluationError, detection_delays, evaluate, expected_calibration_error,
                                 mu_class)
 from streams.replay import PROB_COLUMNS
 
@@ -69,6 +69,23 @@ def test_every_figure_by_hand(small):
     # one drive: the pooled figures are the drive's
     assert ev.pooled == f
     assert "drive 'd': 1 truth samples before the first estimate are not scored" in ev.notes
+
+
+def test_the_figures_after_a_friction_observer_estimate_by_hand(small):
+    """The *_fo figures take the samples within 100 m of driving after the last used observer
+    estimate (a rejected one does not count), against Table 4's width given the true R and W."""
+    est, truth = small
+    est = est.set_column(2, "sensor", pa.array(["friction_observer", "camera", "friction_observer"]))
+    est = est.set_column(3, "status", pa.array(["ok", "ok", "rejected"]))
+    truth = truth.append_column("distance", pa.array([0.0, 50.0, 120.0, 160.0, 400.0]))
+    f = evaluate(est, truth).drives["d"]
+    # the estimate at t = 0 sits at 33 m (interpolated): samples at 50 and 120 m are within 100 m,
+    # 160 m is not, and the rejected estimate at t = 2 does not restart the count
+    assert f["coverage_mu90_fo"] == pytest.approx(1.0) and f["width_mu90_fo"] == pytest.approx((0.3 + 0.2) / 2)
+    table4 = np.mean([TABLE4_WIDTH[0, 0], TABLE4_WIDTH[1, 1]])
+    assert f["table4_width_mu90_fo"] == pytest.approx(table4)
+    assert f["narrowing_mu90_fo"] == pytest.approx(1 - 0.25 / table4)
+    assert evaluate(*small).drives["d"]["coverage_mu90_fo"] is None  # no distance: not computed
 
 
 def test_pooled_over_drives(small):
