@@ -6,8 +6,8 @@ The model arrives as two flat arrays built by :mod:`dbn.dynamic`: ``mi``
 order), ``CH_W`` per evidence channel, ``TR_W`` per transient variable
 (summed out of the state, see :mod:`dbn.dynamic`) and ``AX_W`` per state
 axis. The filter's state is one float64 array with the slots ``S_*`` then the
-channels' last-evidence times, the transients' slice likelihoods and the
-belief (N entries, C order over the state axes).
+channels' last-evidence times and odometer readings, the transients' slice
+likelihoods and the belief (N entries, C order over the state axes).
 """
 import math
 
@@ -28,7 +28,8 @@ HEADER = 14
 OP_W = 10
 OP_RELAX, OP_CHAIN = 0, 1
 # channel rows: k_obs, n_rows (of its table), code_off (its rows' code at each state entry),
-# tab_off, via (the transient it hangs on, or -1), f_off (outlier, decorrelation)
+# tab_off, via (the transient it hangs on, or -1), f_off (outlier, decorrelation time,
+# decorrelation length)
 CH_W = 6
 # transient rows: k, n_cfg, code_off, c_off, lcur_off (into state), out_off,
 # then how its parents' marginal is found: from the block sums of one leading
@@ -381,10 +382,16 @@ def channel_likelihood(mi, mf, state, c, obs, soft, t, lik):
     f = mi[r + 5]
     eps = mf[f]
     tau = mf[f + 1]
+    length = mf[f + 2]
     alpha = 1.0
     last = state[S_CH + c]
-    if tau > 0.0 and not math.isnan(last):
-        alpha = -math.expm1(-(t - last) / tau)
+    if (tau > 0.0 or length > 0.0) and not math.isnan(last):
+        h = 0.0
+        if tau > 0.0:
+            h += (t - last) / tau
+        if length > 0.0:
+            h += (state[S_S] - state[S_CH + mi[I_NCH] + c]) / length
+        alpha = -math.expm1(-h)
     if obs >= 0:
         mean = 1.0 / kobs
     else:
@@ -464,6 +471,7 @@ def update(mi, mf, state, c, obs, soft, t, work):
         for v in range(mi[tr]):  # keep L at scale 1; only its ratios matter
             state[lc + v] /= s
     state[S_CH + c] = t
+    state[S_CH + mi[I_NCH] + c] = state[S_S]
     return math.log(z)
 
 

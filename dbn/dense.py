@@ -63,8 +63,10 @@ class DenseFilter:
             return
         ch = m.channels[channel]
         power = 1.0
-        if ch.decorrelation > 0 and channel in self.last:
-            power = 1.0 - np.exp(-(t - self.last[channel]) / ch.decorrelation)
+        if (ch.decorrelation > 0 or ch.decorrelation_length > 0) and channel in self.last:
+            t0, s0 = self.last[channel]
+            h = sum(d / c for d, c in ((t - t0, ch.decorrelation), (s - s0, ch.decorrelation_length)) if c > 0)
+            power = 1.0 - np.exp(-h)
         parents = m.slice.parents(ch.node) if ch.node not in m.axis else ()
         if len(parents) == 1 and parents[0] in m.transient:
             var = parents[0]
@@ -80,7 +82,7 @@ class DenseFilter:
         z = float(self.p @ factor)
         self.p = self.p * factor / z
         self.log_evidence = np.log(z)
-        self.last[channel] = t
+        self.last[channel] = (t, s)
 
     def marginals(self) -> dict[str, np.ndarray]:
         m = self.model

@@ -38,15 +38,18 @@ class Channel:
     """A stream of evidence on one node of the slice.
 
     ``outlier``: the probability that a reading is an outlier, uninformative
-    about the road (it keeps every likelihood positive). ``decorrelation``:
-    seconds; a reading ``dt`` after the previous one of this channel counts
-    with the power ``1 - exp(-dt / decorrelation)`` (0 switches tempering off).
+    about the road (it keeps every likelihood positive). ``decorrelation``
+    (seconds) and ``decorrelation_length`` (metres): a reading ``dt`` seconds
+    and ``ds`` metres after the previous one of this channel counts with the
+    power ``1 - exp(-dt / decorrelation - ds / decorrelation_length)``; 0
+    switches that clock off, and both 0 switch tempering off.
     """
 
     name: str
     node: str
     outlier: float = 0.0
     decorrelation: float = 0.0
+    decorrelation_length: float = 0.0
 
     def __post_init__(self):
         if not (self.outlier == 0.0 or 1e-9 <= self.outlier < 1.0):
@@ -54,6 +57,15 @@ class Channel:
                              f"got {self.outlier!r}")
         if not (self.decorrelation >= 0.0 and math.isfinite(self.decorrelation)):
             raise ValueError(f"channel {self.name}: decorrelation time must be >= 0 seconds, got {self.decorrelation!r}")
+        if not (self.decorrelation_length >= 0.0 and math.isfinite(self.decorrelation_length)):
+            raise ValueError(f"channel {self.name}: decorrelation length must be >= 0 metres, "
+                             f"got {self.decorrelation_length!r}")
+
+    def power(self, dt: float, ds: float) -> float:
+        """The power of a reading ``dt`` seconds and ``ds`` metres after the channel's previous one."""
+        h = (dt / self.decorrelation if self.decorrelation > 0 else 0.0) + \
+            (ds / self.decorrelation_length if self.decorrelation_length > 0 else 0.0)
+        return 1.0 if self.decorrelation == self.decorrelation_length == 0.0 else -math.expm1(-h)
 
 
 class DynamicNetwork:
@@ -431,7 +443,7 @@ class Compiled:
         trailing_grid = np.indices(shape[n_lead:]).reshape(len(shape) - n_lead, block)
 
         transients = []
-        state_off = K.S_CH + len(model.channels)
+        state_off = K.S_CH + 2 * len(model.channels)
         for v in model.transient:
             cpt = model.slice.cpts[v]
             table = cpt.table.reshape(-1, cpt.variable.card)
@@ -460,7 +472,7 @@ class Compiled:
             table, rows = model._obs_table(ch)
             via = model._via(ch)
             row = [table.shape[1], table.shape[0], 0, put_f(table), -1,
-                   put_f([ch.outlier, ch.decorrelation])]
+                   put_f([ch.outlier, ch.decorrelation, ch.decorrelation_length])]
             if via is None:
                 row[2] = put_i(codes(rows))
             else:
@@ -483,7 +495,7 @@ class Compiled:
         ints[K.I_TR] = put_i(transients) if transients else len(ints)
         ints[K.I_AX] = put_i(axes) if axes else len(ints)
         ints[K.I_NOUT] = n_out
-        ints[K.I_LCUR] = K.S_CH + len(model.channels)
+        ints[K.I_LCUR] = K.S_CH + 2 * len(model.channels)
         ints[K.I_BELIEF] = state_off
         ints[K.I_BLOCK] = block
         ints[K.I_BCFG] = work_off + block  # after a scratch row of one block
@@ -500,7 +512,7 @@ class Compiled:
 
     def initial_state(self) -> np.ndarray:
         state = np.zeros(self.state_size)
-        state[K.S_CH:K.S_CH + len(self.model.channels)] = np.nan
+        state[K.S_CH:K.S_CH + 2 * len(self.model.channels)] = np.nan
         state[self.mi[K.I_LCUR]:self.belief.start] = 1.0
         state[self.belief] = self.model.prior()
         return state

@@ -11,7 +11,8 @@ network) plus, with the extensions on:
   transitions; the camera CPT is the nominal confusion matrix in mode nominal
   and a documented degraded matrix in mode degraded;
 * ``tempering``: each channel's readings are tempered by its decorrelation
-  time (see :class:`~dbn.dynamic.Channel`);
+  time and length (see :class:`~dbn.dynamic.Channel`): the camera's by the
+  distance its region of interest moves on, the others' by time;
 * ``persistent_friction``: a hidden node ``mu_rank``, the road's rank within
   Table 4's row: mu_max given (R, W, mu_rank) is the part of the row between
   the quantiles mu_rank / 8 and (mu_rank + 1) / 8 (:func:`quantile_rows`), so
@@ -56,6 +57,8 @@ _DOC = json.loads(Path(ROAD_FILE).read_text())
 DEFAULTS: dict[str, float] = {k: v["value"] for k, v in _DOC["parameters"].items()}
 DEFAULT_OUTLIER: dict[str, float] = {k: v for k, v in _DOC["outlier"].items() if k != "why"}
 DEFAULT_DECORRELATION: dict[str, float] = {k: v for k, v in _DOC["decorrelation"].items() if k != "why"}
+DEFAULT_DECORRELATION_LENGTH: dict[str, float] = {k: v for k, v in _DOC["decorrelation_length"].items()
+                                                  if k != "why"}
 #: Evidence channels and the node each observes.
 CHANNEL_NODES = {"camera": "S_C", "rcs_left": "S_RCS1", "rcs_right": "S_RCS2",
                  "air_temperature": "S_T", "friction_observer": "S_FO"}
@@ -113,7 +116,8 @@ def paper_slice(camera: str | Path | ArrayLike | None = None,
 
 def road_model(rcs_lag: bool = True, camera_mode: bool = True, tempering: bool = True,
                persistent_friction: bool = False, outlier: float | Mapping[str, float] | None = None, camera: str | Path | ArrayLike | None = None,
-               decorrelation: float | Mapping[str, float] | None = None, degraded_camera: ArrayLike | None = None,
+               decorrelation: float | Mapping[str, float] | None = None,
+               decorrelation_length: float | Mapping[str, float] | None = None, degraded_camera: ArrayLike | None = None,
                tables: Mapping[str, ArrayLike] | None = None, **params: float) -> DynamicNetwork:
     """The dynamic road model.
 
@@ -124,7 +128,8 @@ def road_model(rcs_lag: bool = True, camera_mode: bool = True, tempering: bool =
     by default the documented one in ``road_model.json``).
     ``tables``: replacements of the paper's CPTs (:data:`REPLACEABLE_TABLES`),
     node name -> array of the CPT's shape (parents' axes, then the node's).
-    ``decorrelation``: seconds per channel (or one value). ``params``
+    ``decorrelation``: seconds per channel (or one value), ``decorrelation_length``:
+    metres per channel (or one value); 0 switches that clock off. ``params``
     override the defaults in :data:`DEFAULTS` (segment_length, ..., in s and m).
     """
     unknown = set(params) - set(DEFAULTS)
@@ -136,6 +141,7 @@ def road_model(rcs_lag: bool = True, camera_mode: bool = True, tempering: bool =
             raise ValueError(f"road-model parameter {k} must be > 0 (seconds or metres), got {v!r}")
     outliers = _per_channel(outlier, DEFAULT_OUTLIER, "outlier")
     decor = _per_channel(decorrelation, DEFAULT_DECORRELATION, "decorrelation")
+    decor_s = _per_channel(decorrelation_length, DEFAULT_DECORRELATION_LENGTH, "decorrelation_length")
 
     paper = paper_slice(camera, tables)
     cpts = dict(paper.cpts)
@@ -173,6 +179,7 @@ def road_model(rcs_lag: bool = True, camera_mode: bool = True, tempering: bool =
         degraded = np.array([[degraded_m[camera_row(r, w)] for w in v["W"].states] for r in v["R"].states])
         cpts["S_C"] = CPT(v["S_C"], (v["R"], v["W"], mode), np.stack([nominal, degraded], axis=2),
                           source=cpts["S_C"].source + "; degraded matrix in mode M = degraded")
-    channels = [Channel(name, node, outlier=outliers[name], decorrelation=decor[name] if tempering else 0.0)
+    channels = [Channel(name, node, outlier=outliers[name], decorrelation=decor[name] if tempering else 0.0,
+                        decorrelation_length=decor_s[name] if tempering else 0.0)
                 for name, node in CHANNEL_NODES.items()]
     return DynamicNetwork(BayesNet(cpts.values()), transitions, channels)

@@ -15,7 +15,7 @@ A TOML file (every table and key optional; a missing key keeps its default):
 * ``[model]``: every parameter of ``dbn.road_model``: the switches
   ``rcs_lag``, ``camera_mode``, ``tempering``, ``persistent_friction``, the time and distance
   constants, and the subtables ``[model.outlier]`` and
-  ``[model.decorrelation]`` (one value per channel);
+  ``[model.decorrelation]`` and ``[model.decorrelation_length]`` (one value per channel);
 * ``[tables.NODE]``: replacements of the paper's tables, one key per row (the
   row's parent states joined by "/", e.g. ``"yes/T1"``) holding the row's
   probabilities; nodes R, P, S_T, T, W, mu_max, S_FO, S_RCS1, S_RCS2;
@@ -44,8 +44,8 @@ import numpy as np
 import dbn
 from dbn.network import ROW_SUM_TOL, row_label
 from dbn.paper import CAMERA_CLASSES, ILLUSTRATIVE_CAMERA, load_confusion_matrix
-from dbn.road import (_DOC as ROAD_DOC, CHANNEL_NODES, DEFAULT_DECORRELATION, DEFAULT_OUTLIER, DEFAULTS,
-                      REPLACEABLE_TABLES, degraded_camera_matrix)
+from dbn.road import (_DOC as ROAD_DOC, CHANNEL_NODES, DEFAULT_DECORRELATION, DEFAULT_DECORRELATION_LENGTH,
+                      DEFAULT_OUTLIER, DEFAULTS, REPLACEABLE_TABLES, degraded_camera_matrix)
 from sensors import AcousticSensor, AirTemperature, Camera, FrictionClass, Speed
 from sensors.settings import ObserverSettings
 from sensors.vehicle import VehicleParams
@@ -82,6 +82,7 @@ class Config:
     parameters: dict = field(default_factory=lambda: dict(DEFAULTS))
     outlier: dict = field(default_factory=lambda: dict(DEFAULT_OUTLIER))
     decorrelation: dict = field(default_factory=lambda: dict(DEFAULT_DECORRELATION))
+    decorrelation_length: dict = field(default_factory=lambda: dict(DEFAULT_DECORRELATION_LENGTH))
     tables: dict = field(default_factory=dict)   # node -> CPT array, only the replaced ones
     reorder_window: float = 0.5
     look_ahead: float = 6.3
@@ -96,7 +97,8 @@ class Config:
             "rcs": {"thresholds": list(self.rcs_thresholds)},
             "air_temperature": {"noise": self.air_noise},
             "model": {**self.switches, **self.parameters, "outlier": dict(self.outlier),
-                      "decorrelation": dict(self.decorrelation)},
+                      "decorrelation": dict(self.decorrelation),
+                      "decorrelation_length": dict(self.decorrelation_length)},
             "tables": {name: _table_rows(name, table) for name, table in self.tables.items()},
             "filter": {"reorder_window": self.reorder_window, "look_ahead": self.look_ahead},
         }
@@ -109,7 +111,8 @@ class Config:
     def road_model(self) -> dbn.DynamicNetwork:
         """The dynamic road model of this configuration, built once per process and shared."""
         return _cached(_MODELS, self.digest(), lambda: dbn.road_model(
-            **self.switches, outlier=self.outlier, decorrelation=self.decorrelation, camera=self.camera_matrix,
+            **self.switches, outlier=self.outlier, decorrelation=self.decorrelation,
+            decorrelation_length=self.decorrelation_length, camera=self.camera_matrix,
             degraded_camera=self.degraded_matrix, tables=self.tables, **self.parameters))
 
     def readers(self) -> dict:
@@ -301,7 +304,7 @@ def _thresholds(value) -> tuple:
 
 
 def _model_section(section: dict) -> dict:
-    allowed = [*SWITCHES, *DEFAULTS, "outlier", "decorrelation"]
+    allowed = [*SWITCHES, *DEFAULTS, "outlier", "decorrelation", "decorrelation_length"]
     _keys(section, "model", allowed)
     switches = dict(SWITCHES)
     parameters = dict(DEFAULTS)
@@ -316,7 +319,8 @@ def _model_section(section: dict) -> dict:
             parameters[k] = _number(section[k], f"model.{k}", 1e-3, 1e9, unit)
     per_channel = {}
     for name, default, lo, hi, unit in (("outlier", DEFAULT_OUTLIER, 0.0, 0.5, "probability"),
-                                        ("decorrelation", DEFAULT_DECORRELATION, 0.0, 1e6, "s")):
+                                        ("decorrelation", DEFAULT_DECORRELATION, 0.0, 1e6, "s"),
+                                        ("decorrelation_length", DEFAULT_DECORRELATION_LENGTH, 0.0, 1e6, "m")):
         values = dict(default)
         sub = section.get(name, {})
         if not isinstance(sub, dict):
@@ -406,7 +410,7 @@ def to_toml(config: Config | None = None, header: str | None = None) -> str:
             "model": {**{k: f"switch: {t}" for k, t in (
                 ("rcs_lag", "the acoustic sensors' latency node W_RCS"),
                 ("camera_mode", "the camera-mode node M (nominal or degraded)"),
-                ("tempering", "readings tempered by their channel's decorrelation time"),
+                ("tempering", "readings tempered by their channel's decorrelation time and length"),
                 ("persistent_friction", "the road's friction rank mu_rank persists along the road, so that "
                                         "a friction-observer estimate narrows mu_max over the stretch after "
                                         "it (8 times the state); off: mu_max drawn afresh at every slice"))},

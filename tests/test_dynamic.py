@@ -112,8 +112,8 @@ def small_model(outlier=0.1, decorrelation=0.0, c_transition=None):
         "B": CTMC(np.array([[-1.0, 0.9, 0.1], [0.1, -1.0, 0.9], [0.9, 0.1, -1.0]]), clock="distance"),
         "C": c_transition or Relaxation(tau=2.0, length=3.0),
     }
-    channels = [Channel("e1", "E1", outlier, decorrelation), Channel("e2", "E2", outlier, decorrelation),
-                Channel("direct", "B", outlier, decorrelation)]
+    channels = [Channel("e1", "E1", outlier, decorrelation), Channel("e2", "E2", outlier, 0.0, 2 * decorrelation),
+                Channel("direct", "B", outlier, decorrelation, decorrelation)]
     return DynamicNetwork(net, transitions, channels)
 
 
@@ -152,9 +152,16 @@ def brute_force(model, events):
     powers = []
     for ev in events:
         ch = model.channels[ev[2]]
-        powers.append(1.0 - math.exp(-(ev[0] - last_seen[ev[2]]) / ch.decorrelation)
-                      if ch.decorrelation > 0 and ev[2] in last_seen else 1.0)
-        last_seen[ev[2]] = ev[0]
+        if ev[2] in last_seen and (ch.decorrelation > 0 or ch.decorrelation_length > 0):
+            (t0, s0), h = last_seen[ev[2]], 0.0
+            if ch.decorrelation > 0:
+                h += (ev[0] - t0) / ch.decorrelation
+            if ch.decorrelation_length > 0:
+                h += (ev[1] - s0) / ch.decorrelation_length
+            powers.append(1.0 - math.exp(-h))
+        else:
+            powers.append(1.0)
+        last_seen[ev[2]] = (ev[0], ev[1])
 
     def slice_factor(x, evs, powers_here):
         """P(readings of one slice | state x), summing the transient X over its values."""
@@ -469,14 +476,32 @@ def test_long_gap_returns_to_the_stationary_law():
     np.testing.assert_allclose(got["M"], mode, rtol=0, atol=1e-12)
 
 
-def posterior_after_frames(model, rate, duration, scores):
-    """Camera frames from a car standing still, so that the pavement cannot change."""
+def posterior_after_frames(model, rate, duration, scores, speed=0.0):
+    """Camera frames from a car standing still (by default), so that the pavement cannot change."""
     f = model.filter()
     f.step(0.0, 0.0, "air_temperature", scores=[1.0, 0.0, 0.0, 0.0])
     n = int(round(rate * duration))
     for i in range(1, n + 1):
-        f.step(i / rate, 0.0, "camera", scores=scores)
+        f.step(i / rate, speed * i / rate, "camera", scores=scores)
     return f.marginals()
+
+
+def test_camera_frames_decorrelate_with_distance():
+    """Frames count for more the more road they show: over 20 m of road the camera's evidence at
+    20 m/s (a quarter of the frames of 5 m/s) is more than 0.6 of that at 5 m/s, where tempering
+    in time alone would make it 0.25; 4 s of frames at a standstill, all of one patch of road,
+    count for less than half of 4 s at 5 m/s."""
+    # a pavement that does not change over the distance
+    model = dbn.road_model(camera_mode=False, outlier=0.0, segment_length=1e9)
+    weak_cw = [0.12, 0.12, 0.12, 0.28, 0.12, 0.12, 0.12]
+
+    def log_odds(speed, duration):
+        r = posterior_after_frames(model, 30.0, duration, weak_cw, speed)["R"]
+        return np.log(r[1] / r[0])
+
+    slow, fast, still = log_odds(5.0, 4.0), log_odds(20.0, 1.0), log_odds(0.0, 4.0)
+    assert fast > 0.6 * slow, (slow, fast)
+    assert still < 0.5 * slow, (still, slow)
 
 
 def test_tempering_makes_the_camera_rate_matter_little():
