@@ -40,18 +40,17 @@ def grid_stream(model, events: int, seed: int = 3):
     return times, odometer, channels, values
 
 
-def likelihoods(model, times, channels, values) -> np.ndarray:
+def likelihoods(model, times, odometer, channels, values) -> np.ndarray:
     """Each reading's likelihood over the state, tempered as the filter tempers it."""
     n = model.size
     out = np.ones((len(times), n))
     last = {}
-    for e, (t, ch) in enumerate(zip(times, channels)):
+    for e, (t, s, ch) in enumerate(zip(times, odometer, channels)):
         if ch is None:
             continue
-        dec = model.channels[ch].decorrelation
-        power = 1.0 if (dec <= 0 or ch not in last) else 1.0 - np.exp(-(t - last[ch]) / dec)
+        power = 1.0 if ch not in last else model.channels[ch].power(t - last[ch][0], s - last[ch][1])
         out[e] = model.dense_likelihood(ch, int(values[e]), power=power)
-        last[ch] = t
+        last[ch] = (t, s)
     return out
 
 
@@ -95,7 +94,7 @@ PEERS = {"numpy p @ K on the joint": _numpy, "filterpy discrete_bayes": _filterp
 def run_peers(model, events: int) -> dict:
     """Time per event of roadbn and of each peer on one grid stream, and their disagreement."""
     times, odo, channels, values = grid_stream(model, events)
-    lik = likelihoods(model, times, channels, values)
+    lik = likelihoods(model, times, odo, channels, values)
     kmat = np.ascontiguousarray(model.dense_transition(DT, SPEED * DT))
     prior = model.prior()
     index = model.compiled.channel_index

@@ -99,7 +99,7 @@ def run_unrolled(slice_counts=(4, 8, 16, 32)) -> dict:
     model = dbn.road_model()
     events = max(slice_counts)
     times, odo, channels, values = grid_stream(model, events)
-    lik = likelihoods(model, times, channels, values)
+    lik = likelihoods(model, times, odo, channels, values)
     index = model.compiled.channel_index
     ch_idx = np.array([index[c] if c is not None else -1 for c in channels], dtype=np.int64)
     out, _, _ = model.filter().run(times, odo, ch_idx, values)

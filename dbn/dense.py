@@ -63,10 +63,8 @@ class DenseFilter:
             return
         ch = m.channels[channel]
         power = 1.0
-        if (ch.decorrelation > 0 or ch.decorrelation_length > 0) and channel in self.last:
-            t0, s0 = self.last[channel]
-            h = sum(d / c for d, c in ((t - t0, ch.decorrelation), (s - s0, ch.decorrelation_length)) if c > 0)
-            power = 1.0 - np.exp(-h)
+        if channel in self.last:
+            power = ch.power(t - self.last[channel][0], s - self.last[channel][1])
         parents = m.slice.parents(ch.node) if ch.node not in m.axis else ()
         if len(parents) == 1 and parents[0] in m.transient:
             var = parents[0]
