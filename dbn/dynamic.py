@@ -63,9 +63,11 @@ class Channel:
 
     def power(self, dt: float, ds: float) -> float:
         """The power of a reading ``dt`` seconds and ``ds`` metres after the channel's previous one."""
-        h = (dt / self.decorrelation if self.decorrelation > 0 else 0.0) + \
-            (ds / self.decorrelation_length if self.decorrelation_length > 0 else 0.0)
-        return 1.0 if self.decorrelation == self.decorrelation_length == 0.0 else -math.expm1(-h)
+        if self.decorrelation == self.decorrelation_length == 0.0:
+            return 1.0
+        h = (dt / self.decorrelation if self.decorrelation > 0 else 0.0) \
+            + (ds / self.decorrelation_length if self.decorrelation_length > 0 else 0.0)
+        return -math.expm1(-h)
 
 
 class DynamicNetwork:
