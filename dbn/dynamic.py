@@ -292,12 +292,9 @@ class DynamicNetwork:
                     for v in self.order:
                         a = self.axis[v]
                         tr = self.transitions[v]
+                        target = net.cpts[v].table[tuple(state[self.axis[p.name]] for p in net.cpts[v].parents)]
                         if isinstance(tr, (CTMC, BirthDeath)):  # the chain's own jumps over the elapsed clock
-                            if isinstance(tr, CTMC):
-                                q = tr.generator
-                            else:
-                                q = tr.generator(net.cpts[v].table[tuple(state[self.axis[p.name]]
-                                                                         for p in net.cpts[v].parents)])
+                            q = tr.generator if isinstance(tr, CTMC) else tr.generator(target)
                             left = dt if tr.clock == "time" else ds
                             x = state[a]
                             while -q[x, x] > 0:
@@ -308,7 +305,6 @@ class DynamicNetwork:
                                 x = draw(rates)
                             state[a] = x
                         elif rng.random() >= math.exp(-tr.hazard(dt, ds)):  # redrawn from the slice CPT
-                            target = net.cpts[v].table[tuple(state[self.axis[p.name]] for p in net.cpts[v].parents)]
                             state[a] = min(draw(target), len(target) - 1)
                 transient = {}
                 last_t, last_s = times[e], odometer[e]

@@ -55,10 +55,9 @@ ROAD_FILE = DATA / "road_model.json"
 _DOC = json.loads(Path(ROAD_FILE).read_text())
 #: Default parameters (seconds and metres) with the reasoning in road_model.json.
 DEFAULTS: dict[str, float] = {k: v["value"] for k, v in _DOC["parameters"].items()}
-DEFAULT_OUTLIER: dict[str, float] = {k: v for k, v in _DOC["outlier"].items() if k != "why"}
-DEFAULT_DECORRELATION: dict[str, float] = {k: v for k, v in _DOC["decorrelation"].items() if k != "why"}
-DEFAULT_DECORRELATION_LENGTH: dict[str, float] = {k: v for k, v in _DOC["decorrelation_length"].items()
-                                                  if k != "why"}
+DEFAULT_OUTLIER, DEFAULT_DECORRELATION, DEFAULT_DECORRELATION_LENGTH = (
+    {k: v for k, v in _DOC[section].items() if k != "why"}  # per channel
+    for section in ("outlier", "decorrelation", "decorrelation_length"))
 #: Evidence channels and the node each observes.
 CHANNEL_NODES = {"camera": "S_C", "rcs_left": "S_RCS1", "rcs_right": "S_RCS2",
                  "air_temperature": "S_T", "friction_observer": "S_FO"}

@@ -264,13 +264,17 @@ def _table4_width() -> np.ndarray:
 TABLE4_WIDTH = _table4_width()
 
 
-def _since_observer(est: pa.Table, rows: np.ndarray, t_est: np.ndarray, t_true: np.ndarray,
-                    dist: np.ndarray) -> np.ndarray:
-    """Metres driven from the last used friction-observer estimate (estimate ``rows``) to each truth
+def _observer_times(est: pa.Table, t_est: np.ndarray) -> np.ndarray:
+    """Per estimate row, its time if it is a friction-observer estimate that the filter used, else NaN."""
+    sensor = np.array(est.column("sensor").cast(pa.string()).to_pylist(), dtype=object)
+    status = np.array(est.column("status").cast(pa.string()).to_pylist(), dtype=object)
+    return np.where((sensor == "friction_observer") & np.isin(status, USED), t_est, np.nan)
+
+
+def _since_observer(fo_times: np.ndarray, t_true: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Metres driven from the last of the observer estimates at ``fo_times`` (NaN: not one) to each truth
     sample (times ``t_true``, odometer ``dist``); inf before the first."""
-    sensor = np.array(est.column("sensor").cast(pa.string()).take(pa.array(rows)).to_pylist(), dtype=object)
-    status = np.array(est.column("status").cast(pa.string()).take(pa.array(rows)).to_pylist(), dtype=object)
-    fo = np.sort(t_est[rows][(sensor == "friction_observer") & np.isin(status, USED)])
+    fo = np.sort(fo_times[~np.isnan(fo_times)])
     k = np.searchsorted(fo, t_true, side="right") - 1
     out = np.full(len(t_true), np.inf)
     seen = k >= 0
@@ -393,6 +397,8 @@ def evaluate(estimates: str | Path | pa.Table, truth: str | Path | pa.Table, tim
         true_all["mu"] = _truth_mu(ref, truth_path)
     t_true, t_est = _seconds(ref, truth_path, time_unit), _seconds(est, est_path, None)
     dist_all = _distance(ref, truth_path) if "distance" in ref.column_names else None
+    fo_all = (_observer_times(est, t_est) if dist_all is not None and {"sensor", "status"} <= set(est.column_names)
+              else None)
     d_true, d_est = _drives(ref, truth_path), _drives(est, est_path)
     post_all, missing = _estimate_posteriors(est)
     belief = np.ones(est.num_rows, bool)
@@ -425,8 +431,8 @@ def evaluate(estimates: str | Path | pa.Table, truth: str | Path | pa.Table, tim
                          "not scored")
         pick = er[k[ok]]
         since = None
-        if dist_all is not None and {"sensor", "status"} <= set(est.column_names):
-            since = _since_observer(est, np.flatnonzero(d_est == drive), t_est, t_true[rows], dist_all[rows])[ok]
+        if fo_all is not None:
+            since = _since_observer(fo_all[d_est == drive], t_true[rows], dist_all[rows])[ok]
         scored[drive] = Scored(t_true[rows[ok]], {v: a[rows[ok]] for v, a in true_all.items()},
                                {key: a[pick] for key, a in post_all.items()}, unscored=int((~ok).sum()),
                                since_fo=since)
