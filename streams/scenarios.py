@@ -4,8 +4,10 @@ A scenario is a dict (see :data:`SCENARIOS`): the road as segments (length,
 pavement, weather, mu_max) driven ``laps`` times at ``speed``; the air
 temperature; manoeuvres (kind, start, duration, amount, as in
 :mod:`sensors.simulator`) so that the friction observer gets excitation;
-camera faults (a stretch of road on which the camera reads through its
-degraded matrix, or always one label, with a probability); the acoustic
+the camera's error episodes (``camera_episodes``: the fields of
+:class:`sensors.camera_episodes.CameraEpisodes`, its defaults when absent);
+camera faults (a stretch of road, by pavement and weather, on which a share
+``probability`` of the frames read ``label``, in episodes too); the acoustic
 sensors' mean latency; sensor drop-outs (a sensor silent between two times).
 ``simulate_scenario`` runs the vehicle simulator on it, draws every sensor's
 readings through the models of ``sensors/`` at their rates, runs the friction
@@ -23,7 +25,8 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from dbn.paper import CAMERA_CLASSES
+from dbn.paper import CAMERA_CLASSES, camera_row
+from sensors.camera_episodes import CameraEpisodes, camera_labels, glare_mask
 from sensors.simulator import SIGNALS, Manoeuvre, simulate
 
 from .bus import WHEELS
@@ -154,16 +157,21 @@ def simulate_drive(name: str, seed: int = 0, drive: str | None = None,
     for t in np.arange(0.0, duration, 1.0 / RATES["speed"]):
         k = min(int(round(t * 100)), len(t_bus) - 1)
         events.append((t, "speed", float(bus.signal("speed")[k]), None))
-    # camera: the road 6.3 m ahead, faults on their stretches
+    # camera: the road 6.3 m ahead, errors in episodes (sensors.camera_episodes), faults on their stretches
     readers = cfg.readers()
     cam = readers["camera"]
-    for t in np.arange(0.02, duration, 1.0 / RATES["camera"]):
-        seg = segs[int(truth_at(at_time(t) + cfg.look_ahead))]
-        label = cam.sample(seg[1], seg[2], rng)
-        for fault in sc["camera_faults"]:
-            if (seg[1], seg[2]) == (fault["pavement"], fault["weather"]) and rng.random() < fault["probability"]:
-                label = CAMERA_CLASSES.index(fault["label"])
-        events.append((t, "camera", float(label), None))
+    frames = np.arange(0.02, duration, 1.0 / RATES["camera"])
+    under = [segs[int(i)] for i in truth_at(at_time(frames) + cfg.look_ahead)]
+    truth_class = np.array([camera_row(seg[1], seg[2]) for seg in under])
+    episodes = CameraEpisodes(**sc.get("camera_episodes", {}))
+    glare = glare_mask(frames, episodes, rng)
+    rows = np.where(glare[:, None], cam.degraded[truth_class], cam.nominal[truth_class])
+    for fault in sc["camera_faults"]:  # a fault reads ``label`` on a share ``probability`` of its stretch's frames
+        on = np.array([(seg[1], seg[2]) == (fault["pavement"], fault["weather"]) for seg in under], bool)
+        rows[on] *= 1.0 - fault["probability"]
+        rows[on, CAMERA_CLASSES.index(fault["label"])] += fault["probability"]
+    labels = camera_labels(truth_class, frames, rows, rng, episodes)
+    events.extend((float(t), "camera", float(label), None) for t, label in zip(frames, labels))
     # acoustic sensors: the wetness they report lags W by a random delay at each change
     for side, offset in (("rcs_left", 0.03), ("rcs_right", 0.07)):
         rcs = readers[side]
