@@ -7,13 +7,13 @@ import json
 import sys
 from pathlib import Path
 
-from . import dynamic, fleet, independent, load, observer, replay, static, streaming
+from . import accuracy, dynamic, fleet, independent, load, observer, replay, static, streaming
 from .common import machine
 
 HERE = Path(__file__).parent
 SUITES = {"static": static.run, "dynamic": dynamic.run, "observer": observer.run,
           "independent": independent.run, "streaming": streaming.run, "replay": replay.run, "load": load.run,
-          "fleet": fleet.run}
+          "fleet": fleet.run, "accuracy": accuracy.run}
 #: Largest disagreement with an exact peer that ``--check`` accepts.
 CHECK_TOL = 1e-9
 EXACT_PEERS = {"static": ("pyAgrum LazyPropagation", "numpy einsum"),
@@ -89,6 +89,22 @@ def render_readme(doc: dict) -> str:
             lines += ["Where a step's time goes (each part alone, repeated on a 10 ms, 0.15 m step):", "",
                       "| part | µs |", "|---|---:|"] + [f"| {name} | {us:.2f} |" for name, us in bd.items()] + [
                       f"| sum | {sum(bd.values()):.2f} |", ""]
+        var = d.get("variants")
+        if var:
+            lines += ["### Model variants and the smoother", "",
+                      "Each variant on its own stream of the same sensor mix (`ForwardFilter.run`, then "
+                      "`ForwardFilter.smooth` over the whole stream and with a 5 s lag), medians of the whole "
+                      "call per event. `persistent_friction` makes mu_max a state axis (off by default).", "",
+                      "| model | state size N | run µs/event | smooth (drive) µs/event | ratio | "
+                      "smooth (lag 5 s) µs/event | ratio | smoother memory beyond the rows, MB | "
+                      "checkpoints per hour of driving, MB |",
+                      "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+            for name, r in var.items():
+                lines.append(f"| {name} | {r['state_size']:,} | {r['run_us']:.2f} | {r['smooth_drive_us']:.2f} | "
+                             f"{r['smooth_drive_ratio']:.1f} | {r['smooth_lag5_us']:.2f} | "
+                             f"{r['smooth_lag5_ratio']:.1f} | {r['smooth_peak_mb_beyond_rows']:.1f} | "
+                             f"{r['smooth_checkpoints_mb_per_hour']:.1f} |")
+            lines.append("")
         g = d.get("grid_peers")
         if g:
             lines += ["### Peers on the flattened joint", "",
@@ -210,6 +226,8 @@ def render_readme(doc: dict) -> str:
         lines += load.render(doc["suites"]["load"])
     if "fleet" in doc["suites"]:
         lines += fleet.render(doc["suites"]["fleet"])
+    if "accuracy" in doc["suites"]:
+        lines += accuracy.render(doc["suites"]["accuracy"])
     return "\n".join(lines)
 
 

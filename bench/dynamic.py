@@ -11,6 +11,7 @@ physical limit the kernel is compared with.
 from __future__ import annotations
 
 import time
+import tracemalloc
 
 import numpy as np
 
@@ -110,6 +111,46 @@ def unrolled_engines(quick: bool) -> dict:
     return out
 
 
+def _median_ns_per_event(fn, n_events: int, repeats: int) -> float:
+    samples = []
+    for _ in range(repeats):
+        t0 = time.perf_counter_ns()
+        fn()
+        samples.append((time.perf_counter_ns() - t0) / n_events)
+    return float(np.median(samples))
+
+
+def variants(quick: bool) -> dict:
+    """Kernel time per event and the smoother's time and memory, per model variant, on one stream each."""
+    out = {}
+    duration = 100.0 if quick else 300.0
+    repeats = 3 if quick else 7
+    for name, options in (("default", {}), ("persistent_friction", {"persistent_friction": True})):
+        model = dbn.road_model(**options)
+        t, s, c, v = event_arrays(model, duration)
+        model.filter().smooth(t[:50], s[:50], c[:50], v[:50])  # compile / load from the cache
+        run_ns = _median_ns_per_event(lambda: model.filter().run(t, s, c, v), len(t), repeats)
+        whole_ns = _median_ns_per_event(lambda: model.filter().smooth(t, s, c, v), len(t), repeats)
+        lag_ns = _median_ns_per_event(lambda: model.filter().smooth(t, s, c, v, lag=5.0), len(t), repeats)
+        tracemalloc.start()
+        model.filter().smooth(t, s, c, v)
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        cc = model.compiled
+        rate = len(t) / duration
+        hour = rate * 3600
+        checkpoints_mb = hour / 1024 * cc.state_size * 8 / 1e6
+        out[name] = {
+            "state_size": model.size, "events": len(t), "events_per_second": rate,
+            "run_us": run_ns / 1e3, "smooth_drive_us": whole_ns / 1e3, "smooth_lag5_us": lag_ns / 1e3,
+            "smooth_drive_ratio": whole_ns / run_ns, "smooth_lag5_ratio": lag_ns / run_ns,
+            # beyond the rows themselves: the checkpoints (a state every 1,024 events) and one block's beliefs
+            "smooth_peak_mb_beyond_rows": (peak - len(t) * cc.n_out * 8) / 1e6,
+            "smooth_checkpoints_mb_per_hour": checkpoints_mb,
+        }
+    return out
+
+
 def run(quick: bool) -> dict:
     model = dbn.road_model()
     duration = 200.0 if quick else 1000.0
@@ -170,4 +211,5 @@ def run(quick: bool) -> dict:
         "breakdown_us": breakdown(model, 2000 if quick else 20000),
         "grid_peers": run_peers(model, 100 if quick else 500),
         "unrolled": unrolled_engines(quick),
+        "variants": variants(quick),
     }

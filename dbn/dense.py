@@ -59,6 +59,7 @@ class DenseFilter:
             for v in self.slice_lik:
                 self.slice_lik[v] = np.ones_like(self.slice_lik[v])
         self.log_evidence = 0.0
+        self.factor = np.ones(m.size)  # the last reading's factor over the state
         if channel is None:
             return
         ch = m.channels[channel]
@@ -79,22 +80,60 @@ class DenseFilter:
             factor = m.dense_likelihood(channel, value, scores, power=power)
         z = float(self.p @ factor)
         self.p = self.p * factor / z
+        self.factor = factor
         self.log_evidence = np.log(z)
         self.last[channel] = (t, s)
 
     def marginals(self) -> dict[str, np.ndarray]:
-        m = self.model
-        out = {v: m.marginal(v, self.p) for v in m.persistent}
-        for v in m.transient:
-            cpt = m.slice.cpts[v]
-            table = cpt.table.reshape(-1, cpt.variable.card)
-            g = table @ self.slice_lik[v]
-            names = [p.name for p in cpt.parents]
-            joint = self.p.reshape(m.shape)
-            axes = [m.axis[n] for n in names]
-            pa = joint.sum(axis=tuple(i for i in range(len(m.shape)) if i not in axes))
-            pa = np.transpose(pa, np.argsort(np.argsort(axes))).ravel()
-            w = np.divide(pa, g, out=np.zeros_like(pa), where=g > 0)
-            post = (w @ table) * self.slice_lik[v]
-            out[v] = post / post.sum()
-        return out
+        return _marginals(self.model, self.p, self.slice_lik)
+
+
+def _marginals(m, p: np.ndarray, slice_lik: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Every variable's marginal for the belief ``p`` and the transients' slice likelihoods."""
+    out = {v: m.marginal(v, p) for v in m.persistent}
+    for v in m.transient:
+        cpt = m.slice.cpts[v]
+        table = cpt.table.reshape(-1, cpt.variable.card)
+        g = table @ slice_lik[v]
+        names = [q.name for q in cpt.parents]
+        joint = p.reshape(m.shape)
+        axes = [m.axis[n] for n in names]
+        pa = joint.sum(axis=tuple(i for i in range(len(m.shape)) if i not in axes))
+        pa = np.transpose(pa, np.argsort(np.argsort(axes))).ravel()
+        w = np.divide(pa, g, out=np.zeros_like(pa), where=g > 0)
+        post = (w @ table) * slice_lik[v]
+        out[v] = post / post.sum()
+    return out
+
+
+def dense_smooth(model, events: Sequence[tuple]) -> list[dict[str, np.ndarray]]:
+    """Forward-backward on the dense views: every event's marginals given every event.
+
+    ``events`` are ``(t, s, channel, value, scores)`` tuples in order, as
+    :meth:`DenseFilter.step` takes them (all of them valid). The backward
+    message runs through the same dense N x N transitions and reading
+    factors as the forward pass; a transient's marginal takes the likelihood
+    of every reading of its slice.
+    """
+    f = DenseFilter(model)
+    alphas, factors, moves, slices, liks = [], [], [], [], []
+    for t, s, channel, value, scores in events:
+        dt, ds = (0.0, 0.0) if f.t is None else (t - f.t, s - f.s)
+        if not liks or dt > 0 or ds > 0:
+            liks.append(None)
+        f.step(t, s, channel, value, scores)
+        moves.append(model.dense_transition(dt, ds) if dt > 0 or ds > 0 else None)
+        factors.append(f.factor)
+        alphas.append(f.p.copy())
+        slices.append(len(liks) - 1)
+        liks[-1] = {v: lik.copy() for v, lik in f.slice_lik.items()}  # the slice's, as it grows
+    beta = np.ones(model.size)
+    out = [None] * len(alphas)
+    for e in range(len(alphas) - 1, -1, -1):
+        g = alphas[e] * beta
+        out[e] = _marginals(model, g / g.sum(), liks[slices[e]])
+        beta = factors[e] * beta
+        if moves[e] is not None:
+            beta = moves[e] @ beta
+        beta = beta / beta.sum()
+    return out

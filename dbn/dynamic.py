@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _filter_kernels as K
+from . import _smoother_kernels as S
 from .inference import expand
 from .network import BayesNet
 from .transitions import CTMC, BirthDeath, Relaxation
@@ -581,17 +582,8 @@ class ForwardFilter:
         return K.step(self.compiled.mi, self.compiled.mf, self.state, float(t), float(s), c, obs, soft,
                       self._work, self._kmat, self._scratch)
 
-    def run(self, times: Sequence[float] | np.ndarray, odometer: Sequence[float] | np.ndarray,
-            channels: Sequence[int] | np.ndarray, values: Sequence[int] | np.ndarray, soft: np.ndarray | None = None,
-            soft_rows: Sequence[int] | np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The batch kernel: every event in one compiled loop.
-
-        ``channels`` are channel indices (``compiled.channel_index``; -1 to
-        only advance), ``values`` state indices (-1 for soft evidence, whose
-        likelihood is ``soft[soft_rows[e]]``). Returns (marginals, one row per
-        event with the columns of ``compiled.out_slices``; log-evidence;
-        status codes).
-        """
+    def _batch(self, times, odometer, channels, values, soft, soft_rows):
+        """The batch arguments as contiguous arrays, checked; soft rows scaled to at most 1 as ``step`` does."""
         times = np.ascontiguousarray(times, dtype=np.float64)
         n = times.shape[0]
         odometer = np.ascontiguousarray(odometer, dtype=np.float64)
@@ -623,12 +615,133 @@ class ForwardFilter:
         if used.size:  # the same scale as step's: at most 1
             soft = soft.copy()
             soft[used] /= soft[used].max(axis=1, keepdims=True)
+        return times, odometer, channels, values, soft, soft_rows
+
+    def run(self, times: Sequence[float] | np.ndarray, odometer: Sequence[float] | np.ndarray,
+            channels: Sequence[int] | np.ndarray, values: Sequence[int] | np.ndarray, soft: np.ndarray | None = None,
+            soft_rows: Sequence[int] | np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The batch kernel: every event in one compiled loop.
+
+        ``channels`` are channel indices (``compiled.channel_index``; -1 to
+        only advance), ``values`` state indices (-1 for soft evidence, whose
+        likelihood is ``soft[soft_rows[e]]``). Returns (marginals, one row per
+        event with the columns of ``compiled.out_slices``; log-evidence;
+        status codes).
+        """
+        args = self._batch(times, odometer, channels, values, soft, soft_rows)
+        n = args[0].shape[0]
         out = np.empty((n, self.compiled.n_out))
         logev = np.empty(n)
         status = np.empty(n, dtype=np.int8)
-        K.run(self.compiled.mi, self.compiled.mf, self.state, times, odometer, channels, values, soft_rows,
-              soft, self._work, self._kmat, self._scratch, out, logev, status)
+        K.run(self.compiled.mi, self.compiled.mf, self.state, *args[:4], args[5], args[4], self._work, self._kmat,
+              self._scratch, out, logev, status)
         return out, logev, status
+
+    def smooth(self, times: Sequence[float] | np.ndarray, odometer: Sequence[float] | np.ndarray,
+               channels: Sequence[int] | np.ndarray, values: Sequence[int] | np.ndarray,
+               soft: np.ndarray | None = None, soft_rows: Sequence[int] | np.ndarray | None = None,
+               lag: float | None = None, block: int = 1024) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The smoother: ``run``'s arguments and results, each row conditioned on later readings too.
+
+        With ``lag=None`` every row is the marginal given every event of the
+        batch (forward-backward over the whole batch). With ``lag`` (seconds)
+        the batch is cut into windows [T, T + lag) from its first time on,
+        and a row in a window is conditioned on every event before T + 2 lag:
+        between ``lag`` and ``2 lag`` seconds of look-ahead. The log-evidence
+        and status columns are the filter's, and the filter leaves in its
+        filtered state after the last event, as after ``run``.
+
+        Rows of events in one slice are equal (one state); a rejected event
+        gets the row of the slice it falls in. Memory: the filter's state
+        every ``block`` events of a span, and ``block`` beliefs and slots;
+        time: about three times ``run`` for the whole batch, four with a lag.
+        """
+        if lag is not None and not (math.isfinite(lag) and lag > 0):
+            raise ValueError(f"lag must be a positive number of seconds or None (the whole batch), got {lag!r}")
+        if block < 1:
+            raise ValueError(f"block must be at least 1 event, got {block!r}")
+        args = self._batch(times, odometer, channels, values, soft, soft_rows)
+        times = args[0]
+        n = times.shape[0]
+        c = self.compiled
+        out = np.empty((n, c.n_out))
+        logev = np.empty(n)
+        status = np.empty(n, dtype=np.int8)
+        moved = np.zeros(n, dtype=np.int8)
+        if n == 0:
+            return out, logev, status
+        start = self.state.copy()
+        if lag is None:
+            spans = [(0, n, n)]
+        else:
+            seen = np.fmax.accumulate(np.where(np.isfinite(times), times, -np.inf))
+            first = seen[np.isfinite(seen)]
+            window = np.zeros(n, dtype=np.int64)
+            if first.size:
+                window = np.floor(np.maximum(seen - first[0], 0.0) / lag).astype(np.int64)
+            cuts = np.flatnonzero(np.diff(window)) + 1
+            bounds = np.concatenate([[0], cuts, [n]])
+            spans = []
+            for i in range(len(bounds) - 1):
+                lo, mid = int(bounds[i]), int(bounds[i + 1])
+                ahead = np.searchsorted(window, window[lo] + 2, side="left")
+                spans.append((lo, mid, int(ahead)))
+        beta = np.ones(self.model.size)
+        first_beta = None
+        for lo, mid, hi in spans:
+            beta[:] = 1.0
+            self.state = self._span(self.state, lo, mid, hi, block, beta, args, out, logev, status, moved)
+            if first_beta is None:
+                first_beta = beta.copy()
+        # a slice's rows are its last accepted event's (whose slot values have seen all its readings)
+        accepted = status == K.OK
+        opened = moved.astype(bool) & accepted
+        ok = np.flatnonzero(accepted)
+        continued = ok.size > 0 and not opened[ok[0]]  # the batch goes on in the slice the filter was in
+        if continued:
+            opened[ok[0]] = True
+        sid = np.cumsum(opened) - 1
+        last = np.full(int(sid[-1]) + 1, -1, dtype=np.int64)
+        np.maximum.at(last, sid[ok], ok)
+        have = sid >= 0
+        out[have] = out[last[sid[have]]]
+        if not np.all(have):  # rejected events before the first accepted one
+            if continued:
+                out[~have] = out[last[0]]
+            else:  # the start state, given what follows
+                p = start[c.belief] * first_beta
+                if p.sum() > 0:
+                    start[c.belief] = p / p.sum()
+                row = np.empty(c.n_out)
+                K.marginals(c.mi, c.mf, start, row, self._work)
+                out[~have] = row
+        return out, logev, status
+
+    def _span(self, state, lo, mid, hi, block, beta, args, out, logev, status, moved):
+        """Forward-backward over events [lo, hi) from ``state``, rows for [lo, mid); the state after mid - 1."""
+        c = self.compiled
+        times, odometer, channels, values, soft, soft_rows = args
+        b0 = c.belief.start
+        size = min(block, hi - lo)
+        aux = np.empty((size + 1, b0))
+        alpha = np.empty((size, self.model.size))
+        at_mid = state.copy()
+        temp = np.empty(c.state_size)
+        every = size
+        count = -(-(hi - lo) // every)
+        checkpoints = np.empty((count, c.state_size))
+        if count > 1:
+            S.forward(c.mi, c.mf, state.copy(), times, odometer, channels, values, soft_rows, soft, lo, hi, every,
+                      checkpoints, self._work, self._kmat, self._scratch)
+        else:
+            checkpoints[0] = state
+        for b in range(count - 1, -1, -1):
+            blo = lo + b * every
+            bhi = min(hi, blo + every)
+            S.smooth_span(c.mi, c.mf, checkpoints[b].copy(), times, odometer, channels, values, soft_rows, soft,
+                          blo, max(blo, min(mid, bhi)), bhi, beta, aux, alpha, mid - 1, at_mid, self._work,
+                          self._kmat, self._scratch, temp, out, logev, status, moved)
+        return at_mid
 
     def marginals(self) -> dict[str, np.ndarray]:
         out = np.empty(self.compiled.n_out)  # fresh: the marginals are views of it

@@ -102,6 +102,16 @@ def format_domain_table(results: Sequence[DomainResult]) -> str:
     return "\n".join(lines)
 
 
+def _smooth(text: str | None) -> str | float | None:
+    """--smooth's value: 'drive' or a lag in seconds."""
+    if text is None or text == "drive":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise UsageError(f"--smooth must be 'drive' or a lag of seconds (a positive number), got {text!r}") from None
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     import glob
 
@@ -116,7 +126,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     dataset = (len(args.inputs) > 1 or any(Path(i).is_dir() or glob.has_magic(i) for i in args.inputs)
                or out.is_dir() or not out.suffix)
     settings = dict(every=args.every, time_unit=args.time_unit, max_gap=args.max_gap, config=args.config,
-                    bus_time_unit=args.bus_time_unit, float32=args.float32, columns=args.columns)
+                    bus_time_unit=args.bus_time_unit, float32=args.float32, columns=args.columns,
+                    smooth=_smooth(args.smooth))
     try:
         if dataset:
             from .fleet import replay_dataset
@@ -249,7 +260,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     camera = ("the illustrative" if np.array_equal(config.camera_matrix, Config().camera_matrix)
               else f"{args.config}'s")
     print(f"{what}, simulated (seed {args.seed}) with its bus signals, the friction observer run inside the "
-          f"replay; replayed three ways; {camera} camera matrix")
+          f"replay; replayed four ways; {camera} camera matrix")
     print(format_table(result["metrics"]))
     for f in result["files"]:
         print(f"wrote {f}")
@@ -376,6 +387,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--float32", action="store_true", help="store the probabilities as float32 (a smaller table)")
     p.add_argument("--columns", metavar="LIST", help="keep only these posterior columns or groups, comma-separated: "
                                                      "R, W, T, P, mu, mu_stats, log_evidence or column names")
+    p.add_argument("--smooth", metavar="LAG|drive",
+                   help="revise every row with the readings after it: 'drive' with the whole drive's (offline), "
+                        "LAG seconds with at least LAG and under 2 LAG of look-ahead")
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("simulate", parents=[common],
@@ -395,10 +409,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("demo", parents=[common],
-                       help="the paper's experiment: simulate the test track, replay it three ways",
+                       help="the paper's experiment: simulate the test track, replay it four ways",
                        description="Simulate the paper's test-track drive, replay it with the camera alone, "
-                                   "the paper's static network and the dynamic filter, print the paper's "
-                                   "Table 7 for all three, and write the tables and a picture of the drive.")
+                                   "the paper's static network, the dynamic filter and its smoother, print "
+                                   "the paper's Table 7 for all four, and write the tables and a picture of "
+                                   "the drive.")
     p.add_argument("--out", default="roadbn-demo", help="the folder to write into (default roadbn-demo)")
     p.add_argument("--seed", type=int, default=0, help="the random seed (default 0)")
     p.add_argument("--no-plot", action="store_true", help="skip the picture (no matplotlib needed)")

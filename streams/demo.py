@@ -2,14 +2,14 @@
 (or, with ``--scenario``, on another scenario).
 
 It simulates the test-track drive (sensor events and the vehicle's bus
-signals), replays it with the camera alone, the paper's static network and
-the dynamic filter, the friction observer running on the bus signals inside
-each replay, and prints the paper's Table 7
-for all three (accuracy and average Hellinger distance for pavement and
+signals), replays it with the camera alone, the paper's static network, the
+dynamic filter and the dynamic network's smoother over the whole drive
+(offline), the friction observer running on the bus signals inside each
+replay, and prints the paper's Table 7 for all four (accuracy and average Hellinger distance for pavement and
 weather) with, for mu_max, the average Wasserstein distance to the true class
 and the coverage and mean width of the 90 % credible interval, all computed
 by ``roadbn evaluate`` on the truth's 100 Hz grid (``streams.evaluation``).
-It writes the event log, the bus table, the truth, the three estimate tables
+It writes the event log, the bus table, the truth, the four estimate tables
 and a picture of the drive, each named after the scenario and the seed
 (``test-track-0.parquet``, ``test-track-0-truth.parquet``,
 ``test-track-0-estimates-dynamic.parquet``, ``test-track-0.png``, ...). The pavement accuracy leaves out the samples of
@@ -35,8 +35,11 @@ from .scenarios import simulate_drive
 if TYPE_CHECKING:
     import pyarrow as pa
 
-METHODS = {"camera": CameraOnly, "static": StaticBaseline, "dynamic": RoadFilter}
-LABELS = {"camera": "Camera alone", "static": "Static BN (paper)", "dynamic": "Dynamic BN (roadbn)"}
+#: method: (its filter, replay's ``smooth``)
+METHODS = {"camera": (CameraOnly, None), "static": (StaticBaseline, None), "dynamic": (RoadFilter, None),
+           "smoothed": (RoadFilter, "drive")}
+LABELS = {"camera": "Camera alone", "static": "Static BN (paper)", "dynamic": "Dynamic BN (roadbn)",
+          "smoothed": "Dynamic BN, smoothed"}
 
 
 def score(truth: str | Path | pa.Table, estimates: dict[str, pa.Table]) -> dict:
@@ -58,7 +61,7 @@ def format_table(metrics: dict) -> str:
 def run_demo(out_dir: str | Path, seed: int = 0, plot: bool = True, progress: bool = False,
              scenario: str = "test-track", config: str | Path | Mapping[str, object] | Config | None = None) -> dict:
     """Simulate ``scenario`` with the car of ``config`` (its event log without observer events,
-    and its bus table), replay it three ways with the friction observer running on the bus table
+    and its bus table), replay it four ways with the friction observer running on the bus table
     inside each replay, and score them; returns the metrics and the files written."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -75,10 +78,11 @@ def run_demo(out_dir: str | Path, seed: int = 0, plot: bool = True, progress: bo
         write_table_atomic(table, path)
         written.append(path)
     estimates = {}
-    for method, factory in METHODS.items():
+    for method, (factory, smooth) in METHODS.items():
         path = out / f"{name}-estimates-{method}.parquet"
         bar.set_postfix_str(f"replaying ({LABELS[method]})")
-        replay(log_path, path, make_filter=lambda: factory(config=cfg), progress=False, bus=bus_path, config=cfg)
+        replay(log_path, path, make_filter=lambda: factory(config=cfg), progress=False, bus=bus_path, config=cfg,
+               smooth=smooth)
         estimates[method] = pq.read_table(path)
         written.append(path)
         bar.update()

@@ -177,6 +177,9 @@ class Posteriors:
     mu: np.ndarray
     log_evidence: np.ndarray
     status: list
+    #: With :meth:`RoadFilter.record` on: the recorded kernel step that each row's belief is the one
+    #: after (-1: the belief before any), for :meth:`RoadFilter.smoothed`. None otherwise.
+    step: np.ndarray | None = None
 
     @classmethod
     def of(cls, posts: list) -> "Posteriors":
@@ -364,6 +367,7 @@ class RoadFilter:
         self.status = FilterStatus()
         self.observer = None  # the friction observer of the configured car, made by the first update_bus
         self._bus_t = -math.inf
+        self._recording: _Recording | None = None
 
     def __repr__(self) -> str:
         belief = "" if self._dyn.last_t == -math.inf else "; " + repr(self.current())[len("Posterior("):-1]
@@ -529,11 +533,14 @@ class RoadFilter:
     def _undone_on_error(self):
         """Everything a call can change is put back as it was if the call fails half-way."""
         saved = (self._filter.state.copy(), self._dyn.copy(), deque(self._history), self.status.copy())
+        recorded = self._recording and self._recording.mark()
         try:
             yield
         except BaseException:
             self._filter.state[:] = saved[0]
             self._dyn, self._history, self.status = saved[1:]
+            if recorded:
+                self._recording.undo(recorded)
             raise
 
     def update_many(self, times: Sequence[float] | np.ndarray, sensors: Sequence[str] | np.ndarray,
@@ -588,12 +595,38 @@ class RoadFilter:
         if vt.size and not (np.all(np.isfinite(vt)) and vt[0] >= self._dyn.last_t and np.all(np.diff(vt) >= 0)):
             raise ValueError("run_final needs the valid events in time order, none before the latest event")
         out = _columns(times)
+        steps = np.full(n, -1, dtype=np.int64) if self._recording is not None else None
         with self._undone_on_error():
             for lo in range(0, n, BATCH_SPAN):
                 hi = min(lo + BATCH_SPAN, n)
-                self._run_batch(times[lo:hi], readings[lo:hi], tuple(c[lo:hi] for c in out[1:7]), out[7], lo)
+                self._run_batch(times[lo:hi], readings[lo:hi], tuple(c[lo:hi] for c in out[1:7]), out[7], lo,
+                                None if steps is None else steps[lo:hi])
             self._history.clear()
-        return Posteriors(*out)
+        return Posteriors(*out, step=steps)
+
+    def record(self) -> None:
+        """From now on keep every step that :meth:`run_final` takes (about 40 bytes each, plus 64 per
+        likelihood vector), so that :meth:`smoothed` can revise its rows with later readings; each
+        :class:`Posteriors` it returns then names its rows' steps in ``step``. Online ``update`` and
+        ``predict`` calls are not recorded: record a filter that only ``run_final`` drives."""
+        self._recording = _Recording(self._filter.state.copy())
+
+    def smoothed(self, lag: float | None = None) -> np.ndarray:
+        """The belief after every recorded step, given the readings after it too: one row per step with
+        the 20 probabilities of R, W, T, P and mu_max (the order of :class:`Posteriors`' columns).
+        ``lag=None``: given every recorded reading (forward-backward over the whole drive);
+        ``lag`` (seconds): given at least ``lag`` and under ``2 lag`` seconds of later readings
+        (``dbn.ForwardFilter.smooth``). The filter itself does not change."""
+        rec = self._recording
+        if rec is None:
+            raise ValueError("smoothed() needs a recording: call record() before run_final")
+        f = dbn.ForwardFilter(self.model, rec.state)
+        args = [np.concatenate(part) if part else np.empty(0) for part in rec.parts[:4]]
+        soft = np.concatenate(rec.parts[4]) if rec.parts[4] else np.zeros((1, self.model.compiled.kmax_obs))
+        out, _, _ = f.smooth(*args, soft, np.concatenate(rec.parts[5]) if rec.parts[5] else np.empty(0, np.int64),
+                             lag=lag)
+        sl = self.model.compiled.out_slices
+        return np.concatenate([out[:, sl[v]] for v in ("R", "W", "T", "P", "mu_max")], axis=1)
 
     def parse(self, t: float, sensor: str, value: str | float | None,
               scores: Sequence[float] | np.ndarray | None = None) -> tuple | str:
@@ -622,9 +655,10 @@ class RoadFilter:
         late_enough = np.flatnonzero(valid[:end] & (times[:end] >= horizon - self.reorder_window))
         return int(late_enough[0]) if late_enough.size else end
 
-    def _run_batch(self, times, readings, columns, status, offset):
+    def _run_batch(self, times, readings, columns, status, offset, steps=None):
         """In-order events through the compiled kernel: the steps ``_apply`` would take one by one,
-        collected by ``_schedule`` and run in one call. Nothing changes until the kernel has run."""
+        collected by ``_schedule`` and run in one call. Nothing changes until the kernel has run.
+        ``steps`` (when recording) gets each row's recorded step."""
         model = self.model
         index = model.compiled.channel_index
         k_t, k_s, k_c, k_v, k_row = [], [], [], [], []
@@ -663,6 +697,9 @@ class RoadFilter:
         before = self.current()
         r, w, tt, p, mu, logev = columns
         refused = own < 0
+        if steps is not None:
+            base = self._recording.count
+            steps[:] = np.where(refused, latest, own) + base  # a refused reading before any: base - 1
         if not k_t:  # only refused readings: nothing to run, nothing changes
             for col, value in ((r, before.R), (w, before.W), (tt, before.T), (p, before.P), (mu, before.mu)):
                 col[:] = value
@@ -670,9 +707,11 @@ class RoadFilter:
             status[offset:offset + len(times)] = notes
             return
         logev_before = self._filter.log_evidence
-        out, k_logev, codes = self._filter.run(
-            np.array(k_t), np.array(k_s), np.array(k_c, dtype=np.int64), np.array(k_v, dtype=np.int64),
-            np.array(soft), np.array(k_row, dtype=np.int64))
+        kernel = (np.array(k_t), np.array(k_s), np.array(k_c, dtype=np.int64), np.array(k_v, dtype=np.int64),
+                  np.array(soft), np.array(k_row, dtype=np.int64))
+        out, k_logev, codes = self._filter.run(*kernel)
+        if self._recording is not None:
+            self._recording.add(kernel)
         self._dyn = dyn
         self._history.clear()  # nothing later can reach back past these events (see _fast_prefix)
         # a rejected step leaves the filter's log-evidence as the step before it left it
@@ -773,6 +812,32 @@ class RoadFilter:
 _SNAPSHOT_TYPES = {"reorder_window": (Real,), "look_ahead": (Real,), "config": Config, "model": dbn.DynamicNetwork,
                    "readers": dict, "state": np.ndarray, "dynamic": _Dynamic, "history": list,
                    "status": FilterStatus, "bus_t": (Real,), "observer": object}
+
+
+class _Recording:
+    """The kernel steps of :meth:`RoadFilter.run_final` since :meth:`RoadFilter.record`, in batches."""
+
+    def __init__(self, state: np.ndarray):
+        self.state = state   # the filter's state before the first
+        self.count = 0
+        self.parts: list = [[] for _ in range(6)]  # times, odometer, channels, values, soft, soft rows
+        self._soft_rows = 0
+
+    def add(self, kernel: tuple) -> None:
+        t, s, c, v, soft, rows = kernel
+        for part, x in zip(self.parts, (t, s, c, v, soft, np.where(rows >= 0, rows + self._soft_rows, -1))):
+            part.append(x)
+        self.count += len(t)
+        self._soft_rows += len(soft)
+
+    def mark(self) -> tuple:
+        return len(self.parts[0]), self.count, self._soft_rows
+
+    def undo(self, mark: tuple) -> None:
+        """Back to where :meth:`mark` was taken."""
+        for part in self.parts:
+            del part[mark[0]:]
+        _, self.count, self._soft_rows = mark
 
 
 def valid_mask(readings: list) -> np.ndarray:

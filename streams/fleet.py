@@ -296,9 +296,10 @@ def _settings_of(out: Path, schema: pa.Schema) -> None:
             have = pq.read_schema(folder / PART)
             want = schema.remove(schema.get_field_index("drive"))
             meta = have.metadata or {}
-            if not have.equals(want) or meta.get(b"roadbn.config") != schema.metadata[b"roadbn.config"]:
-                raise LogError(f"{out}: its drives were computed with another configuration or other columns "
-                               f"({folder.name}); resume with the same settings, or replay into another folder")
+            if not have.equals(want) or any(meta.get(k) != schema.metadata[k]
+                                            for k in (b"roadbn.config", b"roadbn.smooth")):
+                raise LogError(f"{out}: its drives were computed with another configuration, other columns or "
+                               f"other smoothing ({folder.name}); resume with the same settings, or replay into another folder")
             return
 
 

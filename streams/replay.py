@@ -358,10 +358,18 @@ class _DriveReplay:
     valid time before it and carries the belief there.
     """
 
-    def __init__(self, drive: str, f, every: float | None, max_gap: float, schema: pa.Schema = ESTIMATE_SCHEMA):
+    def __init__(self, drive: str, f, every: float | None, max_gap: float, schema: pa.Schema = ESTIMATE_SCHEMA,
+                 smooth: str | float | None = None):
         self.drive = drive
         self.schema = schema
         self.f = f
+        # smoothing: every row is kept until the drive ends, then revised (RoadFilter.smoothed)
+        self.smooth = smooth
+        self.kept: list = []  # (t, sensors, status, num, steps) per piece
+        if smooth is not None:
+            if not hasattr(f, "record"):
+                raise LogError(f"smoothing needs roadbn's dynamic filter, not {type(f).__name__}")
+            f.record()
         self.window = float(getattr(f, "reorder_window", 0.0))
         self.every, self.max_gap = every, max_gap
         self.latest = -math.inf   # the latest valid event time so far
@@ -379,6 +387,7 @@ class _DriveReplay:
         self.o_status: list = []
         self.o_row: list = []   # None: an ordinary row; False: no row; text: the row's status
         self.o_num = np.empty((0, 21))  # 20 probabilities, log-evidence
+        self.o_step = np.empty(0, np.int64)  # when smoothing: the filter's recorded step behind the row
         self.o_done = np.empty(0, bool)
         # the time grid
         self.g0 = math.nan
@@ -421,6 +430,7 @@ class _DriveReplay:
             self.o_status += [""] * n
             self.o_row += [None] * n if rows is None else rows
             self.o_num = np.concatenate([self.o_num, np.empty((n, 21))])
+            self.o_step = np.concatenate([self.o_step, np.full(n, -1, np.int64)])
             self.o_done = np.concatenate([self.o_done, np.zeros(n, bool)])
         cut = self.latest - self.window
         if len(self.h_reading) > HOLDBACK_ROWS:
@@ -428,7 +438,24 @@ class _DriveReplay:
         return self._run(cut)
 
     def finish(self) -> list[pa.RecordBatch]:
-        return self._run(math.inf)
+        out = self._run(math.inf)
+        if self.smooth is None:
+            return out
+        smoothed = self.f.smoothed(None if self.smooth == "drive" else self.smooth)
+        batches = []
+        for t, sensors, status, num, steps in self.kept:
+            have = steps >= 0
+            num[have, :20] = smoothed[steps[have]]
+            batches.append(estimate_batch(self.drive, t, sensors, status, num, self.schema))
+        self.kept = []
+        return batches
+
+    def _rows(self, t, sensors: list, status: list, num: np.ndarray, steps) -> list[pa.RecordBatch]:
+        """Finished rows as a record batch, or kept for smoothing at :meth:`finish`."""
+        if self.smooth is None:
+            return [estimate_batch(self.drive, t, sensors, status, num, self.schema)]
+        self.kept.append((np.asarray(t), sensors, status, num, steps))
+        return []
 
     def _run(self, cut: float) -> list[pa.RecordBatch]:
         """Run every held event placed before ``cut``, in time order; return the rows now complete."""
@@ -450,6 +477,8 @@ class _DriveReplay:
         pos = seq - self.emitted
         self.o_num[pos, :20] = np.concatenate([posts.R, posts.W, posts.T, posts.P, posts.mu], axis=1)
         self.o_num[pos, 20] = posts.log_evidence
+        if posts.step is not None:
+            self.o_step[pos] = posts.step
         for k, p in enumerate(pos.tolist()):
             given = self.o_row[p]
             self.o_status[p] = (given if isinstance(given, str) else
@@ -464,12 +493,12 @@ class _DriveReplay:
         if k == 0:
             return []
         keep = [i for i, r in enumerate(self.o_row[:k]) if r is not False]
-        batch = estimate_batch(self.drive, self.o_t[keep], [self.o_sensor[i] for i in keep],
-                               [self.o_status[i] for i in keep], self.o_num[keep], self.schema)
+        batches = self._rows(self.o_t[keep], [self.o_sensor[i] for i in keep], [self.o_status[i] for i in keep],
+                             self.o_num[keep], self.o_step[keep]) if keep else []
         self.emitted += k
-        self.o_t, self.o_num, self.o_done = self.o_t[k:], self.o_num[k:], self.o_done[k:]
+        self.o_t, self.o_num, self.o_step, self.o_done = self.o_t[k:], self.o_num[k:], self.o_step[k:], self.o_done[k:]
         del self.o_sensor[:k], self.o_status[:k], self.o_row[:k]
-        return [batch] if keep else []
+        return batches
 
     def _run_grid(self, times: np.ndarray, readings: list, since: float, cut: float) -> list[pa.RecordBatch]:
         """The grid points in [since, cut) among the final events: a row every ``every`` seconds from the
@@ -517,7 +546,8 @@ class _DriveReplay:
         num = np.concatenate([posts.R, posts.W, posts.T, posts.P, posts.mu, posts.log_evidence[:, None]],
                              axis=1)[is_grid]
         status = [posts.status[i] for i in np.flatnonzero(is_grid).tolist()]
-        return [estimate_batch(self.drive, all_t[order][is_grid], ["grid"] * len(status), status, num, self.schema)]
+        return self._rows(all_t[order][is_grid], ["grid"] * len(status), status, num,
+                          None if posts.step is None else posts.step[is_grid])
 
 
 def _grid_range(g0: float, every: float, bound: np.ndarray) -> np.ndarray:
@@ -713,7 +743,10 @@ def _source(x, name: str):
     return _Table(x, name) if isinstance(x, pa.Table) else (x if isinstance(x, _Table) else Path(x))
 
 
-def _check_args(every, max_gap, time_unit, bus_time_unit) -> None:
+def _check_args(every, max_gap, time_unit, bus_time_unit, smooth=None) -> None:
+    if not (smooth is None or smooth == "drive" or (isinstance(smooth, (int, float)) and not isinstance(smooth, bool)
+                                                   and 0 < smooth < math.inf)):
+        raise LogError(f"--smooth must be 'drive' or a lag of seconds (a positive number), got {smooth!r}")
     if every is not None and not (isinstance(every, (int, float)) and MIN_EVERY <= every < math.inf):
         raise LogError(f"--every must be at least {MIN_EVERY:g} seconds and finite, got {every!r}")
     if not (isinstance(max_gap, (int, float)) and 0 < max_gap < math.inf):
@@ -726,9 +759,9 @@ def _check_args(every, max_gap, time_unit, bus_time_unit) -> None:
                        f"got {max_gap:g} / {every:g}")
 
 
-def _settings(config, float32: bool, columns):
-    """The resolved configuration and the output schema (with roadbn's version and the configuration's
-    digest in its metadata)."""
+def _settings(config, float32: bool, columns, smooth=None):
+    """The resolved configuration and the output schema (with roadbn's version, the configuration's
+    digest and the smoothing in its metadata)."""
     from . import __version__
     from .config import ConfigError, load_config
 
@@ -738,11 +771,13 @@ def _settings(config, float32: bool, columns):
         raise LogError(str(err)) from None
     keep = None if columns is None else parse_columns(columns)
     schema = estimate_schema(float32, keep).with_metadata({
-        "roadbn.version": __version__, "roadbn.schema": SCHEMA_VERSION, "roadbn.config": cfg.digest()})
+        "roadbn.version": __version__, "roadbn.schema": SCHEMA_VERSION, "roadbn.config": cfg.digest(),
+        "roadbn.smooth": "none" if smooth is None else "drive" if smooth == "drive" else f"lag {smooth:g} s"})
     return cfg, schema
 
 
-def _estimates(log, bus, cfg, schema, make_filter, every, max_gap, time_unit, bus_time_unit, shown=None):
+def _estimates(log, bus, cfg, schema, make_filter, every, max_gap, time_unit, bus_time_unit, shown=None,
+               smooth=None):
     """The estimate batches of the event log ``log`` (a path or :class:`_Table`), drive by drive, with the
     friction observer on the bus table ``bus`` (or None); ``shown(events done)`` follows the progress."""
     from .bus import observe
@@ -784,7 +819,7 @@ def _estimates(log, bus, cfg, schema, make_filter, every, max_gap, time_unit, bu
             if d != (drive.drive if drive else None):
                 if drive is not None:
                     yield from finish()
-                drive = _DriveReplay(d, make_filter(), every, max_gap, schema)
+                drive = _DriveReplay(d, make_filter(), every, max_gap, schema, smooth)
                 rows = bus_rows(d)
             t, s = times[lo:hi], sensors[lo:hi]
             readings = drive.parse(t, s, values[lo:hi].tolist(), scores[lo:hi])
@@ -796,7 +831,7 @@ def _estimates(log, bus, cfg, schema, make_filter, every, max_gap, time_unit, bu
     if drive is not None:
         yield from finish()
     for d in list(buses):  # drives with bus samples only
-        drive = _DriveReplay(d, make_filter(), every, max_gap, schema)
+        drive = _DriveReplay(d, make_filter(), every, max_gap, schema, smooth)
         rows = bus_rows(d)
         yield from finish()
 
@@ -805,13 +840,15 @@ def replay_table(events: pa.Table, config: str | Path | Mapping[str, object] | C
                  every: float | None = None, bus: pa.Table | None = None,
                  max_gap: float = MAX_GAP, time_unit: str | None = None, bus_time_unit: str | None = None,
                  float32: bool = False, columns: str | Iterable[str] | None = None,
-                 make_filter: Callable[[], RoadFilter | StaticBaseline | CameraOnly] | None = None) -> pa.Table:
+                 make_filter: Callable[[], RoadFilter | StaticBaseline | CameraOnly] | None = None,
+                 smooth: str | float | None = None) -> pa.Table:
     """The estimate table of an event log in memory: one drive or many in, their rows out, exactly the rows
     :func:`replay` writes for the same log in a file. No files are touched; every argument but
     ``make_filter`` pickles, and the model is built once per process (cached by the configuration), so
     that any engine (local processes, Ray, Spark's ``applyInArrow``) can call it on a drive or a group of
     drives. Raises :class:`LogError` for a bad log or argument."""
-    return Replayer(config, every, max_gap, time_unit, bus_time_unit, float32, columns)(events, bus, make_filter)
+    return Replayer(config, every, max_gap, time_unit, bus_time_unit, float32, columns, smooth)(
+        events, bus, make_filter)
 
 
 class Replayer:
@@ -820,16 +857,17 @@ class Replayer:
 
     def __init__(self, config=None, every: float | None = None, max_gap: float = MAX_GAP,
                  time_unit: str | None = None, bus_time_unit: str | None = None, float32: bool = False,
-                 columns=None):
-        _check_args(every, max_gap, time_unit, bus_time_unit)
-        self.config, self.schema = _settings(config, float32, columns)  # once, not per table
+                 columns=None, smooth: str | float | None = None):
+        _check_args(every, max_gap, time_unit, bus_time_unit, smooth)
+        self.config, self.schema = _settings(config, float32, columns, smooth)  # once, not per table
         self.every, self.max_gap, self.time_unit, self.bus_time_unit = every, max_gap, time_unit, bus_time_unit
+        self.smooth = smooth
 
     def __call__(self, events: pa.Table, bus: pa.Table | None = None,
                  make_filter: Callable[[], RoadFilter | StaticBaseline | CameraOnly] | None = None) -> pa.Table:
         batches = list(_estimates(_Table(events, "events"), None if bus is None else _Table(bus, "bus"),
                                   self.config, self.schema, make_filter, self.every, self.max_gap, self.time_unit,
-                                  self.bus_time_unit))
+                                  self.bus_time_unit, smooth=self.smooth))
         return pa.Table.from_batches(batches, schema=self.schema)
 
 
@@ -837,7 +875,8 @@ def replay(log: str | Path, out: str | Path, every: float | None = None,
            make_filter: Callable[[], RoadFilter | StaticBaseline | CameraOnly] | None = None, progress: bool = True,
            time_unit: str | None = None, max_gap: float = MAX_GAP, bus: str | Path | None = None,
            config: str | Path | Mapping[str, object] | Config | None = None,
-           bus_time_unit: str | None = None, float32: bool = False, columns: str | Iterable[str] | None = None) -> int:
+           bus_time_unit: str | None = None, float32: bool = False, columns: str | Iterable[str] | None = None,
+           smooth: str | float | None = None) -> int:
     """Replay ``log`` into the estimate table ``out``; returns the number of rows written.
 
     ``config`` is the car's configuration (``streams.config``: a TOML path, a mapping or a
@@ -850,13 +889,16 @@ def replay(log: str | Path, out: str | Path, every: float | None = None,
     last, skipping pauses of more than ``max_gap`` seconds without events. ``time_unit`` gives
     the unit of numeric times (required for integer ones), ``bus_time_unit`` that of the bus
     table's (default: ``time_unit``). ``float32`` and ``columns`` as in :func:`estimate_schema`.
+    ``smooth`` revises every row with the readings after it: ``"drive"`` with the whole drive's
+    (offline), a number of seconds with at least that much and under twice that much look-ahead;
+    a drive's rows are then written when the drive ends, and ``log_evidence`` stays the filter's.
     Raises :class:`LogError` for a bad log or argument and :class:`~streams.files.OutputError`
     for an output that cannot be written, both before anything is written when they can be
     known then.
     """
     log = Path(log)
-    _check_args(every, max_gap, time_unit, bus_time_unit)
-    cfg, schema = _settings(config, float32, columns)
+    _check_args(every, max_gap, time_unit, bus_time_unit, smooth)
+    cfg, schema = _settings(config, float32, columns, smooth)
     inputs = [log] + ([Path(bus)] if bus is not None else [])
     out = check_output(out, OUTPUT_SUFFIXES, inputs=inputs)
     writer = _Writer(out, schema)  # the output's folder is known to take a file before any input is read
@@ -868,7 +910,7 @@ def replay(log: str | Path, out: str | Path, every: float | None = None,
                 bar.update(done - bar.n)
 
             for batch in _estimates(log, bus, cfg, schema, make_filter, every, max_gap, time_unit, bus_time_unit,
-                                    shown):
+                                    shown, smooth):
                 writer.write(batch)
         ok = True
     except OSError as err:

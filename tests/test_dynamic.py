@@ -117,8 +117,11 @@ def small_model(outlier=0.1, decorrelation=0.0, c_transition=None):
     return DynamicNetwork(net, transitions, channels)
 
 
-def brute_force(model, events):
-    """Filtered marginals and total log-evidence by enumerating every path of states and transients."""
+def brute_force(model, events, smoothed=False):
+    """Filtered marginals and total log-evidence by enumerating every path of states and transients.
+
+    With ``smoothed``: every event's marginals given every event, the transient X's included.
+    """
     net = model.slice
     names = list(model.persistent)
     states = list(itertools.product(*(range(net.variables[v].card) for v in names)))
@@ -163,11 +166,11 @@ def brute_force(model, events):
             powers.append(1.0)
         last_seen[ev[2]] = (ev[0], ev[1])
 
-    def slice_factor(x, evs, powers_here):
-        """P(readings of one slice | state x), summing the transient X over its values."""
+    def slice_factor(x, evs, powers_here, values_of_x=(0, 1)):
+        """P(readings of one slice | state x), summing the transient X over ``values_of_x``."""
         st = dict(zip(names, x))
         total = 0.0
-        for xv in range(2):
+        for xv in values_of_x:
             w = net.cpts["X"].table[st["C"], xv]
             for (t, s, chn, value, scores), pw in zip(evs, powers_here):
                 ch = model.channels[chn]
@@ -184,6 +187,27 @@ def brute_force(model, events):
                 w *= ((1 - ch.outlier) * probs @ lam + ch.outlier * lam.mean()) ** pw
             total += w
         return total
+
+    if smoothed:
+        used = [(dt, ds, evs, powers[sum(len(e) for *_, e in slices[:j]):][:len(evs)])
+                for j, (dt, ds, evs) in enumerate(slices)]
+        marg = [{v: np.zeros(net.variables[v].card) for v in names + ["X"]} for _ in used]
+        for path in itertools.product(states, repeat=len(used)):
+            w = prior(path[0])
+            for j, (dt, ds, evs, pws) in enumerate(used):
+                if j > 0:
+                    w *= kernel(path[j - 1], path[j], dt, ds)
+                w *= slice_factor(path[j], evs, pws)
+            for j, (dt, ds, evs, pws) in enumerate(used):
+                for v, xv in zip(names, path[j]):
+                    marg[j][v][xv] += w
+                whole = slice_factor(path[j], evs, pws)
+                for xv in range(2):  # X given the path: its share of the slice's factor
+                    marg[j]["X"][xv] += w * slice_factor(path[j], evs, pws, (xv,)) / whole
+        out = []
+        for j, (*_, evs) in enumerate(slices):
+            out.extend([{v: m / m.sum() for v, m in marg[j].items()}] * len(evs))
+        return out
 
     results = []
     for n_ev in range(1, len(events) + 1):

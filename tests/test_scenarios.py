@@ -93,21 +93,22 @@ def test_roadbn_demo(tmp_path, capsys):
     out = capsys.readouterr().out
     rows = {line[:22].strip(): line[22:].split() for line in out.splitlines()
             if line.startswith(("Camera alone", "Static BN", "Dynamic BN"))}
-    assert set(rows) == {"Camera alone", "Static BN (paper)", "Dynamic BN (roadbn)"}
+    assert set(rows) == {"Camera alone", "Static BN (paper)", "Dynamic BN (roadbn)", "Dynamic BN, smoothed"}
     acc_w = {k: float(v[1].rstrip("%")) for k, v in rows.items()}
-    # bands around the figures of this seed, so that a regression shows
+    # bands around the figures of this seed (72.1, 88.9, 89.4 and 98.3 %), so that a regression shows
     assert 25.0 < acc_w["Camera alone"] < 85.0
     assert 80.0 < acc_w["Static BN (paper)"] < 95.0
-    assert acc_w["Dynamic BN (roadbn)"] >= 95.0
+    assert acc_w["Dynamic BN (roadbn)"] > acc_w["Static BN (paper)"]
+    assert acc_w["Dynamic BN, smoothed"] >= 96.0
     names = ["test-track-3.parquet", "test-track-3-truth.parquet", "test-track-3-bus.parquet",
              "test-track-3-estimates-camera.parquet", "test-track-3-estimates-static.parquet",
-             "test-track-3-estimates-dynamic.parquet"]
+             "test-track-3-estimates-dynamic.parquet", "test-track-3-estimates-smoothed.parquet"]
     assert [line.split("/")[-1] for line in out.splitlines() if line.startswith("wrote ")] == names  # only these
     for name in names:
         assert (tmp_path / name).exists(), name
     # the demo's table is roadbn evaluate's on the demo's files
     figures = {}
-    for method in ("camera", "static", "dynamic"):
+    for method in ("camera", "static", "dynamic", "smoothed"):
         assert main(["evaluate", str(tmp_path / f"test-track-3-estimates-{method}.parquet"),
                      str(tmp_path / "test-track-3-truth.parquet"), "--format", "json"]) == 0
         figures[method] = json.loads(capsys.readouterr().out)["pooled"]

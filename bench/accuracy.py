@@ -1,0 +1,67 @@
+"""Accuracy of filtering and smoothing on simulated drives that no model number was tuned on.
+
+Each scenario is simulated with the held-out seeds, replayed by the filter,
+by the fixed-lag smoother (5 s) and by the whole-drive smoother, and scored
+by ``streams.evaluation.evaluate`` against its truth, pooled over the seeds.
+"""
+from __future__ import annotations
+
+import time
+
+import pyarrow as pa
+
+from streams import replay_table
+from streams.evaluation import evaluate
+from streams.scenarios import simulate_scenario
+
+#: Seeds that tuning never looked at (tuning used 21 and 22).
+SEEDS = (11, 12)
+SCENARIOS = ("test-track", "winter", "rain", "dropouts")
+METHODS = {"filter": None, "smoother, lag 5 s": 5.0, "smoother, whole drive": "drive"}
+FIGURES = ("acc_R", "acc_W", "ece_W", "confident_wrong_W", "delay_W_median", "delay_R_median", "coverage_mu90",
+           "width_mu90")
+
+
+def run(quick: bool) -> dict:
+    scenarios = SCENARIOS[:1] if quick else SCENARIOS
+    seeds = SEEDS[:1] if quick else SEEDS
+    out = {}
+    for name in scenarios:
+        drives = [simulate_scenario(name, seed=seed) for seed in seeds]
+        if quick:  # the first minute only
+            drives = [(log.filter(pa.compute.less(log.column("t"), 60.0)),
+                       truth.filter(pa.compute.less(truth.column("t"), 60.0))) for log, truth in drives]
+        log = pa.concat_tables([d[0] for d in drives])
+        truth = pa.concat_tables([d[1] for d in drives])
+        res = {}
+        for method, smooth in METHODS.items():
+            t0 = time.perf_counter()
+            est = replay_table(log, smooth=smooth)
+            seconds = time.perf_counter() - t0
+            pooled = evaluate(est, truth).rows()[-1][1]
+            res[method] = {**{k: pooled.get(k) for k in FIGURES}, "replay_s": seconds}
+        out[name] = res
+    return {"seeds": list(seeds), "quick_first_seconds": 60.0 if quick else None, "results": out}
+
+
+def render(doc: dict) -> list[str]:
+    seeds = ", ".join(str(s) for s in doc["seeds"])
+    part = f" (the first {doc['quick_first_seconds']:.0f} s of each drive)" if doc.get("quick_first_seconds") else ""
+    lines = ["## Accuracy: filtering and smoothing", "",
+             f"Simulated drives, seeds {seeds}{part}, scored by `roadbn evaluate` on the truth's 10 ms grid and "
+             "pooled over the seeds. Delays: the median time after a change of the truth until the arg-max is "
+             "right and stays right. `replay_s` is the whole replay, simulation excluded.", "",
+             "| scenario | method | Acc(R) | Acc(W) | ECE(W) | confidently wrong (W) | delay W s | delay R s | "
+             "mu 90 % coverage | mu 90 % width | replay s |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+
+    def f(v, fmt):
+        return "n/a" if v is None else format(v, fmt)
+
+    for name, res in doc["results"].items():
+        for method, r in res.items():
+            lines.append(f"| {name} | {method} | {f(r['acc_R'], '.1%')} | {f(r['acc_W'], '.1%')} | "
+                         f"{f(r['ece_W'], '.3f')} | {f(r['confident_wrong_W'], '.1%')} | "
+                         f"{f(r['delay_W_median'], '.2f')} | {f(r['delay_R_median'], '.2f')} | "
+                         f"{f(r['coverage_mu90'], '.1%')} | {f(r['width_mu90'], '.3f')} | {r['replay_s']:.1f} |")
+    return lines + [""]
