@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from ._filter_kernels import (FLOOR, I_BELIEF, I_LCUR, I_N, I_NOPS, I_OPS, OK, OP_RELAX, OP_W, REJECT_ZERO,
+from ._filter_kernels import (CH_W, FLOOR, I_BELIEF, I_CH, I_LCUR, I_N, I_NOPS, I_OPS, OK, OP_RELAX, OP_W, REJECT_ZERO,
                               S_LOGEV, S_S, S_STARTED, S_T, apply_matrix, chain_kernels, marginals, step, update)
 from ._numba import jit
 
@@ -107,7 +107,7 @@ def forward(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, lo, 
 
 @jit
 def smooth_span(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, lo, mid, hi, beta, aux, alpha,
-                keep, kept, work, kmat, scratch, temp, out, logev, status, moved):
+                keep, kept, work, kmat, scratch, temp, out, logev, status, moved, rowpost):
     """Forward-backward over events [lo, hi) from ``state`` (the filter's state before event lo).
 
     Forward: every event is filtered as ``run`` does, its status and log-evidence are recorded as
@@ -117,7 +117,9 @@ def smooth_span(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, 
     ``beta`` holds the backward message after event ``hi - 1`` (ones at the end of what is known) and
     leaves holding it before event ``lo``. For each accepted event in [lo, mid), ``out[e]`` gets the
     marginals of the belief given every reading of [lo, hi) and beyond (``beta``); ``moved[e]`` is 1
-    where an accepted event opened a slice (the first event, or time or odometer moved on).
+    where an accepted event opened a slice (the first event, or time or odometer moved on). Unless
+    ``rowpost`` is empty, an accepted reading of a channel whose node has persistent parents also
+    gets the posterior of its table's rows in ``rowpost[e]``.
     """
     n = mi[I_N]
     b0 = mi[I_BELIEF]
@@ -153,6 +155,14 @@ def smooth_span(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, 
                 g[j] = v if v >= FLOOR else 0.0
             temp[:b0] = aux[e - lo + 1]
             marginals(mi, mf, temp, out[e], work)
+            c = channels[e]
+            if rowpost.shape[0] > 0 and c >= 0 and mi[mi[I_CH] + c * CH_W + 4] < 0:
+                r = mi[I_CH] + c * CH_W
+                rp = rowpost[e]
+                rp[:] = 0.0
+                codes = mi[mi[r + 2]:mi[r + 2] + n]
+                for j in range(n):
+                    rp[codes[j]] += g[j]
         # the backward message through event e: its reading's factor, then the transposed transition
         temp[:b0] = aux[e - lo]
         dt = 0.0

@@ -640,7 +640,7 @@ class ForwardFilter:
     def smooth(self, times: Sequence[float] | np.ndarray, odometer: Sequence[float] | np.ndarray,
                channels: Sequence[int] | np.ndarray, values: Sequence[int] | np.ndarray,
                soft: np.ndarray | None = None, soft_rows: Sequence[int] | np.ndarray | None = None,
-               lag: float | None = None, block: int = 1024) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               lag: float | None = None, block: int = 1024, rows: bool = False) -> tuple[np.ndarray, ...]:
         """The smoother: ``run``'s arguments and results, each row conditioned on later readings too.
 
         With ``lag=None`` every row is the marginal given every event of the
@@ -655,6 +655,10 @@ class ForwardFilter:
         gets the row of the slice it falls in. Memory: the filter's state
         every ``block`` events of a span, and ``block`` beliefs and slots;
         time: about three times ``run`` for the whole batch, four with a lag.
+
+        ``rows=True`` adds a fourth result for fitting (``dbn.fit``): per event, the posterior of the
+        rows of its channel's table (its node's parents' configurations, for a node whose parents
+        are persistent) given every event, for accepted readings; zeros elsewhere.
         """
         if lag is not None and not (math.isfinite(lag) and lag > 0):
             raise ValueError(f"lag must be a positive number of seconds or None (the whole batch), got {lag!r}")
@@ -668,8 +672,10 @@ class ForwardFilter:
         logev = np.empty(n)
         status = np.empty(n, dtype=np.int8)
         moved = np.zeros(n, dtype=np.int8)
+        width = max([self.model._obs_table(ch)[0].shape[0] for ch in self.model.channels.values()] + [1])
+        rowpost = np.zeros((n, width) if rows else (0, width))
         if n == 0:
-            return out, logev, status
+            return (out, logev, status, rowpost) if rows else (out, logev, status)
         start = self.state.copy()
         if lag is None:
             spans = [(0, n, n)]
@@ -686,11 +692,17 @@ class ForwardFilter:
                 lo, mid = int(bounds[i]), int(bounds[i + 1])
                 ahead = np.searchsorted(window, window[lo] + 2, side="left")
                 spans.append((lo, mid, int(ahead)))
+        size = min(block, max(hi - lo for lo, _, hi in spans))
+        longest = max(-(-(hi - lo) // size) for lo, _, hi in spans)
+        # one set of buffers for every span: block slots and beliefs, checkpoints, a scratch state
+        bufs = (np.empty((size + 1, c.belief.start)), np.empty((size, self.model.size)),
+                np.empty((longest, c.state_size)), np.empty(c.state_size))
         beta = np.ones(self.model.size)
         first_beta = None
         for lo, mid, hi in spans:
             beta[:] = 1.0
-            self.state = self._span(self.state, lo, mid, hi, block, beta, args, out, logev, status, moved)
+            self.state = self._span(self.state, lo, mid, hi, size, beta, args, bufs, out, logev, status, moved,
+                                    rowpost)
             if first_beta is None:
                 first_beta = beta.copy()
         # a slice's rows are its last accepted event's (whose slot values have seen all its readings)
@@ -715,21 +727,16 @@ class ForwardFilter:
                 row = np.empty(c.n_out)
                 K.marginals(c.mi, c.mf, start, row, self._work)
                 out[~have] = row
-        return out, logev, status
+        return (out, logev, status, rowpost) if rows else (out, logev, status)
 
-    def _span(self, state, lo, mid, hi, block, beta, args, out, logev, status, moved):
-        """Forward-backward over events [lo, hi) from ``state``, rows for [lo, mid); the state after mid - 1."""
+    def _span(self, state, lo, mid, hi, every, beta, args, bufs, out, logev, status, moved, rowpost):
+        """Forward-backward over events [lo, hi) from ``state``, rows for [lo, mid), ``beta`` carried back
+        from hi to lo; returns the filter's state after event mid - 1."""
         c = self.compiled
         times, odometer, channels, values, soft, soft_rows = args
-        b0 = c.belief.start
-        size = min(block, hi - lo)
-        aux = np.empty((size + 1, b0))
-        alpha = np.empty((size, self.model.size))
+        aux, alpha, checkpoints, temp = bufs
         at_mid = state.copy()
-        temp = np.empty(c.state_size)
-        every = size
         count = -(-(hi - lo) // every)
-        checkpoints = np.empty((count, c.state_size))
         if count > 1:
             S.forward(c.mi, c.mf, state.copy(), times, odometer, channels, values, soft_rows, soft, lo, hi, every,
                       checkpoints, self._work, self._kmat, self._scratch)
@@ -740,7 +747,7 @@ class ForwardFilter:
             bhi = min(hi, blo + every)
             S.smooth_span(c.mi, c.mf, checkpoints[b].copy(), times, odometer, channels, values, soft_rows, soft,
                           blo, max(blo, min(mid, bhi)), bhi, beta, aux, alpha, mid - 1, at_mid, self._work,
-                          self._kmat, self._scratch, temp, out, logev, status, moved)
+                          self._kmat, self._scratch, temp, out, logev, status, moved, rowpost)
         return at_mid
 
     def marginals(self) -> dict[str, np.ndarray]:

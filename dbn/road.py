@@ -182,3 +182,47 @@ def road_model(rcs_lag: bool = True, camera_mode: bool = True, tempering: bool =
                         decorrelation_length=decor_s[name] if tempering else 0.0)
                 for name, node in CHANNEL_NODES.items()]
     return DynamicNetwork(BayesNet(cpts.values()), transitions, channels)
+
+
+#: The Dirichlet prior's default strength: pseudo-readings per table row centred on the starting
+#: table. A camera row is then the data's once it has some hundreds of frames, and a row that the
+#: drives never visit (snow in summer) keeps the starting table.
+PRIOR_STRENGTH = 50.0
+
+
+def fit_sensor_tables(model: DynamicNetwork, counts, strength: float = PRIOR_STRENGTH) -> tuple[dict, dict]:
+    """The MAP sensor tables of the road model from expected counts (:func:`dbn.fit.expected_counts`),
+    centred on the model's own: ``camera`` (the nominal 7x7 confusion matrix, rows by true class in
+    S_C order), ``degraded_camera`` (with ``camera_mode``), and ``tables`` (``S_RCS1``, ``S_RCS2``,
+    ``S_FO`` in the shapes ``road_model(tables=...)`` takes). Returns (those, the counts behind each
+    row: the same keys, a row total per table row)."""
+    from .fit import map_table
+
+    fitted, behind = {}, {}
+    n = counts.tables
+    if "camera" in n:
+        cpt = model.slice.cpts["S_C"]
+        names = [p.name for p in cpt.parents]
+        grid = np.indices([p.card for p in cpt.parents]).reshape(len(names), -1).T
+        rows = cpt.table.reshape(-1, cpt.variable.card)
+        modes = 2 if "M" in names else 1
+        total = np.zeros((modes, 7, 7))
+        centre = np.zeros((modes, 7, 7))
+        for row, idx in enumerate(grid):
+            cls = camera_row(cpt.parents[names.index("R")].states[idx[names.index("R")]],
+                             cpt.parents[names.index("W")].states[idx[names.index("W")]])
+            m = idx[names.index("M")] if modes == 2 else 0
+            total[m, cls] += n["camera"][row]
+            centre[m, cls] = rows[row]  # every row of one class holds that class's row of the matrix
+        for m, key in enumerate(("camera", "degraded_camera")[:modes]):
+            fitted[key] = map_table(total[m], centre[m], strength)
+            behind[key] = total[m].sum(axis=1)
+    tables = {}
+    for channel, node in (("rcs_left", "S_RCS1"), ("rcs_right", "S_RCS2"), ("friction_observer", "S_FO")):
+        if channel in n:
+            table = model.slice.cpts[node].table
+            flat = table.reshape(-1, table.shape[-1])
+            tables[node] = map_table(n[channel], flat, strength).reshape(table.shape)
+            behind[node] = n[channel].sum(axis=1)
+    fitted["tables"] = tables
+    return fitted, behind

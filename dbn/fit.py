@@ -1,0 +1,128 @@
+"""Fitting a dynamic network's observation tables to recorded events: expected counts, then MAP.
+
+The E-step is the smoother's (:meth:`~dbn.dynamic.ForwardFilter.smooth`):
+for every accepted reading with a state index, the posterior of its table's
+row (the configuration of its node's parents) given every event of the
+batch, times the probability that the reading came from the table rather
+than from the outlier floor, times the reading's tempering power (the
+weight the filter gave it; a tempered likelihood is a weighted one, so its
+maximiser weights the counts alike). Readings with a likelihood vector
+instead of a state index carry no counts. The M-step (:func:`map_table`) is
+the maximum a posteriori table under a Dirichlet prior centred on a prior
+table, so that rows the data hardly touch stay near it and no entry becomes
+zero.
+
+Evidence on a persistent node with an identity table (for instance a
+reference's labels, through channels that observe R or W directly) turns
+the same E-step into supervised fitting: the hidden nodes that the labels
+do not cover are still summed over.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import _filter_kernels as K
+from .dynamic import DynamicNetwork, ForwardFilter
+
+
+@dataclass
+class Counts:
+    """Expected counts per channel (its table's rows x its node's states), and what they came from."""
+
+    tables: dict[str, np.ndarray] = field(default_factory=dict)
+    log_likelihood: float = 0.0
+    readings: int = 0
+
+    def __iadd__(self, other: "Counts") -> "Counts":
+        for name, table in other.tables.items():
+            self.tables[name] = self.tables[name] + table if name in self.tables else table.copy()
+        self.log_likelihood += other.log_likelihood
+        self.readings += other.readings
+        return self
+
+
+def expected_counts(model: DynamicNetwork, times: Sequence[float] | np.ndarray,
+                    odometer: Sequence[float] | np.ndarray, channels: Sequence[int] | np.ndarray,
+                    values: Sequence[int] | np.ndarray, soft: np.ndarray | None = None,
+                    soft_rows: Sequence[int] | np.ndarray | None = None, lag: float | None = None) -> Counts:
+    """The E-step over one batch of events (``ForwardFilter.run``'s arguments), from the model's prior.
+
+    ``log_likelihood`` is the sum of the filter's log-evidence over the batch (with tempering, the
+    log of the tempered likelihood that the filter maximises)."""
+    f = ForwardFilter(model)
+    start = f.state.copy()
+    out, logev, status, rowpost = f.smooth(times, odometer, channels, values, soft, soft_rows, lag=lag,
+                                           rows=True)
+    times = np.asarray(times, dtype=np.float64)
+    odometer = np.asarray(odometer, dtype=np.float64)
+    channels = np.asarray(channels, dtype=np.int64)
+    values = np.asarray(values, dtype=np.int64)
+    accepted = status == K.OK
+    counts = Counts(log_likelihood=float(logev[accepted].sum()))
+    compiled = model.compiled
+    for name, c in compiled.channel_index.items():
+        ch = model.channels[name]
+        table, _ = model._obs_table(ch)
+        k = table.shape[1]
+        mine = accepted & (channels == c)
+        power = _powers(ch, times[mine], odometer[mine], start[K.S_CH + c],
+                        start[K.S_CH + len(compiled.channel_index) + c])
+        hard = values[mine] >= 0
+        obs = values[mine][hard]
+        weight = power[hard]
+        via = model._via(ch)
+        if via is None:
+            post = rowpost[mine][hard, :table.shape[0]]
+        else:  # the node hangs on a transient: its marginal in the reading's slice
+            post = out[mine][hard][:, compiled.out_slices[via]]
+        # the share of each reading that the table, not the outlier floor, explains
+        p = table[:, obs].T   # readings x rows
+        mixed = (1.0 - ch.outlier) * p + ch.outlier / k
+        resp = np.divide((1.0 - ch.outlier) * p, mixed, out=np.zeros_like(p), where=mixed > 0)
+        n = np.zeros_like(table)
+        np.add.at(n.T, obs, post * resp * weight[:, None])
+        counts.tables[name] = n
+        counts.readings += int(hard.sum())
+    return counts
+
+
+def _powers(ch, t: np.ndarray, s: np.ndarray, t0: float, s0: float) -> np.ndarray:
+    """The tempering power of each of a channel's accepted readings (the filter's ``channel_likelihood``)."""
+    if ch.decorrelation == ch.decorrelation_length == 0.0 or t.size == 0:
+        return np.ones(t.size)
+    prev_t = np.concatenate([[t0], t[:-1]])
+    prev_s = np.concatenate([[s0], s[:-1]])
+    h = np.zeros(t.size)
+    if ch.decorrelation > 0:
+        h += (t - prev_t) / ch.decorrelation
+    if ch.decorrelation_length > 0:
+        h += (s - prev_s) / ch.decorrelation_length
+    return np.where(np.isnan(prev_t), 1.0, -np.expm1(-np.nan_to_num(h, nan=np.inf)))
+
+
+def map_table(counts: np.ndarray, prior: np.ndarray, strength: float) -> np.ndarray:
+    """Rows ``(counts + strength * prior) / (row total + strength)``: the maximum a posteriori table
+    under a Dirichlet prior of ``strength`` pseudo-readings per row centred on ``prior``."""
+    counts = np.asarray(counts, dtype=np.float64)
+    prior = np.asarray(prior, dtype=np.float64)
+    if counts.shape != prior.shape:
+        raise ValueError(f"counts {counts.shape} and prior {prior.shape} must have one shape")
+    if not strength > 0:
+        raise ValueError(f"the prior's strength must be > 0 pseudo-readings per row, got {strength!r}")
+    post = counts + strength * prior
+    return post / post.sum(axis=-1, keepdims=True)
+
+
+def with_labels(model: DynamicNetwork, nodes: Sequence[str]) -> DynamicNetwork:
+    """The model with a channel ``label_NODE`` for each persistent node in ``nodes``: a reference's
+    label of that node, exact (no outlier floor, no tempering), as a state index."""
+    from .dynamic import Channel
+
+    for node in nodes:
+        if node not in model.transitions:
+            raise ValueError(f"labels need a persistent node; {node!r} is not one of {list(model.persistent)}")
+    extra = [Channel(f"label_{node}", node) for node in nodes]
+    return DynamicNetwork(model.slice, model.transitions, [*model.channels.values(), *extra])

@@ -1,0 +1,131 @@
+"""Fitting the observation tables: expected counts from the smoother, MAP, EM."""
+import numpy as np
+import pytest
+
+import dbn
+from dbn.fit import Counts, expected_counts, map_table, with_labels
+from dbn.paper import ILLUSTRATIVE_CAMERA, load_confusion_matrix
+from dbn.road import fit_sensor_tables
+from test_dynamic import small_model
+
+SEED = 4242
+
+
+def drive_events(model, seconds, rng, speed=12.0):
+    """A drive's schedule: camera 15 Hz, both acoustic sensors 10 Hz, the friction observer 5 Hz a
+    fifth of the time; readings and the true states drawn from ``model`` itself."""
+    parts = [(np.arange(0.02, seconds, 1 / 15), "camera"), (np.arange(0.03, seconds, 0.1), "rcs_left"),
+             (np.arange(0.07, seconds, 0.1), "rcs_right")]
+    fo = np.arange(0.05, seconds, 0.2)
+    parts.append((fo[(fo % 50.0) < 10.0], "friction_observer"))
+    times = np.concatenate([p[0] for p in parts])
+    names = np.concatenate([[p[1]] * len(p[0]) for p in parts])
+    order = np.argsort(times, kind="stable")
+    times, names = times[order], names[order].tolist()
+    odometer = speed * times
+    values, states = model.sample(times, odometer, names, rng)
+    index = model.compiled.channel_index
+    return times, odometer, np.array([index[n] for n in names]), values, states
+
+
+def with_label_events(model, labelled, times, odometer, channels, values, states, nodes=("R", "W")):
+    """The events with a label of each node in ``nodes`` at every event's instant (its true state)."""
+    extra_t, extra_s, extra_c, extra_v = [times], [odometer], [channels], [values]
+    for node in nodes:
+        extra_t.append(times)
+        extra_s.append(odometer)
+        extra_c.append(np.full(len(times), labelled.compiled.channel_index[f"label_{node}"]))
+        extra_v.append(states[:, model.axis[node]])
+    t, s, c, v = (np.concatenate(x) for x in (extra_t, extra_s, extra_c, extra_v))
+    order = np.argsort(t, kind="stable")
+    return t[order], s[order], c[order], v[order]
+
+
+def test_counts_of_fully_observed_readings_are_counted_by_hand():
+    """With every parent of a node labelled at each reading's instant, no outlier floor and no tempering,
+    the expected counts are the histogram of (parents, reading)."""
+    model = small_model(outlier=0.0)
+    labelled = with_labels(model, ["A", "C"])
+    rng = np.random.default_rng(SEED)
+    n = 400
+    times = np.repeat(np.arange(n) * 0.5, 3)
+    odometer = times * 2.0
+    a, c = rng.integers(2, size=n), rng.integers(2, size=n)
+    e1 = rng.integers(3, size=n)
+    idx = labelled.compiled.channel_index
+    channels = np.tile([idx["label_A"], idx["label_C"], idx["e1"]], n)
+    values = np.column_stack([a, c, e1]).ravel()
+    counts = expected_counts(labelled, times, odometer, channels, values)
+    by_hand = np.zeros((4, 3))
+    np.add.at(by_hand, (a * 2 + c, e1), 1.0)
+    np.testing.assert_allclose(counts.tables["e1"], by_hand, rtol=0, atol=1e-9)
+    assert counts.readings == 3 * n
+
+
+def test_map_table_is_the_dirichlet_posterior_mode():
+    prior = np.array([[0.5, 0.5], [0.9, 0.1]])
+    counts = np.array([[10.0, 0.0], [0.0, 0.0]])
+    np.testing.assert_allclose(map_table(counts, prior, 10.0), [[0.75, 0.25], [0.9, 0.1]])
+    with pytest.raises(ValueError, match="strength must be > 0"):
+        map_table(counts, prior, 0.0)
+    with pytest.raises(ValueError, match="must have one shape"):
+        map_table(counts[:1], prior, 1.0)
+
+
+def other_camera():
+    """A camera unlike the illustrative one: more dry/wet confusion, a weaker snow class."""
+    m = load_confusion_matrix(ILLUSTRATIVE_CAMERA)
+    rng = np.random.default_rng(7)
+    m = m * 0.75 + 0.25 * rng.dirichlet(np.full(7, 0.7), size=7)
+    return m / m.sum(axis=1, keepdims=True)
+
+
+def test_supervised_fit_recovers_the_camera_matrix():
+    """Drives sampled with another camera, labelled with their true R and W: EM from the defaults (the
+    outlier floor's share of each reading depends on the table) gives every entry of the rows that the
+    drives visit more than 2,000 times within 0.03 of the truth."""
+    options = dict(rcs_lag=False, camera_mode=False, tempering=False)
+    truth = other_camera()
+    sampler = dbn.road_model(camera=truth, segment_length=60.0, weather_length=80.0, **options)
+    labelled = with_labels(dbn.road_model(**options), ["R", "W"])
+    rng = np.random.default_rng(SEED)
+    drives = [with_label_events(sampler, labelled, *drive_events(sampler, 600.0, rng)) for _ in range(3)]
+    for _ in range(4):
+        counts = Counts()
+        for events in drives:
+            counts += expected_counts(labelled, *events)
+        fitted, behind = fit_sensor_tables(labelled, counts, strength=5.0)
+        labelled = with_labels(dbn.road_model(camera=fitted["camera"], tables=fitted["tables"], **options),
+                               ["R", "W"])
+    visited = behind["camera"] > 2000
+    assert visited.sum() >= 5, behind["camera"]
+    err = np.abs(fitted["camera"] - truth)[visited]
+    assert err.max() < 0.03, (err.max(), behind["camera"])
+    # and no worse than the illustrative matrix anywhere
+    assert np.abs(fitted["camera"] - truth).max() <= np.abs(load_confusion_matrix(ILLUSTRATIVE_CAMERA)
+                                                            - truth).max()
+
+
+def test_unsupervised_em_never_lowers_the_likelihood_and_generalises():
+    """EM on the sensors alone, from the defaults, on drives of another camera: the log-likelihood never
+    decreases from one iteration to the next, and the fitted model explains held-out drives better."""
+    options = dict(rcs_lag=False, camera_mode=False, tempering=False)
+    truth = other_camera()
+    sampler = dbn.road_model(camera=truth, segment_length=60.0, weather_length=80.0, **options)
+    rng = np.random.default_rng(SEED + 1)
+    train = [drive_events(sampler, 300.0, rng)[:4] for _ in range(2)]
+    held_out = drive_events(sampler, 300.0, rng)[:4]
+    model = dbn.road_model(**options)
+    history = []
+    for _ in range(4):
+        counts = Counts()
+        for events in train:
+            counts += expected_counts(model, *events)
+        history.append(counts.log_likelihood)
+        fitted, _ = fit_sensor_tables(model, counts, strength=5.0)
+        model = dbn.road_model(camera=fitted["camera"], tables=fitted["tables"], **options)
+    diffs = np.diff(history)
+    assert np.all(diffs > -1e-6 * abs(history[0])), history
+    start_ll = expected_counts(dbn.road_model(**options), *held_out).log_likelihood
+    fitted_ll = expected_counts(model, *held_out).log_likelihood
+    assert fitted_ll > start_ll, (start_ll, fitted_ll)
