@@ -28,6 +28,10 @@ from . import _filter_kernels as K
 from .dynamic import DynamicNetwork, ForwardFilter
 
 
+#: The channels of :func:`with_labels` are named LABEL + the node's name.
+LABEL = "label_"
+
+
 @dataclass
 class Counts:
     """Expected counts per channel (its table's rows x its node's states), and what they came from."""
@@ -64,6 +68,8 @@ def expected_counts(model: DynamicNetwork, times: Sequence[float] | np.ndarray,
     counts = Counts(log_likelihood=float(logev[accepted].sum()))
     compiled = model.compiled
     for name, c in compiled.channel_index.items():
+        if name.startswith(LABEL):
+            continue  # a label is evidence, not a sensor to fit
         ch = model.channels[name]
         table, _ = model._obs_table(ch)
         k = table.shape[1]
@@ -117,12 +123,12 @@ def map_table(counts: np.ndarray, prior: np.ndarray, strength: float) -> np.ndar
 
 
 def with_labels(model: DynamicNetwork, nodes: Sequence[str]) -> DynamicNetwork:
-    """The model with a channel ``label_NODE`` for each persistent node in ``nodes``: a reference's
+    """The model with a channel ``label_NODE`` (:data:`LABEL`) for each persistent node in ``nodes``: a reference's
     label of that node, exact (no outlier floor, no tempering), as a state index."""
     from .dynamic import Channel
 
     for node in nodes:
         if node not in model.transitions:
             raise ValueError(f"labels need a persistent node; {node!r} is not one of {list(model.persistent)}")
-    extra = [Channel(f"label_{node}", node) for node in nodes]
+    extra = [Channel(LABEL + node, node) for node in nodes]
     return DynamicNetwork(model.slice, model.transitions, [*model.channels.values(), *extra])

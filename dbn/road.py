@@ -190,37 +190,66 @@ def road_model(rcs_lag: bool = True, camera_mode: bool = True, tempering: bool =
 PRIOR_STRENGTH = 50.0
 
 
-def fit_sensor_tables(model: DynamicNetwork, counts, strength: float = PRIOR_STRENGTH) -> tuple[dict, dict]:
-    """The MAP sensor tables of the road model from expected counts (:func:`dbn.fit.expected_counts`),
-    centred on the model's own: ``camera`` (the nominal 7x7 confusion matrix, rows by true class in
-    S_C order), ``degraded_camera`` (with ``camera_mode``), and ``tables`` (``S_RCS1``, ``S_RCS2``,
-    ``S_FO`` in the shapes ``road_model(tables=...)`` takes). Returns (those, the counts behind each
-    row: the same keys, a row total per table row)."""
+SENSOR_TABLES = (("rcs_left", "S_RCS1"), ("rcs_right", "S_RCS2"), ("friction_observer", "S_FO"))
+
+
+def _camera_rows(model: DynamicNetwork) -> tuple[np.ndarray, np.ndarray]:
+    """For each row of the camera's CPT: its mode (0 nominal, 1 degraded) and its true class (S_C order)."""
+    cpt = model.slice.cpts["S_C"]
+    names = [p.name for p in cpt.parents]
+    grid = np.indices([p.card for p in cpt.parents]).reshape(len(names), -1).T
+    classes = np.array([camera_row(cpt.parents[names.index("R")].states[idx[names.index("R")]],
+                                   cpt.parents[names.index("W")].states[idx[names.index("W")]]) for idx in grid])
+    modes = grid[:, names.index("M")] if "M" in names else np.zeros(len(grid), np.int64)
+    return modes, classes
+
+
+def _camera_matrices(model: DynamicNetwork) -> np.ndarray:
+    """The camera's confusion matrices (modes x 7 x 7) as the model's CPT holds them."""
+    modes, classes = _camera_rows(model)
+    cpt = model.slice.cpts["S_C"]
+    out = np.zeros((int(modes.max()) + 1, 7, cpt.variable.card))
+    out[modes, classes] = cpt.table.reshape(-1, cpt.variable.card)  # every row of a class holds its row
+    return out
+
+
+def sensor_log_prior(model: DynamicNetwork, centre: DynamicNetwork, strength: float = PRIOR_STRENGTH) -> float:
+    """The log density (up to a constant) of the sensor tables of ``model`` under the Dirichlet prior of
+    :func:`fit_sensor_tables`: ``strength`` times the sum of centre x log(table) over every row. EM on
+    the log-likelihood plus this never decreases it."""
+    pairs = [(_camera_matrices(model), _camera_matrices(centre))]
+    pairs += [(model.slice.cpts[node].table, centre.slice.cpts[node].table) for _, node in SENSOR_TABLES]
+    total = 0.0
+    for table, c in pairs:
+        total += float(np.sum(np.where(c > 0, c * np.log(np.where(c > 0, table, 1.0)), 0.0)))
+    return strength * total
+
+
+def fit_sensor_tables(model: DynamicNetwork, counts, strength: float = PRIOR_STRENGTH,
+                      centre: DynamicNetwork | None = None) -> tuple[dict, dict]:
+    """The MAP sensor tables of the road model from expected counts (:func:`dbn.fit.expected_counts` on
+    ``model``), the prior centred on the tables of ``centre`` (a road model of the same switches; default
+    ``model``; in EM, the starting model, so that the prior stays put): ``camera`` (the nominal 7x7
+    confusion matrix, rows by true class in S_C order), ``degraded_camera`` (with ``camera_mode``), and
+    ``tables`` (``S_RCS1``, ``S_RCS2``, ``S_FO`` in the shapes ``road_model(tables=...)`` takes).
+    Returns (those, the counts behind each row: the same keys, a row total per table row)."""
     from .fit import map_table
 
+    centre = centre or model
     fitted, behind = {}, {}
     n = counts.tables
     if "camera" in n:
-        cpt = model.slice.cpts["S_C"]
-        names = [p.name for p in cpt.parents]
-        grid = np.indices([p.card for p in cpt.parents]).reshape(len(names), -1).T
-        rows = cpt.table.reshape(-1, cpt.variable.card)
-        modes = 2 if "M" in names else 1
-        total = np.zeros((modes, 7, 7))
-        centre = np.zeros((modes, 7, 7))
-        for row, idx in enumerate(grid):
-            cls = camera_row(cpt.parents[names.index("R")].states[idx[names.index("R")]],
-                             cpt.parents[names.index("W")].states[idx[names.index("W")]])
-            m = idx[names.index("M")] if modes == 2 else 0
-            total[m, cls] += n["camera"][row]
-            centre[m, cls] = rows[row]  # every row of one class holds that class's row of the matrix
-        for m, key in enumerate(("camera", "degraded_camera")[:modes]):
-            fitted[key] = map_table(total[m], centre[m], strength)
+        modes, classes = _camera_rows(model)
+        prior = _camera_matrices(centre)
+        total = np.zeros(prior.shape)
+        np.add.at(total, (modes, classes), n["camera"])
+        for m, key in enumerate(("camera", "degraded_camera")[:len(prior)]):
+            fitted[key] = map_table(total[m], prior[m], strength)
             behind[key] = total[m].sum(axis=1)
     tables = {}
-    for channel, node in (("rcs_left", "S_RCS1"), ("rcs_right", "S_RCS2"), ("friction_observer", "S_FO")):
+    for channel, node in SENSOR_TABLES:
         if channel in n:
-            table = model.slice.cpts[node].table
+            table = centre.slice.cpts[node].table
             flat = table.reshape(-1, table.shape[-1])
             tables[node] = map_table(n[channel], flat, strength).reshape(table.shape)
             behind[node] = n[channel].sum(axis=1)

@@ -177,6 +177,31 @@ def cmd_config(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_fit(args: argparse.Namespace) -> int:
+    from .fit import fit, write_fit
+    from .replay import LogError
+
+    inputs = list(args.logs) + list(args.bus or []) + list(args.truth or []) + ([args.config] if args.config else [])
+    out = check_output(args.out, (".toml",), inputs=inputs)
+    config = _config(args.config)
+
+    def shown(iteration, ll):
+        if not args.quiet:
+            print(f"iteration {iteration}: log-likelihood {ll:,.3f}", file=sys.stderr)
+
+    try:
+        result = fit(args.logs, args.bus, args.truth, config, iterations=args.iterations,
+                     strength=args.prior_strength, time_unit=args.time_unit, bus_time_unit=args.bus_time_unit,
+                     progress=shown)
+    except LogError as err:
+        raise UsageError(str(err)) from None
+    toml, report = write_fit(result, out)
+    print(f"fitted {result.drives} drive(s), {result.readings:,} readings, "
+          f"{'with' if result.supervised else 'without'} a reference, {len(result.log_likelihood)} iterations; "
+          f"wrote {toml} and {report}")
+    return 0
+
+
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from .calibration import calibrate
     from .config import to_toml
@@ -456,6 +481,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-unit", choices=["s", "ms", "us", "ns"], help="the unit of integer times in the "
                                                                        "truth's column t")
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("fit", parents=[common],
+                       help="fit the sensor tables to your drives, with or without a reference",
+                       description="Fit the camera's confusion matrices, the acoustic sensors' Table 6 and the "
+                                   "friction observer's Table 5 to logged drives by expectation-maximisation on "
+                                   "the dynamic network (the smoother's expected counts; the starting tables as "
+                                   "a Dirichlet prior), supervised when a reference gives R and W. Writes a "
+                                   "configuration that replay --config reads, and a report beside it.")
+    p.add_argument("logs", nargs="+", metavar="LOG", help="event logs (.parquet or Arrow IPC), one or more drives each")
+    p.add_argument("-o", "--out", required=True, metavar="FITTED.toml", help="the configuration to write")
+    p.add_argument("--bus", nargs="+", metavar="BUS", help="bus tables, one per log in the same order: the "
+                                                          "friction observer runs on them as in replay")
+    p.add_argument("--truth", nargs="+", metavar="TRUTH", help="reference tables (drive, t, R, W) for a "
+                                                              "supervised fit")
+    p.add_argument("--config", metavar="START.toml", help="the configuration to start from (its tables are the "
+                                                          "prior's centre)")
+    p.add_argument("--iterations", type=int, default=20, help="at most this many EM iterations (default 20)")
+    p.add_argument("--prior-strength", type=float, default=50.0, metavar="N",
+                   help="the prior's weight in readings per table row (default 50)")
+    p.add_argument("--time-unit", choices=["s", "ms", "us", "ns"], help="the unit of integer times in column t")
+    p.add_argument("--bus-time-unit", choices=["s", "ms", "us", "ns"],
+                   help="the unit of integer times in the bus tables (default: --time-unit)")
+    p.set_defaults(func=cmd_fit)
 
     p = sub.add_parser("calibrate", parents=[common],
                        help="calibrate a car's slip stiffness from its bus signals",

@@ -611,20 +611,26 @@ class RoadFilter:
         ``predict`` calls are not recorded: record a filter that only ``run_final`` drives."""
         self._recording = _Recording(self._filter.state.copy())
 
+    def recorded_steps(self) -> tuple:
+        """The recorded steps as ``dbn.ForwardFilter.run``'s arguments (times, odometer, channel indices,
+        state indices, likelihood rows, each step's likelihood row), from the state in ``record``."""
+        rec = self._recording
+        if rec is None:
+            raise ValueError("no recording: call record() before run_final")
+        t, s, c, v = (np.concatenate(part) if part else np.empty(0, kind)
+                      for part, kind in zip(rec.parts[:4], (np.float64, np.float64, np.int64, np.int64)))
+        soft = np.concatenate(rec.parts[4]) if rec.parts[4] else np.zeros((1, self.model.compiled.kmax_obs))
+        rows = np.concatenate(rec.parts[5]) if rec.parts[5] else np.empty(0, np.int64)
+        return t, s, c, v, soft, rows
+
     def smoothed(self, lag: float | None = None) -> np.ndarray:
         """The belief after every recorded step, given the readings after it too: one row per step with
         the 20 probabilities of R, W, T, P and mu_max (the order of :class:`Posteriors`' columns).
         ``lag=None``: given every recorded reading (forward-backward over the whole drive);
         ``lag`` (seconds): given at least ``lag`` and under ``2 lag`` seconds of later readings
         (``dbn.ForwardFilter.smooth``). The filter itself does not change."""
-        rec = self._recording
-        if rec is None:
-            raise ValueError("smoothed() needs a recording: call record() before run_final")
-        f = dbn.ForwardFilter(self.model, rec.state)
-        args = [np.concatenate(part) if part else np.empty(0) for part in rec.parts[:4]]
-        soft = np.concatenate(rec.parts[4]) if rec.parts[4] else np.zeros((1, self.model.compiled.kmax_obs))
-        out, _, _ = f.smooth(*args, soft, np.concatenate(rec.parts[5]) if rec.parts[5] else np.empty(0, np.int64),
-                             lag=lag)
+        f = dbn.ForwardFilter(self.model, self._recording.state if self._recording else None)
+        out, _, _ = f.smooth(*self.recorded_steps(), lag=lag)
         sl = self.model.compiled.out_slices
         return np.concatenate([out[:, sl[v]] for v in ("R", "W", "T", "P", "mu_max")], axis=1)
 

@@ -777,9 +777,10 @@ def _settings(config, float32: bool, columns, smooth=None):
 
 
 def _estimates(log, bus, cfg, schema, make_filter, every, max_gap, time_unit, bus_time_unit, shown=None,
-               smooth=None):
+               smooth=None, started=None):
     """The estimate batches of the event log ``log`` (a path or :class:`_Table`), drive by drive, with the
-    friction observer on the bus table ``bus`` (or None); ``shown(events done)`` follows the progress."""
+    friction observer on the bus table ``bus`` (or None); ``shown(events done)`` follows the progress,
+    ``started(drive, its filter)`` is called as each drive begins."""
     from .bus import observe
     from .filter import MAX_TIME
 
@@ -820,6 +821,8 @@ def _estimates(log, bus, cfg, schema, make_filter, every, max_gap, time_unit, bu
                 if drive is not None:
                     yield from finish()
                 drive = _DriveReplay(d, make_filter(), every, max_gap, schema, smooth)
+                if started is not None:
+                    started(d, drive.f)
                 rows = bus_rows(d)
             t, s = times[lo:hi], sensors[lo:hi]
             readings = drive.parse(t, s, values[lo:hi].tolist(), scores[lo:hi])
@@ -832,6 +835,8 @@ def _estimates(log, bus, cfg, schema, make_filter, every, max_gap, time_unit, bu
         yield from finish()
     for d in list(buses):  # drives with bus samples only
         drive = _DriveReplay(d, make_filter(), every, max_gap, schema, smooth)
+        if started is not None:
+            started(d, drive.f)
         rows = bus_rows(d)
         yield from finish()
 

@@ -5,7 +5,7 @@ import pytest
 import dbn
 from dbn.fit import Counts, expected_counts, map_table, with_labels
 from dbn.paper import ILLUSTRATIVE_CAMERA, load_confusion_matrix
-from dbn.road import fit_sensor_tables
+from dbn.road import fit_sensor_tables, sensor_log_prior
 from test_dynamic import small_model
 
 SEED = 4242
@@ -87,14 +87,14 @@ def test_supervised_fit_recovers_the_camera_matrix():
     options = dict(rcs_lag=False, camera_mode=False, tempering=False)
     truth = other_camera()
     sampler = dbn.road_model(camera=truth, segment_length=60.0, weather_length=80.0, **options)
-    labelled = with_labels(dbn.road_model(**options), ["R", "W"])
+    labelled = start = with_labels(dbn.road_model(**options), ["R", "W"])
     rng = np.random.default_rng(SEED)
     drives = [with_label_events(sampler, labelled, *drive_events(sampler, 600.0, rng)) for _ in range(3)]
     for _ in range(4):
         counts = Counts()
         for events in drives:
             counts += expected_counts(labelled, *events)
-        fitted, behind = fit_sensor_tables(labelled, counts, strength=5.0)
+        fitted, behind = fit_sensor_tables(labelled, counts, strength=5.0, centre=start)
         labelled = with_labels(dbn.road_model(camera=fitted["camera"], tables=fitted["tables"], **options),
                                ["R", "W"])
     visited = behind["camera"] > 2000
@@ -106,26 +106,72 @@ def test_supervised_fit_recovers_the_camera_matrix():
                                                             - truth).max()
 
 
-def test_unsupervised_em_never_lowers_the_likelihood_and_generalises():
-    """EM on the sensors alone, from the defaults, on drives of another camera: the log-likelihood never
-    decreases from one iteration to the next, and the fitted model explains held-out drives better."""
+def test_unsupervised_em_never_lowers_the_posterior_and_generalises():
+    """EM on the sensors alone, from the defaults, on drives of another camera: the log-posterior
+    (log-likelihood plus the Dirichlet prior's log density) never decreases from one iteration to the
+    next, and the fitted model explains held-out drives better than the start."""
     options = dict(rcs_lag=False, camera_mode=False, tempering=False)
     truth = other_camera()
     sampler = dbn.road_model(camera=truth, segment_length=60.0, weather_length=80.0, **options)
     rng = np.random.default_rng(SEED + 1)
     train = [drive_events(sampler, 300.0, rng)[:4] for _ in range(2)]
     held_out = drive_events(sampler, 300.0, rng)[:4]
-    model = dbn.road_model(**options)
+    start = model = dbn.road_model(**options)
     history = []
     for _ in range(4):
         counts = Counts()
         for events in train:
             counts += expected_counts(model, *events)
-        history.append(counts.log_likelihood)
-        fitted, _ = fit_sensor_tables(model, counts, strength=5.0)
+        history.append(counts.log_likelihood + sensor_log_prior(model, start, 5.0))
+        fitted, _ = fit_sensor_tables(model, counts, strength=5.0, centre=start)
         model = dbn.road_model(camera=fitted["camera"], tables=fitted["tables"], **options)
-    diffs = np.diff(history)
-    assert np.all(diffs > -1e-6 * abs(history[0])), history
-    start_ll = expected_counts(dbn.road_model(**options), *held_out).log_likelihood
+    assert np.all(np.diff(history) > -1e-9 * abs(history[0])), history
+    start_ll = expected_counts(start, *held_out).log_likelihood
     fitted_ll = expected_counts(model, *held_out).log_likelihood
     assert fitted_ll > start_ll, (start_ll, fitted_ll)
+
+
+def test_roadbn_fit_learns_another_camera_from_labelled_drives(tmp_path, capsys):
+    """End to end: drives simulated with a camera unlike the illustrative one; `roadbn fit` on two of
+    them with their reference; replaying a third with the fitted configuration beats the defaults on
+    both accuracies and is not worse than replaying it with the true matrix by more than half a point."""
+    import dataclasses
+    import json
+
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    from streams import replay_table
+    from streams.cli import main
+    from streams.config import Config, to_toml
+    from streams.evaluation import evaluate
+    from streams.scenarios import simulate_drive
+
+    true_cfg = dataclasses.replace(Config(), camera_matrix=other_camera())
+    (tmp_path / "true.toml").write_text(to_toml(true_cfg))
+    paths = []
+    for name, seed in (("test-track", 61), ("rain", 62)):  # seeds no figure was tuned on
+        sim = simulate_drive(name, seed=seed, config=true_cfg, observer_events=True)
+        log, truth = sim.log, sim.truth
+        for table, kind in ((log, "log"), (truth, "truth")):
+            pq.write_table(table, tmp_path / f"{name}-{kind}.parquet")
+        paths.append(name)
+    argv = ["fit", *(str(tmp_path / f"{n}-log.parquet") for n in paths), "--truth",
+            *(str(tmp_path / f"{n}-truth.parquet") for n in paths), "-o", str(tmp_path / "fitted.toml"),
+            "--iterations", "4", "-q"]
+    assert main(argv) == 0
+    assert "fitted 2 drive(s)" in capsys.readouterr().out
+    report = json.loads((tmp_path / "fitted.report.json").read_text())
+    assert report["supervised"] and len(report["log_posterior"]) >= 2
+    assert np.all(np.diff(report["log_posterior"]) > -1e-6 * abs(report["log_posterior"][0])), report
+    held = simulate_drive("test-track", seed=63, config=true_cfg, observer_events=True)
+    log = held.log.filter(pc.less(held.log.column("t"), 100.0))
+    acc = {}
+    for cfg in (None, tmp_path / "fitted.toml", tmp_path / "true.toml"):
+        r = evaluate(replay_table(log, config=cfg), held.truth).rows()[-1][1]
+        acc[str(cfg)] = (r["acc_R"], r["acc_W"])
+    default, fitted, true = acc["None"], acc[str(tmp_path / "fitted.toml")], acc[str(tmp_path / "true.toml")]
+    assert fitted[0] > default[0] and fitted[1] > default[1], acc
+    assert fitted[0] > true[0] - 0.005 and fitted[1] > true[1] - 0.005, acc
+    # the fitted file is a configuration like any other
+    assert main(["config", "--check", str(tmp_path / "fitted.toml")]) == 0
