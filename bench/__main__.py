@@ -7,13 +7,13 @@ import json
 import sys
 from pathlib import Path
 
-from . import accuracy, dynamic, fleet, independent, load, observer, replay, static, streaming
+from . import accuracy, dynamic, fitting, fleet, independent, load, observer, replay, static, streaming
 from .common import machine
 
 HERE = Path(__file__).parent
 SUITES = {"static": static.run, "dynamic": dynamic.run, "observer": observer.run,
           "independent": independent.run, "streaming": streaming.run, "replay": replay.run, "load": load.run,
-          "fleet": fleet.run, "accuracy": accuracy.run}
+          "fleet": fleet.run, "accuracy": accuracy.run, "fitting": fitting.run}
 #: Largest disagreement with an exact peer that ``--check`` accepts.
 CHECK_TOL = 1e-9
 EXACT_PEERS = {"static": ("pyAgrum LazyPropagation", "numpy einsum"),
@@ -228,6 +228,8 @@ def render_readme(doc: dict) -> str:
         lines += fleet.render(doc["suites"]["fleet"])
     if "accuracy" in doc["suites"]:
         lines += accuracy.render(doc["suites"]["accuracy"])
+    if "fitting" in doc["suites"]:
+        lines += fitting.render(doc["suites"]["fitting"])
     return "\n".join(lines)
 
 

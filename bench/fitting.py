@@ -1,0 +1,96 @@
+"""`roadbn fit` on drives of a camera unlike the illustrative one: the accuracy of replaying held-out
+drives with the defaults, the fitted configuration (with and without a reference) and the true one,
+and the time of the fit and of one EM iteration per hour of driving.
+"""
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from streams import replay_table
+from streams.config import Config, load_config
+from streams.evaluation import evaluate
+from streams.fit import fit, write_fit
+from streams.scenarios import simulate_drive
+
+#: (scenario, seed) of the drives fitted on and of the held-out ones (no figure was tuned on them).
+TRAIN = (("test-track", 71), ("rain", 72), ("test-track", 73))
+HELD_OUT = (("test-track", 74), ("rain", 75))
+
+
+def other_camera() -> np.ndarray:
+    """The illustrative matrix with a quarter of every row redrawn (seeded): more confusion, everywhere."""
+    m = Config().camera_matrix
+    m = 0.75 * m + 0.25 * np.random.default_rng(7).dirichlet(np.full(7, 0.7), size=7)
+    return m / m.sum(axis=1, keepdims=True)
+
+
+def _cut(table: pa.Table, seconds: float | None) -> pa.Table:
+    return table if seconds is None else table.filter(pa.compute.less(table.column("t"), seconds))
+
+
+def run(quick: bool) -> dict:
+    seconds = 60.0 if quick else None
+    iterations = 2 if quick else 10
+    true_cfg = dataclasses.replace(Config(), camera_matrix=other_camera())
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        logs, truths, duration = [], [], 0.0
+        for name, seed in TRAIN:
+            sim = simulate_drive(name, seed=seed, config=true_cfg, observer_events=True)
+            log, truth = _cut(sim.log, seconds), _cut(sim.truth, seconds)
+            duration += float(pa.compute.max(log.column("t")).as_py())
+            pq.write_table(log, tmp / f"{name}-{seed}.parquet")
+            pq.write_table(truth, tmp / f"{name}-{seed}-truth.parquet")
+            logs.append(tmp / f"{name}-{seed}.parquet")
+            truths.append(tmp / f"{name}-{seed}-truth.parquet")
+        configs = {"defaults": Config(), "true camera matrix": true_cfg}
+        fits = {}
+        for label, ref in (("fitted with a reference", truths), ("fitted without a reference", None)):
+            t0 = time.perf_counter()
+            result = fit(logs, truths=ref, iterations=iterations)
+            seconds_fit = time.perf_counter() - t0
+            path, _ = write_fit(result, tmp / f"{label.split()[-1]}.toml")
+            configs[label] = load_config(path)
+            fits[label] = {"seconds": seconds_fit, "iterations": len(result.log_likelihood),
+                           "seconds_per_iteration_per_hour": seconds_fit / len(result.log_likelihood)
+                           / (duration / 3600.0),
+                           "camera_max_error": float(np.abs(result.config.camera_matrix
+                                                            - true_cfg.camera_matrix).max())}
+        held = [simulate_drive(name, seed=seed, config=true_cfg, observer_events=True) for name, seed in HELD_OUT]
+        log = pa.concat_tables([_cut(h.log, seconds) for h in held])
+        truth = pa.concat_tables([_cut(h.truth, seconds) for h in held])
+        scores = {}
+        for label, cfg in configs.items():
+            r = evaluate(replay_table(log, config=cfg), truth).rows()[-1][1]
+            scores[label] = {k: r[k] for k in ("acc_R", "acc_W", "ece_W", "hellinger_W")}
+    return {"train": [list(x) for x in TRAIN], "held_out": [list(x) for x in HELD_OUT],
+            "train_seconds": duration, "quick_first_seconds": seconds, "fits": fits, "scores": scores,
+            "defaults_camera_max_error": float(np.abs(Config().camera_matrix - true_cfg.camera_matrix).max())}
+
+
+def render(doc: dict) -> list[str]:
+    part = f" (the first {doc['quick_first_seconds']:.0f} s of each)" if doc.get("quick_first_seconds") else ""
+    train = ", ".join(f"{n} {s}" for n, s in doc["train"])
+    held = ", ".join(f"{n} {s}" for n, s in doc["held_out"])
+    lines = ["## Fitting to another camera (`roadbn fit`)", "",
+             f"Drives simulated with a camera matrix unlike the illustrative one (a quarter of every row "
+             f"redrawn): fitted on {train}{part} ({doc['train_seconds']:.0f} s of driving), scored on the "
+             f"held-out {held}, pooled.", "",
+             "| configuration | Acc(R) | Acc(W) | ECE(W) | H(W) |", "|---|---:|---:|---:|---:|"]
+    for label, s in doc["scores"].items():
+        lines.append(f"| {label} | {s['acc_R']:.1%} | {s['acc_W']:.1%} | {s['ece_W']:.3f} | "
+                     f"{s['hellinger_W']:.3f} |")
+    lines += ["", "| fit | iterations | seconds | seconds per iteration per hour of driving | "
+              "largest camera-matrix error |", "|---|---:|---:|---:|---:|"]
+    for label, f in doc["fits"].items():
+        lines.append(f"| {label} | {f['iterations']} | {f['seconds']:.1f} | "
+                     f"{f['seconds_per_iteration_per_hour']:.1f} | {f['camera_max_error']:.3f} |")
+    lines += [f"| defaults (not fitted) | | | | {doc['defaults_camera_max_error']:.3f} |", ""]
+    return lines
