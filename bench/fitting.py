@@ -61,8 +61,7 @@ def run(quick: bool) -> dict:
             fits[label] = {"seconds": seconds_fit, "iterations": len(result.log_likelihood),
                            "seconds_per_iteration_per_hour": seconds_fit / len(result.log_likelihood)
                            / (duration / 3600.0),
-                           "camera_max_error": float(np.abs(result.config.camera_matrix
-                                                            - true_cfg.camera_matrix).max())}
+                           **_camera_errors(result, true_cfg)}
         held = [simulate_drive(name, seed=seed, config=true_cfg, observer_events=True) for name, seed in HELD_OUT]
         log = pa.concat_tables([_cut(h.log, seconds) for h in held])
         truth = pa.concat_tables([_cut(h.truth, seconds) for h in held])
@@ -71,8 +70,20 @@ def run(quick: bool) -> dict:
             r = evaluate(replay_table(log, config=cfg), truth).rows()[-1][1]
             scores[label] = {k: r[k] for k in ("acc_R", "acc_W", "ece_W", "hellinger_W")}
     return {"train": [list(x) for x in TRAIN], "held_out": [list(x) for x in HELD_OUT],
-            "train_seconds": duration, "quick_first_seconds": seconds, "fits": fits, "scores": scores,
-            "defaults_camera_max_error": float(np.abs(Config().camera_matrix - true_cfg.camera_matrix).max())}
+            "train_seconds": duration, "quick_first_seconds": seconds, "fits": fits, "scores": scores}
+
+
+#: Camera rows with at least this many effective readings behind them count as seen.
+SEEN = 100.0
+
+
+def _camera_errors(result, true_cfg: Config) -> dict:
+    """The mean absolute error of the fitted and of the default camera matrix over the rows the drives saw."""
+    seen = result.behind["camera"] >= SEEN
+    truth = true_cfg.camera_matrix[seen]
+    return {"rows_seen": int(seen.sum()),
+            "camera_error_seen": float(np.abs(result.config.camera_matrix[seen] - truth).mean()),
+            "defaults_error_seen": float(np.abs(Config().camera_matrix[seen] - truth).mean())}
 
 
 def render(doc: dict) -> list[str]:
@@ -87,10 +98,14 @@ def render(doc: dict) -> list[str]:
     for label, s in doc["scores"].items():
         lines.append(f"| {label} | {s['acc_R']:.1%} | {s['acc_W']:.1%} | {s['ece_W']:.3f} | "
                      f"{s['hellinger_W']:.3f} |")
-    lines += ["", "| fit | iterations | seconds | seconds per iteration per hour of driving | "
-              "largest camera-matrix error |", "|---|---:|---:|---:|---:|"]
+    lines += ["", f"The fit's time includes its one replay of the drives; the camera errors are the mean absolute "
+              f"error of the nominal matrix's entries over the rows with at least {SEEN:.0f} effective readings "
+              "behind them (the fitted one, and the illustrative one that the fit started from).", "",
+              "| fit | iterations | seconds | seconds per iteration per hour of driving | rows seen | "
+              "camera error, fitted | camera error, start |", "|---|---:|---:|---:|---:|---:|---:|"]
     for label, f in doc["fits"].items():
         lines.append(f"| {label} | {f['iterations']} | {f['seconds']:.1f} | "
-                     f"{f['seconds_per_iteration_per_hour']:.1f} | {f['camera_max_error']:.3f} |")
-    lines += [f"| defaults (not fitted) | | | | {doc['defaults_camera_max_error']:.3f} |", ""]
+                     f"{f['seconds_per_iteration_per_hour']:.1f} | {f['rows_seen']} | "
+                     f"{f['camera_error_seen']:.4f} | {f['defaults_error_seen']:.4f} |")
+    lines.append("")
     return lines

@@ -59,7 +59,7 @@ def test_counts_of_fully_observed_readings_are_counted_by_hand():
     by_hand = np.zeros((4, 3))
     np.add.at(by_hand, (a * 2 + c, e1), 1.0)
     np.testing.assert_allclose(counts.tables["e1"], by_hand, rtol=0, atol=1e-9)
-    assert counts.readings == 3 * n
+    assert counts.readings == n and set(counts.tables) == {"e1", "e2", "direct"}  # labels are not fitted
 
 
 def test_map_table_is_the_dirichlet_posterior_mode():
