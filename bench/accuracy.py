@@ -22,15 +22,16 @@ FIGURES = ("acc_R", "acc_W", "ece_W", "confident_wrong_W", "delay_W_median", "de
            "width_mu90")
 
 
+#: What a quick run (CI's) says instead: these figures need whole drives, and check no exactness.
+QUICK = {"skipped": "not in a quick run: python -m bench --suite accuracy"}
+
+
 def run(quick: bool) -> dict:
-    scenarios = SCENARIOS[:1] if quick else SCENARIOS
-    seeds = SEEDS[:1] if quick else SEEDS
+    if quick:
+        return QUICK
     out = {}
-    for name in scenarios:
-        drives = [simulate_scenario(name, seed=seed) for seed in seeds]
-        if quick:  # the first minute only
-            drives = [(log.filter(pa.compute.less(log.column("t"), 60.0)),
-                       truth.filter(pa.compute.less(truth.column("t"), 60.0))) for log, truth in drives]
+    for name in SCENARIOS:
+        drives = [simulate_scenario(name, seed=seed) for seed in SEEDS]
         log = pa.concat_tables([d[0] for d in drives])
         truth = pa.concat_tables([d[1] for d in drives])
         res = {}
@@ -41,14 +42,15 @@ def run(quick: bool) -> dict:
             pooled = evaluate(est, truth).rows()[-1][1]
             res[method] = {**{k: pooled.get(k) for k in FIGURES}, "replay_s": seconds}
         out[name] = res
-    return {"seeds": list(seeds), "quick_first_seconds": 60.0 if quick else None, "results": out}
+    return {"seeds": list(SEEDS), "results": out}
 
 
 def render(doc: dict) -> list[str]:
+    if "skipped" in doc:
+        return ["## Accuracy: filtering and smoothing", "", doc["skipped"], ""]
     seeds = ", ".join(str(s) for s in doc["seeds"])
-    part = f" (the first {doc['quick_first_seconds']:.0f} s of each drive)" if doc.get("quick_first_seconds") else ""
     lines = ["## Accuracy: filtering and smoothing", "",
-             f"Simulated drives, seeds {seeds}{part}, scored by `roadbn evaluate` on the truth's 10 ms grid and "
+             f"Simulated drives, seeds {seeds}, scored by `roadbn evaluate` on the truth's 10 ms grid and "
              "pooled over the seeds. Delays: the median time after a change of the truth until the arg-max is "
              "right and stays right. `replay_s` is the whole replay, simulation excluded.", "",
              "| scenario | method | Acc(R) | Acc(W) | ECE(W) | confidently wrong (W) | delay W s | delay R s | "

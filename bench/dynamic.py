@@ -123,9 +123,11 @@ def _median_ns_per_event(fn, n_events: int, repeats: int) -> float:
 def variants(quick: bool) -> dict:
     """Kernel time per event and the smoother's time and memory, per model variant, on one stream each."""
     out = {}
-    duration = 100.0 if quick else 300.0
-    repeats = 3 if quick else 7
-    for name, options in (("default", {}), ("persistent_friction", {"persistent_friction": True})):
+    duration = 30.0 if quick else 300.0
+    repeats = 1 if quick else 7
+    variants_run = (("default", {}),) if quick else (("default", {}),
+                                                     ("persistent_friction", {"persistent_friction": True}))
+    for name, options in variants_run:
         model = dbn.road_model(**options)
         t, s, c, v = event_arrays(model, duration)
         model.filter().smooth(t[:50], s[:50], c[:50], v[:50])  # compile / load from the cache

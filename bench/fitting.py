@@ -31,20 +31,17 @@ def other_camera() -> np.ndarray:
     return m / m.sum(axis=1, keepdims=True)
 
 
-def _cut(table: pa.Table, seconds: float | None) -> pa.Table:
-    return table if seconds is None else table.filter(pa.compute.less(table.column("t"), seconds))
-
-
 def run(quick: bool) -> dict:
-    seconds = 60.0 if quick else None
-    iterations = 2 if quick else 10
+    if quick:
+        return {"skipped": "not in a quick run: python -m bench --suite fitting"}
+    iterations = 10
     true_cfg = dataclasses.replace(Config(), camera_matrix=other_camera())
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         logs, truths, duration = [], [], 0.0
         for name, seed in TRAIN:
             sim = simulate_drive(name, seed=seed, config=true_cfg, observer_events=True)
-            log, truth = _cut(sim.log, seconds), _cut(sim.truth, seconds)
+            log, truth = sim.log, sim.truth
             duration += float(pa.compute.max(log.column("t")).as_py())
             pq.write_table(log, tmp / f"{name}-{seed}.parquet")
             pq.write_table(truth, tmp / f"{name}-{seed}-truth.parquet")
@@ -63,14 +60,14 @@ def run(quick: bool) -> dict:
                            / (duration / 3600.0),
                            **_camera_errors(result, true_cfg)}
         held = [simulate_drive(name, seed=seed, config=true_cfg, observer_events=True) for name, seed in HELD_OUT]
-        log = pa.concat_tables([_cut(h.log, seconds) for h in held])
-        truth = pa.concat_tables([_cut(h.truth, seconds) for h in held])
+        log = pa.concat_tables([h.log for h in held])
+        truth = pa.concat_tables([h.truth for h in held])
         scores = {}
         for label, cfg in configs.items():
             r = evaluate(replay_table(log, config=cfg), truth).rows()[-1][1]
             scores[label] = {k: r[k] for k in ("acc_R", "acc_W", "ece_W", "hellinger_W")}
     return {"train": [list(x) for x in TRAIN], "held_out": [list(x) for x in HELD_OUT],
-            "train_seconds": duration, "quick_first_seconds": seconds, "fits": fits, "scores": scores}
+            "train_seconds": duration, "fits": fits, "scores": scores}
 
 
 #: Camera rows with at least this many effective readings behind them count as seen.
@@ -87,12 +84,13 @@ def _camera_errors(result, true_cfg: Config) -> dict:
 
 
 def render(doc: dict) -> list[str]:
-    part = f" (the first {doc['quick_first_seconds']:.0f} s of each)" if doc.get("quick_first_seconds") else ""
+    if "skipped" in doc:
+        return ["## Fitting to another camera (`roadbn fit`)", "", doc["skipped"], ""]
     train = ", ".join(f"{n} {s}" for n, s in doc["train"])
     held = ", ".join(f"{n} {s}" for n, s in doc["held_out"])
     lines = ["## Fitting to another camera (`roadbn fit`)", "",
              f"Drives simulated with a camera matrix unlike the illustrative one (a quarter of every row "
-             f"redrawn): fitted on {train}{part} ({doc['train_seconds']:.0f} s of driving), scored on the "
+             f"redrawn): fitted on {train} ({doc['train_seconds']:.0f} s of driving), scored on the "
              f"held-out {held}, pooled.", "",
              "| configuration | Acc(R) | Acc(W) | ECE(W) | H(W) |", "|---|---:|---:|---:|---:|"]
     for label, s in doc["scores"].items():

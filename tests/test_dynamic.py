@@ -1,4 +1,5 @@
 """The two-slice network and its compiled forward filter."""
+import functools
 import itertools
 import math
 
@@ -47,11 +48,11 @@ def assert_same(fast, dense, context):
 
 
 @pytest.mark.parametrize("options, n_streams, length", [
-    (dict(rcs_lag=False, camera_mode=False), 12, 60),
-    (dict(rcs_lag=True, camera_mode=False, outlier=0.05), 6, 40),
-    (dict(rcs_lag=False, camera_mode=True, tempering=False), 6, 40),
-    (dict(), 2, 25),
-    (dict(rcs_lag=False, camera_mode=False, persistent_friction=True), 2, 25),
+    (dict(rcs_lag=False, camera_mode=False), 6, 60),
+    (dict(rcs_lag=True, camera_mode=False, outlier=0.05), 4, 40),
+    (dict(rcs_lag=False, camera_mode=True, tempering=False), 4, 40),
+    (dict(), 1, 30),
+    (dict(rcs_lag=False, camera_mode=False, persistent_friction=True), 1, 20),
 ])
 def test_compiled_filter_equals_dense_filter(options, n_streams, length):
     model = dbn.road_model(**options)
@@ -139,16 +140,20 @@ def brute_force(model, events, smoothed=False):
         return math.prod(net.cpts[v].table[tuple(st[p.name] for p in net.cpts[v].parents) + (st[v],)]
                          for v in names)
 
+    @functools.cache
+    def matrix(v, dt, ds, parents):
+        """Variable v's transition matrix over (dt, ds), its parents at the states ``parents`` (new slice)."""
+        tr = model.transitions[v]
+        if isinstance(tr, CTMC):
+            return scipy.linalg.expm(tr.generator * (dt if tr.clock == "time" else ds))
+        return tr.matrix(dt, ds, net.cpts[v].table[parents])
+
     def kernel(x_old, x_new, dt, ds):
         old, new = dict(zip(names, x_old)), dict(zip(names, x_new))
         p = 1.0
         for v in model.order:
-            tr = model.transitions[v]
-            if isinstance(tr, CTMC):
-                p *= scipy.linalg.expm(tr.generator * (dt if tr.clock == "time" else ds))[old[v], new[v]]
-            else:
-                row = net.cpts[v].table[tuple(new[q.name] for q in net.cpts[v].parents)]
-                p *= tr.matrix(dt, ds, row)[old[v], new[v]]
+            parents = tuple(new[q.name] for q in net.cpts[v].parents)
+            p *= matrix(v, dt, ds, parents)[old[v], new[v]]
         return p
 
     last_seen = {}

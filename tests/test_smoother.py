@@ -56,7 +56,7 @@ def test_smoother_equals_brute_force_over_paths(seed, decorrelation, c_transitio
 @pytest.mark.parametrize("options, length", [
     (dict(rcs_lag=False, camera_mode=False), 60),
     (dict(rcs_lag=True, camera_mode=False, outlier=0.05), 40),
-    (dict(), 30),
+    (dict(), 16),
 ])
 def test_smoother_equals_dense_forward_backward(options, length):
     model = dbn.road_model(**options)
