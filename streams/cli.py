@@ -18,7 +18,8 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .files import OutputError, OutputPathError, atomic_file, check_output, write_table, write_table_atomic
+from .files import (PENDING_SIGNAL, Interrupted, OutputError, OutputPathError, atomic_file, check_output,
+                    write_table, write_table_atomic)
 from .plots import MissingExtra
 
 if TYPE_CHECKING:
@@ -28,16 +29,12 @@ EXIT_OUTPUT = 1
 EXIT_USAGE = 2
 
 
-class Interrupted(BaseException):
-    """A terminating signal, raised where the program is so that every clean-up runs."""
-
-    def __init__(self, signum: int):
-        super().__init__(signum)
-        self.signum = signum
-
-
 def _raise_interrupted(signum, frame):
-    raise Interrupted(signum)
+    """Raise the signal as an exception where the program is. One raised inside a callback from C
+    (numba's compiler calls back into Python) is printed and dropped there: the signal is also noted,
+    and the replay loops raise it at their next batch (``files.raise_if_interrupted``)."""
+    PENDING_SIGNAL[:] = [signum]
+    raise KeyboardInterrupt if signum == signal.SIGINT else Interrupted(signum)
 
 
 class UsageError(Exception):
@@ -546,7 +543,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     _logging(logging.ERROR if args.quiet else logging.INFO if args.verbose else logging.WARNING)
     handlers = {}
-    for sig in (signal.SIGTERM, signal.SIGHUP):
+    PENDING_SIGNAL.clear()
+    for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT):
         try:
             handlers[sig] = signal.signal(sig, _raise_interrupted)
         except ValueError:  # not the main thread: leave the signals alone

@@ -31,6 +31,28 @@ class OutputPathError(OutputError):
     """An output path that cannot be used, found before any input is read."""
 
 
+class Interrupted(BaseException):
+    """A terminating signal, raised where the program is so that every clean-up runs."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+#: The terminating signal that the command line received (set by its handler), if any.
+PENDING_SIGNAL: list = []
+
+
+def raise_if_interrupted() -> None:
+    """Raise a terminating signal that was received but whose exception was dropped on the way (one
+    raised inside a callback from C, such as numba's compiler, is printed and lost there)."""
+    if PENDING_SIGNAL:
+        import signal
+
+        signum = PENDING_SIGNAL[0]
+        raise KeyboardInterrupt if signum == signal.SIGINT else Interrupted(signum)
+
+
 def _umask() -> int:
     mask = os.umask(0o022)
     os.umask(mask)

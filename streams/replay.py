@@ -36,7 +36,7 @@ import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
 from .bus import OBSERVER_RESET, SILENT
-from .files import OutputError, check_output, commit, progress_bar, temp_beside
+from .files import OutputError, check_output, commit, progress_bar, raise_if_interrupted, temp_beside
 from .filter import SENSORS, RoadFilter, mu_intervals, mu_means, valid_mask
 
 if TYPE_CHECKING:
@@ -829,6 +829,7 @@ def _estimates(log, bus, cfg, schema, make_filter, every, max_gap, time_unit, bu
             yield from drive.push(*(rows.merge(t, s, readings, drive.f.parse) if rows is not None
                                     else (t, s, readings)))
         done += len(times)
+        raise_if_interrupted()
         if shown is not None:
             shown(done)
     if drive is not None:

@@ -241,25 +241,31 @@ def brute_force(model, events, smoothed=False):
     return results
 
 
-@pytest.mark.parametrize("seed, decorrelation, c_transition", [
-    (1, 0.0, None), (2, 0.0, None), (3, 0.8, None), (4, 0.8, None),
-    (5, 0.0, BirthDeath(tau=1.5)), (6, 0.8, BirthDeath(tau=0.7, clock="distance")),
-])
-def test_filter_equals_brute_force_over_paths(seed, decorrelation, c_transition):
-    model = small_model(decorrelation=decorrelation, c_transition=c_transition)
-    rng = np.random.default_rng(SEED + seed)
+def small_events(model, rng, n, move=0.7):
+    """``n`` events on the small model (a share ``move`` of them moving on), hard and soft readings,
+    cut to at most 3 slices so that the enumeration stays small."""
     events = []
     t = s = 0.0
-    for i in range(5):
-        if i and rng.random() < 0.7:
+    for i in range(n):
+        if i and rng.random() < move:
             t += float(rng.exponential(1.0))
             s += float(rng.exponential(1.0))
         ch = str(rng.choice(["e1", "e2", "direct"]))
         k = model.slice.variables[model.channels[ch].node].card
         events.append((t, s, ch, int(rng.integers(k)), None) if rng.random() < 0.6
                       else (t, s, ch, None, rng.random(k) + 0.05))
-    if len({(e[0], e[1]) for e in events}) > 3:  # keep the enumeration small
-        events = events[:4]
+    while len({(e[0], e[1]) for e in events}) > 3:
+        events.pop()
+    return events
+
+
+@pytest.mark.parametrize("seed, decorrelation, c_transition", [
+    (1, 0.0, None), (2, 0.0, None), (3, 0.8, None), (4, 0.8, None),
+    (5, 0.0, BirthDeath(tau=1.5)), (6, 0.8, BirthDeath(tau=0.7, clock="distance")),
+])
+def test_filter_equals_brute_force_over_paths(seed, decorrelation, c_transition):
+    model = small_model(decorrelation=decorrelation, c_transition=c_transition)
+    events = small_events(model, np.random.default_rng(SEED + seed), 5)
     expected = brute_force(model, events)
     f = model.filter()
     total = 0.0

@@ -8,7 +8,7 @@ import dbn
 from dbn import _filter_kernels as K
 from dbn.dense import dense_smooth
 from dbn.transitions import BirthDeath
-from test_dynamic import SEED, brute_force, random_stream, small_model
+from test_dynamic import SEED, brute_force, random_stream, small_events, small_model
 
 
 def batch(model, events):
@@ -32,18 +32,7 @@ def rows_of(model, marginals):
 ])
 def test_smoother_equals_brute_force_over_paths(seed, decorrelation, c_transition):
     model = small_model(decorrelation=decorrelation, c_transition=c_transition)
-    rng = np.random.default_rng(SEED + seed)
-    events, t, s = [], 0.0, 0.0
-    for i in range(6):
-        if i and rng.random() < 0.5:
-            t += float(rng.exponential(1.0))
-            s += float(rng.exponential(1.0))
-        ch = str(rng.choice(["e1", "e2", "direct"]))
-        k = model.slice.variables[model.channels[ch].node].card
-        events.append((t, s, ch, int(rng.integers(k)), None) if rng.random() < 0.6
-                      else (t, s, ch, None, rng.random(k) + 0.05))
-    while len({(e[0], e[1]) for e in events}) > 3:  # keep the enumeration small
-        events.pop()
+    events = small_events(model, np.random.default_rng(SEED + seed), 6, move=0.5)
     expected = brute_force(model, events, smoothed=True)
     out, _, status = model.filter().smooth(*batch(model, events), block=2)
     assert np.all(status == K.OK)
