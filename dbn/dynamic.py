@@ -654,7 +654,7 @@ class ForwardFilter:
         Rows of events in one slice are equal (one state); a rejected event
         gets the row of the slice it falls in. Memory: the filter's state
         every ``block`` events of a span, and ``block`` beliefs and slots;
-        time: about three times ``run`` for the whole batch, four with a lag.
+        time: about 3.6 times ``run``'s for the whole batch, 6 with a lag (each event is in two windows).
 
         ``rows=True`` adds a fourth result for fitting (``dbn.fit``): per event, the posterior of the
         rows of its channel's table (its node's parents' configurations, for a node whose parents
