@@ -672,8 +672,9 @@ class ForwardFilter:
         logev = np.empty(n)
         status = np.empty(n, dtype=np.int8)
         moved = np.zeros(n, dtype=np.int8)
-        width = max([self.model._obs_table(ch)[0].shape[0] for ch in self.model.channels.values()] + [1])
-        rowpost = np.zeros((n, width) if rows else (0, width))
+        # the rows' posteriors only when asked for (an empty array tells the kernel to skip them)
+        rowpost = np.zeros((n, max(self.model._obs_table(ch)[0].shape[0] for ch in self.model.channels.values()))
+                           if rows else (0, 1))
         if n == 0:
             return (out, logev, status, rowpost) if rows else (out, logev, status)
         start = self.state.copy()
