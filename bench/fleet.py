@@ -87,7 +87,7 @@ def run(quick: bool) -> dict:
         events = drives * per_drive
         cases = {"--jobs 1": ["--jobs", "1"], "--jobs 2": ["--jobs", "2"],
                  "--jobs 2 --float32": ["--jobs", "2", "--float32"]}
-        if importlib.util.find_spec("ray") is not None:
+        if not quick and importlib.util.find_spec("ray") is not None:  # the tests check Ray's rows
             cases["--engine ray (2 workers)"] = ["--engine", "ray", "--jobs", "2"]
         for k, (name, extra) in enumerate(cases.items()):
             out = tmp / f"est{k}"

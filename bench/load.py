@@ -34,12 +34,12 @@ def _with_drives(table: pa.Table, ids: np.ndarray) -> pa.Table:
     return table.add_column(0, "drive", pa.array(ids.astype(str)))
 
 
-def cases(events: int) -> dict[str, tuple[pa.Table, str]]:
-    """name -> (log, the clean case it is compared with)."""
+def cases(events: int, quick: bool = False) -> dict[str, tuple[pa.Table, str]]:
+    """name -> (log, the clean case it is compared with); a quick run cuts the log into 2,000 drives only."""
     base = _base(events)
     n = base.num_rows
     out = {"one drive": (base, "one drive")}
-    for drives in (20, 200, 2000):
+    for drives in (2000,) if quick else (20, 200, 2000):
         ids = np.repeat(np.arange(drives), -(-n // drives))[:n]
         out[f"{drives:,} drives"] = (_with_drives(base, ids), "one drive")
     half = n // 2
@@ -76,7 +76,7 @@ def run(quick: bool) -> dict:
     rows = {}
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
-        for k, (name, (table, clean)) in enumerate(cases(events).items()):
+        for k, (name, (table, clean)) in enumerate(cases(events, quick).items()):
             log = tmp / f"log-{k}.parquet"
             pq.write_table(table, log, row_group_size=65536)
             seconds, rss = _replay(log, tmp / "est.parquet", env)

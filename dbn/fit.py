@@ -12,6 +12,13 @@ the maximum a posteriori table under a Dirichlet prior centred on a prior
 table, so that rows the data hardly touch stay near it and no entry becomes
 zero.
 
+The transitions' rates (and any other positive scalar of the model) are
+fitted by conditional maximisation of the exact log-likelihood instead
+(:func:`log_likelihood`, :func:`maximise_log`): their expected sufficient
+statistics would be the smoothed pairwise posteriors of each factored
+transition, which the smoother does not form. Each such step only ever
+raises the log-posterior, so EM with it (ECME) keeps EM's monotonicity.
+
 Evidence on a persistent node with an identity table (for instance a
 reference's labels, through channels that observe R or W directly) turns
 the same E-step into supervised fitting: the hidden nodes that the labels
@@ -19,6 +26,7 @@ do not cover are still summed over.
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -93,6 +101,42 @@ def expected_counts(model: DynamicNetwork, times: Sequence[float] | np.ndarray,
         counts.tables[name] = n
         counts.readings += int(hard.sum())
     return counts
+
+
+def log_likelihood(model: DynamicNetwork, times, odometer, channels, values, soft=None, soft_rows=None) -> float:
+    """The filter's log-evidence of one batch from the model's prior: :func:`expected_counts`'
+    ``log_likelihood`` without the smoother (``ForwardFilter.run``, a third of its cost)."""
+    _, logev, status = ForwardFilter(model).run(times, odometer, channels, values, soft, soft_rows)
+    return float(logev[status == K.OK].sum())
+
+
+def maximise_log(f, x: float, fx: float, step: float, lo: float, hi: float) -> tuple[float, float, float]:
+    """One step of the search for the maximum of ``f`` over ``u = log x`` within [lo, hi]: ``f`` at
+    ``u - step`` and ``u + step``, then at the vertex of the parabola through the three points (or,
+    where they are not concave, two steps toward the better side). ``fx`` is ``f(x)``. Returns the best
+    point seen, its value (never below ``fx``) and the next step: the distance moved, at least a
+    quarter and at most twice this step."""
+    if not (0 < lo <= x <= hi and step > 0):
+        raise ValueError(f"need 0 < lo <= x <= hi and step > 0, got lo={lo!r} x={x!r} hi={hi!r} step={step!r}")
+    u, ulo, uhi = math.log(x), math.log(lo), math.log(hi)
+    seen = {0.0: fx}
+
+    def at(d: float) -> float:
+        d = min(max(u + d, ulo), uhi) - u
+        if d not in seen:
+            seen[d] = f(math.exp(u + d))
+        return seen[d]
+
+    fp, fm = at(step), at(-step)
+    curvature = fp - 2.0 * fx + fm
+    if curvature < 0:
+        d = min(max(step * (fm - fp) / (2.0 * curvature), -3.0 * step), 3.0 * step)
+    else:
+        d = 2.0 * step * (1.0 if fp >= fm else -1.0)
+    if abs(d) > 0.05 * step:
+        at(d)
+    best = max(seen, key=lambda k: (seen[k], -abs(k)))  # ties stay put
+    return math.exp(u + best), seen[best], min(max(abs(best), step / 4.0), 2.0 * step)
 
 
 def _powers(ch, t: np.ndarray, s: np.ndarray, t0: float, s0: float) -> np.ndarray:

@@ -37,6 +37,7 @@ in the paper's slice.
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -188,6 +189,32 @@ def road_model(rcs_lag: bool = True, camera_mode: bool = True, tempering: bool =
 #: table. A camera row is then the data's once it has some hundreds of frames, and a row that the
 #: drives never visit (snow in summer) keeps the starting table.
 PRIOR_STRENGTH = 50.0
+
+
+#: The rates' prior in a fit: log-normal around the starting value, the start times or divided by
+#: this factor at one standard deviation. Weak (a few readings outweigh it) but it holds a rate that
+#: the drives hardly inform (the precipitation dwell from drives of minutes) near its start instead of
+#: letting it wander along a flat likelihood.
+RATE_PRIOR_FACTOR = 4.0
+
+
+def fitted_rates(rcs_lag: bool = True, camera_mode: bool = True, persistent_friction: bool = False,
+                 **_switches) -> tuple[str, ...]:
+    """The parameters of :data:`DEFAULTS` that a fit adjusts by default, for a road model of these
+    switches: the rates that drives of minutes inform. Not the air-temperature class's and the pavement
+    temperature's (hours), nor mu_rank's at a standstill."""
+    return (("segment_length", "precipitation_dwell", "weather_tau", "weather_length")
+            + (("rcs_tau",) if rcs_lag else ())
+            + (("camera_nominal_dwell", "camera_degraded_dwell") if camera_mode else ())
+            + (("friction_length",) if persistent_friction else ()))
+
+
+def rate_log_prior(values: Mapping[str, float], centre: Mapping[str, float],
+                   factor: float = RATE_PRIOR_FACTOR) -> float:
+    """The log density (up to a constant) of the positive parameters ``values`` under independent
+    log-normal priors at ``centre`` with the standard deviation ``log(factor)``."""
+    sd = math.log(factor)
+    return -0.5 * sum((math.log(v / centre[k]) / sd) ** 2 for k, v in values.items())
 
 
 SENSOR_TABLES = (("rcs_left", "S_RCS1"), ("rcs_right", "S_RCS2"), ("friction_observer", "S_FO"))

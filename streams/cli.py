@@ -187,9 +187,10 @@ def cmd_fit(args: argparse.Namespace) -> int:
             print(f"iteration {iteration}: log-likelihood {ll:,.3f}", file=sys.stderr)
 
     try:
+        rates = None if args.rates is None else [r for r in args.rates.split(",") if r and r != "none"]
         result = fit(args.logs, args.bus, args.truth, config, iterations=args.iterations,
                      strength=args.prior_strength, time_unit=args.time_unit, bus_time_unit=args.bus_time_unit,
-                     progress=shown)
+                     progress=shown, rates=rates, jobs=args.jobs or os.cpu_count() or 1)
     except LogError as err:
         raise UsageError(str(err)) from None
     toml, report = write_fit(result, out)
@@ -480,11 +481,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("fit", parents=[common],
-                       help="fit the sensor tables to your drives, with or without a reference",
-                       description="Fit the camera's confusion matrices, the acoustic sensors' Table 6 and the "
-                                   "friction observer's Table 5 to logged drives by expectation-maximisation on "
-                                   "the dynamic network (the smoother's expected counts; the starting tables as "
-                                   "a Dirichlet prior), supervised when a reference gives R and W. Writes a "
+                       help="fit the sensor tables and the rates to your drives, with or without a reference",
+                       description="Fit the camera's confusion matrices, the acoustic sensors' Table 6, the "
+                                   "friction observer's Table 5 and the model's rates to logged drives by "
+                                   "expectation-maximisation on the dynamic network (the smoother's expected "
+                                   "counts; the starting tables as a Dirichlet prior, the starting rates as a "
+                                   "log-normal one), supervised when a reference gives R and W. Writes a "
                                    "configuration that replay --config reads, and a report beside it.")
     p.add_argument("logs", nargs="+", metavar="LOG", help="event logs (.parquet or Arrow IPC), one or more drives each")
     p.add_argument("-o", "--out", required=True, metavar="FITTED.toml", help="the configuration to write")
@@ -497,6 +499,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iterations", type=int, default=20, help="at most this many EM iterations (default 20)")
     p.add_argument("--prior-strength", type=float, default=50.0, metavar="N",
                    help="the prior's weight in readings per table row (default 50)")
+    p.add_argument("--rates", metavar="NAME,...", help="the model parameters to fit, comma-separated, or 'none' "
+                                                       "(default: segment_length, precipitation_dwell, weather_tau, "
+                                                       "weather_length, rcs_tau and the camera mode's dwells)")
+    p.add_argument("--jobs", type=int, metavar="N", help="processes that share the drives (default: every core)")
     p.add_argument("--time-unit", choices=["s", "ms", "us", "ns"], help="the unit of integer times in column t")
     p.add_argument("--bus-time-unit", choices=["s", "ms", "us", "ns"],
                    help="the unit of integer times in the bus tables (default: --time-unit)")

@@ -13,8 +13,20 @@ Fitted: the nominal camera confusion matrix, the degraded one (with the
 camera-mode node), the acoustic sensors' Table 6 (``[tables.S_RCS1]`` and
 ``[tables.S_RCS2]``) and the friction observer's Table 5 (``[tables.S_FO]``).
 Readings given as likelihood vectors (camera scores, the air temperature)
-carry no counts. The model's rates (segment length, dwell times, latencies)
-are not fitted yet.
+carry no counts.
+
+The model's rates (by default :func:`dbn.road.fitted_rates`: the segment
+length, the precipitation dwell, the road weather's time constant and
+length, the acoustic latency, the camera mode's dwell times) and the outlier
+probability of each channel whose readings are all likelihood vectors are
+fitted in the same iterations by conditional maximisation of the
+log-likelihood plus a log-normal prior (:data:`dbn.road.RATE_PRIOR_FACTOR`):
+after the tables' M-step, each scalar in turn is moved along a parabola in
+its logarithm (:func:`dbn.fit.maximise_log`, about three forward passes over
+the drives). Every step raises the log-posterior, so EM stays monotone.
+
+With ``jobs`` > 1 the drives are shared among that many processes, which
+hold them for the whole fit; the sums are the same as with one.
 
 With a reference (``truth``: a truth table as ``roadbn evaluate`` reads it,
 columns ``drive``, ``t``, ``R``, ``W``), its labels enter as exact evidence
@@ -36,10 +48,11 @@ from pathlib import Path
 import numpy as np
 
 import dbn
-from dbn.fit import Counts, expected_counts, with_labels
-from dbn.road import PRIOR_STRENGTH, fit_sensor_tables, sensor_log_prior
+from dbn.fit import Counts, expected_counts, log_likelihood, maximise_log, with_labels
+from dbn.road import (PRIOR_STRENGTH, fit_sensor_tables, fitted_rates, paper_slice, rate_log_prior,
+                      sensor_log_prior)
 
-from .config import Config, load_config, to_toml
+from .config import Config, _cached, load_config, to_toml
 from .replay import LogError, _check_schema, _estimates, _open, _settings, read_table
 
 #: EM stops when an iteration raises the log-likelihood by less than this share of its size.
@@ -62,6 +75,7 @@ class FitResult:
     drives: int
     readings: int
     supervised: bool
+    searched: list
 
     def report(self) -> dict:
         return {"supervised": self.supervised, "drives": self.drives, "readings": self.readings,
@@ -73,16 +87,27 @@ class FitResult:
                 "fitted": ["camera.matrix"] + (["camera.degraded_matrix"] if "degraded_camera" in self.behind
                                                else []) + [f"tables.{k}" for k in ("S_RCS1", "S_RCS2", "S_FO")
                                                            if k in self.behind],
-                "not_fitted": "the model's rates (segment length, dwell times, latencies, outlier probabilities)",
+                "fitted_parameters": {k: _value(self.config, k) for k in self.searched},
+                "not_fitted": NOT_FITTED,
                 "identifiability": IDENTIFIABILITY}
 
 
+NOT_FITTED = (
+    "the rates that drives of minutes hardly inform unless --rates names them (the air-temperature class's "
+    "dwell, the pavement temperature's time constant), the outlier probabilities of channels whose tables are "
+    "fitted (a floor under a fitted table is again a table: not identifiable apart from it), the "
+    "decorrelation times and lengths (they scale the readings' weight, not a probability of the data)")
 IDENTIFIABILITY = (
     "Without a reference, a table entry is only as well determined as the other sensors and the road's "
     "persistence make the hidden state: the acoustic sensors cannot tell asphalt from concrete (Table 6 has "
     "one row for both), so camera confusions between those two pavements are held mostly by the prior; "
     "rows of states the drives never visit (snow in summer) keep the starting table. The fit never "
-    "relabels states: the prior anchors their meaning.")
+    "relabels states: the prior anchors their meaning. Of the rates, the segment length, the weather's "
+    "length and the acoustic latency are well determined with or without a reference (half an hour of "
+    "driving puts them within about 15 %); the weather's time constant and length only apart when the "
+    "speed varies (h = dt / tau + ds / length); the camera mode's dwell times weakly (they trade against "
+    "the degraded matrix: half an hour with 16 degraded episodes puts them within a factor of 2); the "
+    "precipitation dwell hardly at all from drives of minutes, so its prior holds it.")
 
 
 def record_drives(logs: Sequence[str | Path], buses: Sequence[str | Path | None], cfg: Config,
@@ -153,17 +178,106 @@ def _label_events(truth, path, steps: dict, model: dbn.DynamicNetwork, time_unit
     return out
 
 
+class _Drives:
+    """The recorded drives and the processes that work on them: with ``jobs`` > 1, each of ``jobs``
+    processes holds every drive from its start and is sent a configuration per call; results come back in
+    the drives' order, so the sums are the same whatever ``jobs``."""
+
+    def __init__(self, steps: dict, supervised: bool, jobs: int):
+        self.steps, self.supervised = steps, supervised
+        self.pool = None
+        if jobs > 1 and len(steps) > 1:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            self.pool = ProcessPoolExecutor(min(jobs, len(steps)), mp_context=multiprocessing.get_context("spawn"),
+                                            initializer=_hold, initargs=(steps,))
+
+    def map(self, work, cfg: Config) -> list:
+        if self.pool is None:
+            return [work(cfg, self.supervised, events) for events in self.steps.values()]
+        return list(self.pool.map(_on_held, [work] * len(self.steps), [cfg] * len(self.steps),
+                                  [self.supervised] * len(self.steps), list(self.steps)))
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(cancel_futures=True)
+
+
+_HELD: dict = {}
+_LABELLED_MODELS: dict = {}
+
+
+def _hold(steps: dict) -> None:
+    _HELD.clear()
+    _HELD.update(steps)
+
+
+def _on_held(work, cfg: Config, supervised: bool, drive):
+    return work(cfg, supervised, _HELD[drive])
+
+
+def _model(cfg: Config, supervised: bool) -> dbn.DynamicNetwork:
+    """The configuration's road model, with the reference's label channels when ``supervised``."""
+    if not supervised:
+        return cfg.road_model()
+    return _cached(_LABELLED_MODELS, cfg.digest(), lambda: with_labels(cfg.road_model(), LABELLED))
+
+
+def _e_step(cfg: Config, supervised: bool, events: tuple) -> Counts:
+    return expected_counts(_model(cfg, supervised), *events)
+
+
+def _log_likelihood(cfg: Config, supervised: bool, events: tuple) -> float:
+    return log_likelihood(_model(cfg, supervised), *events)
+
+
+def _searched(cfg: Config, rates: Sequence[str] | None, steps: dict) -> list:
+    """The scalars that the fit maximises the likelihood over: the rates (default :func:`dbn.road.fitted_rates`),
+    and the outlier probability of every channel whose readings all come as likelihood vectors (a channel
+    with state readings has its table fitted, and a floor under a fitted table is again a table: its
+    probability is not identifiable apart from the table, so it stays)."""
+    names = fitted_rates(**cfg.switches) if rates is None else tuple(rates)
+    unknown = [r for r in names if r not in cfg.parameters]
+    if unknown:
+        raise LogError(f"--rates: unknown parameters {unknown}; they are {sorted(cfg.parameters)}")
+    index = cfg.road_model().compiled.channel_index
+    soft_only = []
+    for name, c in index.items():
+        hard = soft = False
+        for _, _, ch, v, _, _ in steps.values():
+            mine = ch == c
+            hard = hard or bool(np.any(v[mine] >= 0))
+            soft = soft or bool(np.any(v[mine] < 0))
+        if soft and not hard and cfg.outlier.get(name, 0.0) > 0:
+            soft_only.append(OUTLIER + name)
+    return list(names) + soft_only
+
+
+OUTLIER = "outlier."
+#: A searched scalar stays within this factor of its start; an outlier probability at most this.
+RATE_RANGE, MAX_OUTLIER = 100.0, 0.5
+#: The search starts with steps of a factor of 2 and stops a scalar's once its step is below 2 %.
+FIRST_STEP, LAST_STEP = math.log(2.0), math.log(1.02)
+
+
+def _value(cfg: Config, key: str) -> float:
+    return cfg.outlier[key[len(OUTLIER):]] if key.startswith(OUTLIER) else cfg.parameters[key]
+
+
+def _with(cfg: Config, key: str, value: float) -> Config:
+    if key.startswith(OUTLIER):
+        return dataclasses.replace(cfg, outlier={**cfg.outlier, key[len(OUTLIER):]: value}, source="fitted")
+    return dataclasses.replace(cfg, parameters={**cfg.parameters, key: value}, source="fitted")
+
+
 def fit(logs: Sequence[str | Path], buses: Sequence[str | Path | None] | None = None,
         truths: Sequence[str | Path] | None = None, config=None, iterations: int = 20,
         strength: float = PRIOR_STRENGTH, time_unit: str | None = None, bus_time_unit: str | None = None,
-        tol: float = FIT_TOL, progress=None) -> FitResult:
-    """Fit the sensor tables of ``config`` (the start; default the defaults) to the drives of ``logs``
-    (with their bus tables ``buses``, one per log or None), supervised when ``truths`` are given.
-    ``progress(iteration, log-likelihood)`` is called after each E-step. Raises :class:`LogError`."""
-    if not (isinstance(iterations, int) and iterations >= 1):
-        raise LogError(f"--iterations must be at least 1, got {iterations!r}")
-    if not (isinstance(strength, (int, float)) and 0 < strength < math.inf):
-        raise LogError(f"--prior-strength must be a positive number of pseudo-readings, got {strength!r}")
+        tol: float = FIT_TOL, progress=None, rates: Sequence[str] | None = None, jobs: int = 1) -> FitResult:
+    """Fit the sensor tables and the rates of ``config`` (the start; default the defaults) to the drives of
+    ``logs`` (with their bus tables ``buses``, one per log or None), supervised when ``truths`` are given.
+    The rest as for :func:`fit_recorded`. Raises :class:`LogError`."""
     buses = list(buses) if buses else [None] * len(logs)
     if len(buses) != len(logs):
         raise LogError(f"give one bus table per log or none: {len(logs)} logs, {len(buses)} bus tables")
@@ -171,13 +285,7 @@ def fit(logs: Sequence[str | Path], buses: Sequence[str | Path | None] | None = 
     steps = record_drives(logs, buses, cfg, time_unit, bus_time_unit)
     if not steps:
         raise LogError("the logs hold no drive: nothing to fit")
-    supervised = bool(truths)
-
-    def model_of(c: Config) -> dbn.DynamicNetwork:
-        m = c.road_model()
-        return with_labels(m, LABELLED) if supervised else m
-
-    if supervised:
+    if truths:
         from pyarrow import concat_tables
 
         tables = [read_table(p) for p in truths]
@@ -186,35 +294,87 @@ def fit(logs: Sequence[str | Path], buses: Sequence[str | Path | None] | None = 
         except Exception as err:  # pyarrow's message names the columns that differ
             raise LogError(f"the reference tables cannot be joined: {err}") from None
         where = truths[0] if len(truths) == 1 else "the reference tables"
-        steps = _label_events(truth, where, steps, model_of(cfg), time_unit)
-    start, current = cfg, cfg
-    centre = model_of(start)
+        steps = _label_events(truth, where, steps, _model(cfg, True), time_unit)
+    return fit_recorded(steps, cfg, bool(truths), iterations, strength, tol, progress, rates, jobs)
+
+
+def fit_recorded(steps: dict, config: Config, supervised: bool, iterations: int = 20,
+                 strength: float = PRIOR_STRENGTH, tol: float = FIT_TOL, progress=None,
+                 rates: Sequence[str] | None = None, jobs: int = 1) -> FitResult:
+    """EM on recorded drives: ``steps`` maps a drive to its events ``(times, odometer, channels, values,
+    soft, soft_rows)`` as ``ForwardFilter.run`` takes them for the road model of ``config`` (with the label
+    channels of ``dbn.fit.with_labels(model, ("R", "W"))`` when ``supervised``). ``rates``: the model
+    parameters to fit (default :func:`dbn.road.fitted_rates`; ``()`` for none). ``jobs``: processes that
+    share the drives. ``progress(iteration, log-likelihood)`` is called after each E-step. EM stops after
+    ``iterations`` or once an iteration raises the log-posterior by less than ``tol`` of its size."""
+    if not (isinstance(iterations, int) and iterations >= 1):
+        raise LogError(f"--iterations must be at least 1, got {iterations!r}")
+    if not (isinstance(strength, (int, float)) and 0 < strength < math.inf):
+        raise LogError(f"--prior-strength must be a positive number of pseudo-readings, got {strength!r}")
+    if not (isinstance(jobs, int) and jobs >= 1):
+        raise LogError(f"--jobs must be at least 1, got {jobs!r}")
+    searched = _searched(config, rates, steps)
+    start = current = config
+    centre = _model(start, supervised)
+    start_values = {k: _value(start, k) for k in searched}
+
+    def prior(c: Config) -> float:
+        return (sensor_log_prior(_model(c, supervised), centre, strength)
+                + rate_log_prior({k: _value(c, k) for k in searched}, start_values))
+
+    step = dict.fromkeys(searched, FIRST_STEP)
     history, posterior, counts = [], [], None
-    for _ in range(iterations):
-        model = model_of(current)
-        counts = Counts()
-        for t, s, c, v, soft, rows in steps.values():
-            counts += expected_counts(model, t, s, c, v, soft, rows)
-        history.append(counts.log_likelihood)
-        posterior.append(counts.log_likelihood + sensor_log_prior(model, centre, strength))
-        if progress is not None:
-            progress(len(history), counts.log_likelihood)
-        fitted, behind = fit_sensor_tables(model, counts, strength, centre)
-        current = dataclasses.replace(
-            current, camera_matrix=fitted["camera"], degraded_matrix=fitted.get("degraded_camera",
-                                                                                 current.degraded_matrix),
-            tables={**current.tables, **fitted["tables"]}, source="fitted")
-        if len(posterior) > 1 and posterior[-1] - posterior[-2] < tol * abs(posterior[-1]):
-            break
-    return FitResult(current, history, posterior, behind, _moved(start, current), len(steps), counts.readings,
-                     supervised)
+    drives = _Drives(steps, supervised, jobs)
+    try:
+        for _ in range(iterations):
+            counts = Counts()
+            for c in drives.map(_e_step, current):
+                counts += c
+            history.append(counts.log_likelihood)
+            posterior.append(counts.log_likelihood + prior(current))
+            if progress is not None:
+                progress(len(history), counts.log_likelihood)
+            fitted, behind = fit_sensor_tables(_model(current, supervised), counts, strength, centre)
+            current = dataclasses.replace(
+                current, camera_matrix=fitted["camera"], degraded_matrix=fitted.get("degraded_camera",
+                                                                                     current.degraded_matrix),
+                tables={**current.tables, **fitted["tables"]}, source="fitted")
+            current = _search(drives, current, step, start_values)
+            if len(posterior) > 1 and posterior[-1] - posterior[-2] < tol * abs(posterior[-1]):
+                break
+    finally:
+        drives.close()
+    return FitResult(current, history, posterior, behind, _moved(start, current, searched), len(steps),
+                     counts.readings, supervised, searched)
 
 
-def _moved(start: Config, end: Config, top: int = 12) -> list:
-    """The entries that moved most from ``start`` to ``end``: (table, row, column, from, to)."""
+def _search(drives: _Drives, cfg: Config, step: dict, start: dict) -> Config:
+    """Each searched scalar in turn moved to where the log-likelihood plus its prior is higher
+    (:func:`dbn.fit.maximise_log`), the others held; ``step`` (per scalar) is updated in place."""
+    todo = [k for k, d in step.items() if d >= LAST_STEP]
+    if not todo:
+        return cfg
+
+    def objective(c: Config) -> float:
+        return sum(drives.map(_log_likelihood, c)) + rate_log_prior({k: _value(c, k) for k in start}, start)
+
+    value = objective(cfg)
+    for key in todo:
+        lo, hi = start[key] / RATE_RANGE, start[key] * RATE_RANGE
+        if key.startswith(OUTLIER):
+            hi = min(hi, MAX_OUTLIER)
+        x, value, step[key] = maximise_log(lambda v: objective(_with(cfg, key, v)), _value(cfg, key), value,
+                                           step[key], lo, hi)
+        cfg = _with(cfg, key, x)
+    return cfg
+
+
+def _moved(start: Config, end: Config, searched: Sequence[str] = (), top: int = 12) -> list:
+    """The table entries that moved most from ``start`` to ``end`` (table, row, column, from, to), after
+    the searched scalars (name, from, to), largest relative move first."""
     pairs = [("camera.matrix", start.camera_matrix, end.camera_matrix),
              ("camera.degraded_matrix", start.degraded_matrix, end.degraded_matrix)]
-    base = dbn.road_model(rcs_lag=False, camera_mode=False, tables=start.tables).slice
+    base = paper_slice(tables=start.tables)
     for name in ("S_RCS1", "S_RCS2", "S_FO"):
         if name in end.tables:
             before = start.tables.get(name, base.cpts[name].table)
@@ -225,8 +385,10 @@ def _moved(start: Config, end: Config, top: int = 12) -> list:
         for (i, j), d in np.ndenumerate(np.abs(b - a)):
             moves.append((float(d), name, int(i), int(j), float(a[i, j]), float(b[i, j])))
     moves.sort(reverse=True)
-    return [{"table": n, "row": i, "column": j, "from": round(x, 6), "to": round(y, 6)}
-            for _, n, i, j, x, y in moves[:top]]
+    scalars = sorted(searched, key=lambda k: -abs(math.log(_value(end, k) / _value(start, k))))
+    return ([{"parameter": k, "from": round(_value(start, k), 6), "to": round(_value(end, k), 6)} for k in scalars]
+            + [{"table": n, "row": i, "column": j, "from": round(x, 6), "to": round(y, 6)}
+               for _, n, i, j, x, y in moves[:top]])
 
 
 def write_fit(result: FitResult, out: str | Path) -> tuple[Path, Path]:

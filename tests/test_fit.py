@@ -1,4 +1,6 @@
-"""Fitting the observation tables: expected counts from the smoother, MAP, EM."""
+"""Fitting the observation tables (expected counts from the smoother, MAP, EM) and the rates."""
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -131,11 +133,70 @@ def test_unsupervised_em_never_lowers_the_posterior_and_generalises():
     assert fitted_ll > start_ll, (start_ll, fitted_ll)
 
 
+def rate_config(**parameters):
+    """A configuration with the acoustic latency node and no camera mode or tempering, and these rates."""
+    from streams.config import Config
+
+    cfg = Config()
+    switches = dict(cfg.switches, rcs_lag=True, camera_mode=False, tempering=False, persistent_friction=False)
+    return dataclasses.replace(cfg, switches=switches, parameters={**cfg.parameters, **parameters})
+
+
+#: Rates unlike the defaults (segment_length 200 m, weather_length 300 m, rcs_tau 1 s).
+TRUE_RATES = dict(segment_length=60.0, weather_length=80.0, rcs_tau=3.0)
+
+
+def recorded(cfg, drives, seconds, seed, labelled):
+    """Drives sampled from the configuration's model, as ``streams.fit.fit_recorded`` takes them."""
+    model = cfg.road_model()
+    with_r_w = with_labels(model, ["R", "W"])
+    rng = np.random.default_rng(seed)
+    out = {}
+    for k in range(drives):
+        t, s, c, v, states = drive_events(model, seconds, rng, speed=20.0)
+        if labelled:
+            t, s, c, v = with_label_events(model, with_r_w, t, s, c, v, states)
+        out[k] = (t, s, c, v, None, None)
+    return out
+
+
+def test_supervised_fit_recovers_the_rates():
+    """Labelled drives (2 x 400 s at 20 m/s, 16 km) sampled with rates unlike the defaults; EM from the
+    defaults fits the segment length and the weather's length within 20 % of the truth and the acoustic
+    latency within 30 %, each closer to it than the start, and the log-posterior never decreases."""
+    from streams.fit import fit_recorded
+
+    start = rate_config()
+    steps = recorded(rate_config(**TRUE_RATES), 2, 400.0, SEED + 2, labelled=True)
+    result = fit_recorded(steps, start, True, iterations=5, rates=tuple(TRUE_RATES), jobs=2)
+    fitted = result.report()["fitted_parameters"]
+    for name, tol in (("segment_length", 0.2), ("weather_length", 0.2), ("rcs_tau", 0.3)):
+        truth, begin = TRUE_RATES[name], start.parameters[name]
+        assert abs(fitted[name] / truth - 1) < tol, (name, fitted)
+        assert abs(np.log(fitted[name] / truth)) < abs(np.log(begin / truth)), (name, fitted)
+    assert np.all(np.diff(result.log_posterior) > -1e-9 * abs(result.log_posterior[0])), result.log_posterior
+    assert {m.get("parameter") for m in result.moved[:3]} == set(TRUE_RATES)  # the report lists them first
+
+
+def test_fit_on_two_processes_is_the_fit_on_one():
+    from streams.fit import LogError, fit_recorded
+
+    start = rate_config()
+    steps = recorded(rate_config(**TRUE_RATES), 3, 60.0, SEED + 3, labelled=False)
+    one = fit_recorded(steps, start, False, iterations=2, rates=("segment_length",), jobs=1)
+    two = fit_recorded(steps, start, False, iterations=2, rates=("segment_length",), jobs=2)
+    assert one.log_posterior == two.log_posterior
+    assert one.config.digest() == two.config.digest()
+    with pytest.raises(LogError, match="unknown parameters \\['segment'\\]"):
+        fit_recorded(steps, start, False, rates=("segment",))
+    with pytest.raises(LogError, match="--jobs must be at least 1"):
+        fit_recorded(steps, start, False, jobs=0)
+
+
 def test_roadbn_fit_learns_another_camera_from_labelled_drives(tmp_path, capsys):
     """End to end: drives simulated with a camera unlike the illustrative one; `roadbn fit` on two of
     them with their reference; replaying a third with the fitted configuration beats the defaults on
     both accuracies and is not worse than replaying it with the true matrix by more than half a point."""
-    import dataclasses
     import json
 
     import pyarrow.compute as pc
@@ -158,7 +219,7 @@ def test_roadbn_fit_learns_another_camera_from_labelled_drives(tmp_path, capsys)
         paths.append(name)
     argv = ["fit", *(str(tmp_path / f"{n}-log.parquet") for n in paths), "--truth",
             *(str(tmp_path / f"{n}-truth.parquet") for n in paths), "-o", str(tmp_path / "fitted.toml"),
-            "--iterations", "4", "-q"]
+            "--iterations", "4", "--rates", "none", "--jobs", "2", "-q"]
     assert main(argv) == 0
     assert "fitted 2 drive(s)" in capsys.readouterr().out
     report = json.loads((tmp_path / "fitted.report.json").read_text())
