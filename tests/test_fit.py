@@ -108,6 +108,32 @@ def test_supervised_fit_recovers_the_camera_matrix():
                                                             - truth).max()
 
 
+def test_unsupervised_fit_recovers_the_camera_matrix():
+    """Without a reference: drives (3 x 600 s) sampled with another camera, EM on the sensors alone from
+    the illustrative matrix gives every entry of the rows behind which stand more than 700 readings within
+    0.03 of the truth (the rows of wet pavements, visited a hundred times, stay within 0.07), and the whole
+    matrix nearer the truth than the start."""
+    options = dict(rcs_lag=False, camera_mode=False, tempering=False, segment_length=60.0, weather_length=80.0)
+    truth = other_camera()
+    sampler = dbn.road_model(camera=truth, **options)
+    rng = np.random.default_rng(SEED + 4)
+    drives = [drive_events(sampler, 600.0, rng)[:4] for _ in range(3)]
+    start = model = dbn.road_model(**options)
+    for _ in range(4):
+        counts = Counts()
+        for events in drives:
+            counts += expected_counts(model, *events)
+        fitted, behind = fit_sensor_tables(model, counts, strength=5.0, centre=start)
+        model = dbn.road_model(camera=fitted["camera"], tables=fitted["tables"], **options)
+    err = np.abs(fitted["camera"] - truth)
+    visited = behind["camera"] > 700
+    assert visited.sum() >= 4, behind["camera"]
+    assert err[visited].max() < 0.03, (err.max(axis=1), behind["camera"])
+    assert err.max() < 0.07, (err.max(axis=1), behind["camera"])
+    start_err = np.abs(load_confusion_matrix(ILLUSTRATIVE_CAMERA) - truth)
+    assert np.all(err.max(axis=1) < start_err.max(axis=1)), (err.max(axis=1), start_err.max(axis=1))
+
+
 def test_unsupervised_em_never_lowers_the_posterior_and_generalises():
     """EM on the sensors alone, from the defaults, on drives of another camera: the log-posterior
     (log-likelihood plus the Dirichlet prior's log density) never decreases from one iteration to the
