@@ -22,6 +22,11 @@ from streams.scenarios import simulate_drive
 #: (scenario, seed) of the drives fitted on and of the held-out ones (no figure was tuned on them).
 TRAIN = (("test-track", 71), ("rain", 72), ("test-track", 73))
 HELD_OUT = (("test-track", 74), ("rain", 75))
+#: (label, with the reference, the rates fitted: None for the default ones, () for none).
+FITS = (("fitted with a reference", True, None), ("fitted without a reference", False, None),
+        ("fitted with a reference, tables only", True, ()))
+#: The fits use both cores of the benchmark machine.
+JOBS = 2
 
 
 def other_camera() -> np.ndarray:
@@ -49,15 +54,16 @@ def run(quick: bool) -> dict:
             truths.append(tmp / f"{name}-{seed}-truth.parquet")
         configs = {"defaults": Config(), "true camera matrix": true_cfg}
         fits = {}
-        for label, ref in (("fitted with a reference", truths), ("fitted without a reference", None)):
+        for k, (label, ref, rates) in enumerate(FITS):
             t0 = time.perf_counter()
-            result = fit(logs, truths=ref, iterations=iterations)
+            result = fit(logs, truths=truths if ref else None, iterations=iterations, rates=rates, jobs=JOBS)
             seconds_fit = time.perf_counter() - t0
-            path, _ = write_fit(result, tmp / f"{label.split()[-1]}.toml")
+            path, _ = write_fit(result, tmp / f"fit{k}.toml")
             configs[label] = load_config(path)
             fits[label] = {"seconds": seconds_fit, "iterations": len(result.log_likelihood),
                            "seconds_per_iteration_per_hour": seconds_fit / len(result.log_likelihood)
                            / (duration / 3600.0),
+                           "fitted_parameters": result.report()["fitted_parameters"],
                            **_camera_errors(result, true_cfg)}
         held = [simulate_drive(name, seed=seed, config=true_cfg, observer_events=True) for name, seed in HELD_OUT]
         log = pa.concat_tables([h.log for h in held])
@@ -105,5 +111,16 @@ def render(doc: dict) -> list[str]:
         lines.append(f"| {label} | {f['iterations']} | {f['seconds']:.1f} | "
                      f"{f['seconds_per_iteration_per_hour']:.1f} | {f['rows_seen']} | "
                      f"{f['camera_error_seen']:.4f} | {f['defaults_error_seen']:.4f} |")
+    lines += ["", f"The fits ran on {JOBS} processes. The rates they fitted (the simulator's roads are not the "
+              "model's: these are the rates that explain its drives best):", "",
+              "| fit | " + " | ".join(RATE_COLUMNS) + " |", "|---|" + "---:|" * len(RATE_COLUMNS)]
+    for label, f in doc["fits"].items():
+        if f["fitted_parameters"]:
+            lines.append(f"| {label} | " + " | ".join(f"{f['fitted_parameters'].get(k, float('nan')):.4g}"
+                                                      for k in RATE_COLUMNS) + " |")
     lines.append("")
     return lines
+
+
+RATE_COLUMNS = ("segment_length", "precipitation_dwell", "weather_tau", "weather_length", "rcs_tau",
+                "camera_nominal_dwell", "camera_degraded_dwell")

@@ -190,7 +190,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
         rates = None if args.rates is None else [r for r in args.rates.split(",") if r and r != "none"]
         result = fit(args.logs, args.bus, args.truth, config, iterations=args.iterations,
                      strength=args.prior_strength, time_unit=args.time_unit, bus_time_unit=args.bus_time_unit,
-                     progress=shown, rates=rates, jobs=args.jobs or os.cpu_count() or 1)
+                     progress=shown, rates=rates, jobs=args.jobs or os.cpu_count() or 1, engine=args.engine,
+                     address=args.address)
     except LogError as err:
         raise UsageError(str(err)) from None
     toml, report = write_fit(result, out)
@@ -198,6 +199,14 @@ def cmd_fit(args: argparse.Namespace) -> int:
           f"{'with' if result.supervised else 'without'} a reference, {len(result.log_likelihood)} iterations; "
           f"wrote {toml} and {report}")
     return 0
+
+
+def _engine_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--engine", choices=["local", "ray"], default="local",
+                   help="where the drives run: local processes (default) or a Ray cluster (pip install "
+                        "'roadbn[ray]')")
+    p.add_argument("--address", metavar="ADDRESS", help="with --engine ray: the cluster's address (default: start a "
+                                                        "local one of --jobs workers)")
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
@@ -390,10 +399,7 @@ def build_parser() -> argparse.ArgumentParser:
                                                       "folder for a dataset partitioned by drive")
     p.add_argument("--jobs", type=int, metavar="N", help="replay drives in N processes (default: every core; "
                                                          "dataset folders only)")
-    p.add_argument("--engine", choices=["local", "ray"], default="local",
-                   help="where the drives run: local processes (default) or a Ray cluster")
-    p.add_argument("--address", metavar="ADDRESS", help="with --engine ray: the cluster's address (default: start a "
-                                                        "local one of --jobs workers)")
+    _engine_arguments(p)
     p.add_argument("--resume", action="store_true", help="keep the drives already in the output folder; replay the "
                                                          "rest (after a crash or a kill)")
     p.add_argument("--every", type=float, metavar="SECONDS",
@@ -503,6 +509,7 @@ def build_parser() -> argparse.ArgumentParser:
                                                        "(default: segment_length, precipitation_dwell, weather_tau, "
                                                        "weather_length, rcs_tau and the camera mode's dwells)")
     p.add_argument("--jobs", type=int, metavar="N", help="processes that share the drives (default: every core)")
+    _engine_arguments(p)
     p.add_argument("--time-unit", choices=["s", "ms", "us", "ns"], help="the unit of integer times in column t")
     p.add_argument("--bus-time-unit", choices=["s", "ms", "us", "ns"],
                    help="the unit of integer times in the bus tables (default: --time-unit)")

@@ -104,9 +104,14 @@ class Config:
         }
 
     def digest(self) -> str:
-        """A hash of every value (not of the file's text or place): equal for equal configurations."""
-        text = json.dumps(self.as_dict(), sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(text.encode()).hexdigest()[:16]
+        """A hash of every value (not of the file's text or place): equal for equal configurations.
+        Worked out once: a configuration is not changed once made (``dataclasses.replace`` makes another)."""
+        digest = self.__dict__.get("_digest")
+        if digest is None:
+            text = json.dumps(self.as_dict(), sort_keys=True, separators=(",", ":"))
+            digest = hashlib.sha256(text.encode()).hexdigest()[:16]
+            object.__setattr__(self, "_digest", digest)
+        return digest
 
     def road_model(self) -> dbn.DynamicNetwork:
         """The dynamic road model of this configuration, built once per process and shared."""

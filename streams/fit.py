@@ -26,7 +26,9 @@ its logarithm (:func:`dbn.fit.maximise_log`, about three forward passes over
 the drives). Every step raises the log-posterior, so EM stays monotone.
 
 With ``jobs`` > 1 the drives are shared among that many processes, which
-hold them for the whole fit; the sums are the same as with one.
+hold them for the whole fit, or among Ray tasks (``engine="ray"``) with
+each drive in the cluster's object store; the sums are the same as with
+one process.
 
 With a reference (``truth``: a truth table as ``roadbn evaluate`` reads it,
 columns ``drive``, ``t``, ``R``, ``W``), its labels enter as exact evidence
@@ -179,14 +181,31 @@ def _label_events(truth, path, steps: dict, model: dbn.DynamicNetwork, time_unit
 
 
 class _Drives:
-    """The recorded drives and the processes that work on them: with ``jobs`` > 1, each of ``jobs``
-    processes holds every drive from its start and is sent a configuration per call; results come back in
-    the drives' order, so the sums are the same whatever ``jobs``."""
+    """The recorded drives and the engine that works on them, as ``roadbn replay``'s: with ``jobs`` > 1
+    local processes, each holding every drive from its start; with ``engine="ray"``, Ray tasks on the
+    cluster at ``address`` (or on a local one of ``jobs`` workers started and stopped here), each drive put
+    in the object store once. A call sends only the configuration. Results come back in the drives'
+    order, so their sums are the same on every engine."""
 
-    def __init__(self, steps: dict, supervised: bool, jobs: int):
+    def __init__(self, steps: dict, supervised: bool, jobs: int, engine: str = "local", address: str | None = None):
         self.steps, self.supervised = steps, supervised
-        self.pool = None
-        if jobs > 1 and len(steps) > 1:
+        self.pool = self.ray = None
+        if engine == "ray":
+            try:
+                import ray
+            except ImportError:
+                from .plots import MissingExtra
+
+                raise MissingExtra("--engine ray needs Ray: pip install 'roadbn[ray]'") from None
+            self.started = not ray.is_initialized()
+            if self.started:
+                ray.init(address=address, num_cpus=None if address else jobs, include_dashboard=False,
+                         log_to_driver=False, logging_level="ERROR")
+            self.ray, self.task = ray, ray.remote(_on_ray)
+            self.refs = [ray.put(events) for events in steps.values()]
+        elif engine != "local":
+            raise LogError(f"--engine must be 'local' or 'ray', got {engine!r}")
+        elif jobs > 1 and len(steps) > 1:
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
 
@@ -194,6 +213,9 @@ class _Drives:
                                             initializer=_hold, initargs=(steps,))
 
     def map(self, work, cfg: Config) -> list:
+        if self.ray is not None:
+            shared = self.ray.put(cfg)
+            return self.ray.get([self.task.remote(work, shared, self.supervised, ref) for ref in self.refs])
         if self.pool is None:
             return [work(cfg, self.supervised, events) for events in self.steps.values()]
         return list(self.pool.map(_on_held, [work] * len(self.steps), [cfg] * len(self.steps),
@@ -202,6 +224,8 @@ class _Drives:
     def close(self) -> None:
         if self.pool is not None:
             self.pool.shutdown(cancel_futures=True)
+        if self.ray is not None and self.started:
+            self.ray.shutdown()
 
 
 _HELD: dict = {}
@@ -215,6 +239,10 @@ def _hold(steps: dict) -> None:
 
 def _on_held(work, cfg: Config, supervised: bool, drive):
     return work(cfg, supervised, _HELD[drive])
+
+
+def _on_ray(work, cfg: Config, supervised: bool, events: tuple):
+    return work(cfg, supervised, events)
 
 
 def _model(cfg: Config, supervised: bool) -> dbn.DynamicNetwork:
@@ -274,7 +302,8 @@ def _with(cfg: Config, key: str, value: float) -> Config:
 def fit(logs: Sequence[str | Path], buses: Sequence[str | Path | None] | None = None,
         truths: Sequence[str | Path] | None = None, config=None, iterations: int = 20,
         strength: float = PRIOR_STRENGTH, time_unit: str | None = None, bus_time_unit: str | None = None,
-        tol: float = FIT_TOL, progress=None, rates: Sequence[str] | None = None, jobs: int = 1) -> FitResult:
+        tol: float = FIT_TOL, progress=None, rates: Sequence[str] | None = None, jobs: int = 1,
+        engine: str = "local", address: str | None = None) -> FitResult:
     """Fit the sensor tables and the rates of ``config`` (the start; default the defaults) to the drives of
     ``logs`` (with their bus tables ``buses``, one per log or None), supervised when ``truths`` are given.
     The rest as for :func:`fit_recorded`. Raises :class:`LogError`."""
@@ -295,17 +324,19 @@ def fit(logs: Sequence[str | Path], buses: Sequence[str | Path | None] | None = 
             raise LogError(f"the reference tables cannot be joined: {err}") from None
         where = truths[0] if len(truths) == 1 else "the reference tables"
         steps = _label_events(truth, where, steps, _model(cfg, True), time_unit)
-    return fit_recorded(steps, cfg, bool(truths), iterations, strength, tol, progress, rates, jobs)
+    return fit_recorded(steps, cfg, bool(truths), iterations, strength, tol, progress, rates, jobs, engine, address)
 
 
 def fit_recorded(steps: dict, config: Config, supervised: bool, iterations: int = 20,
                  strength: float = PRIOR_STRENGTH, tol: float = FIT_TOL, progress=None,
-                 rates: Sequence[str] | None = None, jobs: int = 1) -> FitResult:
+                 rates: Sequence[str] | None = None, jobs: int = 1, engine: str = "local",
+                 address: str | None = None) -> FitResult:
     """EM on recorded drives: ``steps`` maps a drive to its events ``(times, odometer, channels, values,
     soft, soft_rows)`` as ``ForwardFilter.run`` takes them for the road model of ``config`` (with the label
     channels of ``dbn.fit.with_labels(model, ("R", "W"))`` when ``supervised``). ``rates``: the model
     parameters to fit (default :func:`dbn.road.fitted_rates`; ``()`` for none). ``jobs``: processes that
-    share the drives. ``progress(iteration, log-likelihood)`` is called after each E-step. EM stops after
+    share the drives; ``engine="ray"``: Ray tasks instead, on the cluster at ``address`` or a local one of
+    ``jobs`` workers (the extra ``roadbn[ray]``). ``progress(iteration, log-likelihood)`` is called after each E-step. EM stops after
     ``iterations`` or once an iteration raises the log-posterior by less than ``tol`` of its size."""
     if not (isinstance(iterations, int) and iterations >= 1):
         raise LogError(f"--iterations must be at least 1, got {iterations!r}")
@@ -324,7 +355,7 @@ def fit_recorded(steps: dict, config: Config, supervised: bool, iterations: int 
 
     step = dict.fromkeys(searched, FIRST_STEP)
     history, posterior, counts = [], [], None
-    drives = _Drives(steps, supervised, jobs)
+    drives = _Drives(steps, supervised, jobs, engine, address)
     try:
         for _ in range(iterations):
             counts = Counts()

@@ -128,20 +128,33 @@ def test_dataset_errors(fleet, tmp_path, capsys):
     assert "a folder without Parquet or Arrow files" in capsys.readouterr().err
 
 
-def test_a_local_ray_cluster_gives_the_same_rows(tmp_path):
-    """50 drives on a local Ray cluster of two workers, row for row those of one local process."""
-    pytest.importorskip("ray", reason="Ray is not installed (pip install 'roadbn[ray]')")
+def test_a_local_ray_cluster_gives_the_same_rows_and_the_same_fit(tmp_path):
+    """50 drives on a local Ray cluster of two workers, row for row those of one local process; on the
+    same cluster, `roadbn fit`'s EM over six of them gives the fit of one local process."""
+    ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'roadbn[ray]')")
+    from streams.fit import fit
+
     logs = tmp_path / "logs"
     logs.mkdir()
     base = short_drive("rain", 40, "x", seconds=8.0)
     n = base.num_rows
     table = pa.concat_tables([base.set_column(0, "drive", pa.array([f"car{i:02}"] * n)) for i in range(50)])
     pq.write_table(table, logs / "day.parquet", row_group_size=n)
+    pq.write_table(table.slice(0, 6 * n), tmp_path / "six.parquet")  # six drives to fit
     local = replay_dataset([logs], tmp_path / "local", jobs=1, progress=False)
-    on_ray = replay_dataset([logs], tmp_path / "ray", jobs=2, engine="ray", progress=False)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    try:  # one cluster for both: the engines use a cluster already running and leave it running
+        on_ray = replay_dataset([logs], tmp_path / "ray", jobs=2, engine="ray", progress=False)
+        fits = [fit([tmp_path / "six.parquet"], iterations=2, rates=("segment_length",), engine=engine)
+                for engine in ("ray", "local")]
+        assert ray.is_initialized()
+    finally:
+        ray.shutdown()
     assert on_ray == local and local["drives"] == 50
     for i in range(50):
         assert_same_rows(read_drive(tmp_path / "ray", f"car{i:02}"), read_drive(tmp_path / "local", f"car{i:02}"))
+    assert fits[0].log_posterior == fits[1].log_posterior and fits[0].drives == 6
+    assert fits[0].config.digest() == fits[1].config.digest()
 
 
 def test_the_spark_recipe(tmp_path, monkeypatch):
