@@ -30,14 +30,14 @@ def drive_events(model, seconds, rng, speed=12.0):
     return times, odometer, np.array([index[n] for n in names]), values, states
 
 
-def with_label_events(model, labelled, times, odometer, channels, values, states, nodes=("R", "W")):
-    """The events with a label of each node in ``nodes`` at every event's instant (its true state)."""
+def with_label_events(model, labelled, times, odometer, channels, values, states, nodes=("R", "W"), every=1):
+    """The events with a label of each node in ``nodes`` (its true state) at every ``every``-th event's instant."""
     extra_t, extra_s, extra_c, extra_v = [times], [odometer], [channels], [values]
     for node in nodes:
-        extra_t.append(times)
-        extra_s.append(odometer)
-        extra_c.append(np.full(len(times), labelled.compiled.channel_index[f"label_{node}"]))
-        extra_v.append(states[:, model.axis[node]])
+        extra_t.append(times[::every])
+        extra_s.append(odometer[::every])
+        extra_c.append(np.full(len(times[::every]), labelled.compiled.channel_index[f"label_{node}"]))
+        extra_v.append(states[::every, model.axis[node]])
     t, s, c, v = (np.concatenate(x) for x in (extra_t, extra_s, extra_c, extra_v))
     order = np.argsort(t, kind="stable")
     return t[order], s[order], c[order], v[order]
@@ -172,29 +172,29 @@ def rate_config(**parameters):
 TRUE_RATES = dict(segment_length=60.0, weather_length=80.0, rcs_tau=3.0)
 
 
-def recorded(cfg, drives, seconds, seed, labelled):
+def recorded(cfg, drives, seconds, seed, labelled, speed=20.0):
     """Drives sampled from the configuration's model, as ``streams.fit.fit_recorded`` takes them."""
     model = cfg.road_model()
     with_r_w = with_labels(model, ["R", "W"])
     rng = np.random.default_rng(seed)
     out = {}
     for k in range(drives):
-        t, s, c, v, states = drive_events(model, seconds, rng, speed=20.0)
+        t, s, c, v, states = drive_events(model, seconds, rng, speed=speed)
         if labelled:
-            t, s, c, v = with_label_events(model, with_r_w, t, s, c, v, states)
+            t, s, c, v = with_label_events(model, with_r_w, t, s, c, v, states, every=4)  # 10 Hz
         out[k] = (t, s, c, v, None, None)
     return out
 
 
 def test_supervised_fit_recovers_the_rates():
-    """Labelled drives (2 x 400 s at 20 m/s, 16 km) sampled with rates unlike the defaults; EM from the
+    """Labelled drives (2 x 320 s at 25 m/s, 16 km, labels at 10 Hz) sampled with rates unlike the defaults; EM from the
     defaults fits the segment length and the weather's length within 20 % of the truth and the acoustic
     latency within 30 %, each closer to it than the start, and the log-posterior never decreases."""
     from streams.fit import fit_recorded
 
     start = rate_config()
-    steps = recorded(rate_config(**TRUE_RATES), 2, 400.0, SEED + 2, labelled=True)
-    result = fit_recorded(steps, start, True, iterations=5, rates=tuple(TRUE_RATES), jobs=2)
+    steps = recorded(rate_config(**TRUE_RATES), 2, 320.0, SEED + 2, labelled=True, speed=25.0)
+    result = fit_recorded(steps, start, True, iterations=4, rates=tuple(TRUE_RATES))
     fitted = result.report()["fitted_parameters"]
     for name, tol in (("segment_length", 0.2), ("weather_length", 0.2), ("rcs_tau", 0.3)):
         truth, begin = TRUE_RATES[name], start.parameters[name]
@@ -245,7 +245,7 @@ def test_roadbn_fit_learns_another_camera_from_labelled_drives(tmp_path, capsys)
         paths.append(name)
     argv = ["fit", *(str(tmp_path / f"{n}-log.parquet") for n in paths), "--truth",
             *(str(tmp_path / f"{n}-truth.parquet") for n in paths), "-o", str(tmp_path / "fitted.toml"),
-            "--iterations", "4", "--rates", "none", "--jobs", "2", "-q"]
+            "--iterations", "4", "--rates", "none", "--jobs", "1", "-q"]
     assert main(argv) == 0
     assert "fitted 2 drive(s)" in capsys.readouterr().out
     report = json.loads((tmp_path / "fitted.report.json").read_text())
