@@ -39,7 +39,7 @@ def other_camera() -> np.ndarray:
 def run(quick: bool) -> dict:
     if quick:
         return {"skipped": "not in a quick run: python -m bench --suite fitting"}
-    iterations = 10
+    iterations = 6
     true_cfg = dataclasses.replace(Config(), camera_matrix=other_camera())
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
