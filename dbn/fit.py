@@ -116,13 +116,14 @@ def maximise_log(f, x: float, fx: float, step: float, lo: float, hi: float) -> t
     where they are not concave, two steps toward the better side). ``fx`` is ``f(x)``. Returns the best
     point seen, its value (never below ``fx``) and the next step: the distance moved, at least a
     quarter and at most twice this step."""
-    if not (0 < lo <= x <= hi and step > 0):
-        raise ValueError(f"need 0 < lo <= x <= hi and step > 0, got lo={lo!r} x={x!r} hi={hi!r} step={step!r}")
-    u, ulo, uhi = math.log(x), math.log(lo), math.log(hi)
+    if not (0 < lo <= hi and x > 0 and step > 0):
+        raise ValueError(f"need 0 < lo <= hi, x > 0 and step > 0, got lo={lo!r} x={x!r} hi={hi!r} step={step!r}")
+    u, ulo, uhi = math.log(x), math.log(lo), math.log(hi)  # x may lie a rounding outside [lo, hi]
     seen = {0.0: fx}
 
     def at(d: float) -> float:
         d = min(max(u + d, ulo), uhi) - u
+        d = 0.0 if abs(d) < 1e-12 else d
         if d not in seen:
             seen[d] = f(math.exp(u + d))
         return seen[d]
@@ -136,7 +137,7 @@ def maximise_log(f, x: float, fx: float, step: float, lo: float, hi: float) -> t
     if abs(d) > 0.05 * step:
         at(d)
     best = max(seen, key=lambda k: (seen[k], -abs(k)))  # ties stay put
-    return math.exp(u + best), seen[best], min(max(abs(best), step / 4.0), 2.0 * step)
+    return x if best == 0.0 else math.exp(u + best), seen[best], min(max(abs(best), step / 4.0), 2.0 * step)
 
 
 def _powers(ch, t: np.ndarray, s: np.ndarray, t0: float, s0: float) -> np.ndarray:

@@ -74,6 +74,29 @@ def test_map_table_is_the_dirichlet_posterior_mode():
         map_table(counts[:1], prior, 1.0)
 
 
+def test_maximise_log_climbs_a_parabola_and_keeps_to_its_bounds():
+    from dbn.fit import maximise_log
+
+    calls = []
+
+    def f(x):
+        calls.append(x)
+        return -(np.log(x) - np.log(3.0)) ** 2
+
+    x, fx, step = maximise_log(f, 1.0, f(1.0), np.log(2.0), 0.01, 100.0)
+    assert x == pytest.approx(3.0, rel=1e-9) and fx == pytest.approx(0.0, abs=1e-12)  # exact on a parabola
+    assert len(calls) == 4 and step == pytest.approx(np.log(3.0))
+    # a maximum beyond the bound: the bound, never a point outside it; a flat function: stay put
+    x, fx, _ = maximise_log(f, 1.0, f(1.0), np.log(2.0), 0.5, 1.5)
+    assert x == pytest.approx(1.5) and fx == f(1.5)
+    x, fx, step = maximise_log(lambda v: 0.0, 2.0, 0.0, 0.5, 0.1, 10.0)
+    assert (x, fx, step) == (2.0, 0.0, 0.125)
+    x, _, _ = maximise_log(f, 0.5 * (1 - 1e-16), f(0.5), 0.5, 0.5, 1.5)  # a rounding below its bound
+    assert 0.5 <= x <= 1.5
+    with pytest.raises(ValueError, match="step > 0"):
+        maximise_log(f, 1.0, 0.0, 0.0, 0.5, 1.5)
+
+
 def other_camera():
     """A camera unlike the illustrative one: more dry/wet confusion, a weaker snow class."""
     m = load_confusion_matrix(ILLUSTRATIVE_CAMERA)
@@ -82,23 +105,40 @@ def other_camera():
     return m / m.sum(axis=1, keepdims=True)
 
 
-def test_supervised_fit_recovers_the_camera_matrix():
-    """Drives sampled with another camera, labelled with their true R and W: EM from the defaults (the
-    outlier floor's share of each reading depends on the table) gives every entry of the rows that the
-    drives visit more than 2,000 times within 0.03 of the truth."""
-    options = dict(rcs_lag=False, camera_mode=False, tempering=False)
-    truth = other_camera()
-    sampler = dbn.road_model(camera=truth, segment_length=60.0, weather_length=80.0, **options)
-    labelled = start = with_labels(dbn.road_model(**options), ["R", "W"])
-    rng = np.random.default_rng(SEED)
-    drives = [with_label_events(sampler, labelled, *drive_events(sampler, 600.0, rng)) for _ in range(3)]
-    for _ in range(4):
+def other_acoustic_table():
+    """Table 6 with a fifth of every row redrawn (seeded): another acoustic sensor."""
+    table = dbn.road_model(rcs_lag=False).slice.cpts["S_RCS1"].table
+    rng = np.random.default_rng(8)
+    return 0.8 * table + 0.2 * rng.dirichlet(np.full(table.shape[-1], 1.0), size=table.shape[:-1])
+
+
+def supervised_fit(start, drives, options, iterations=4):
+    """EM from ``start`` (labelled) on the labelled ``drives``; the last fitted tables and their counts."""
+    labelled = start
+    for _ in range(iterations):
         counts = Counts()
         for events in drives:
             counts += expected_counts(labelled, *events)
         fitted, behind = fit_sensor_tables(labelled, counts, strength=5.0, centre=start)
         labelled = with_labels(dbn.road_model(camera=fitted["camera"], tables=fitted["tables"], **options),
                                ["R", "W"])
+    return fitted, behind
+
+
+def test_supervised_fit_recovers_the_camera_matrix_and_table_6():
+    """Drives (3 x 600 s) sampled with another camera and another left acoustic sensor, labelled with their
+    true R and W: EM from the defaults (the outlier floor's share of each reading depends on the table)
+    gives every entry of the camera rows that the drives visit more than 2,000 times, and of the Table 6
+    rows visited more than 1,000 times, within 0.03 of the truth; and nearer the truth than from the first
+    drive alone."""
+    options = dict(rcs_lag=False, camera_mode=False, tempering=False)
+    truth, rcs = other_camera(), other_acoustic_table()
+    sampler = dbn.road_model(camera=truth, tables={"S_RCS1": rcs}, segment_length=60.0, weather_length=80.0,
+                             **options)
+    start = with_labels(dbn.road_model(**options), ["R", "W"])
+    rng = np.random.default_rng(SEED)
+    drives = [with_label_events(sampler, start, *drive_events(sampler, 600.0, rng)) for _ in range(3)]
+    fitted, behind = supervised_fit(start, drives, options)
     visited = behind["camera"] > 2000
     assert visited.sum() >= 5, behind["camera"]
     err = np.abs(fitted["camera"] - truth)[visited]
@@ -106,6 +146,12 @@ def test_supervised_fit_recovers_the_camera_matrix():
     # and no worse than the illustrative matrix anywhere
     assert np.abs(fitted["camera"] - truth).max() <= np.abs(load_confusion_matrix(ILLUSTRATIVE_CAMERA)
                                                             - truth).max()
+    rows = behind["S_RCS1"] > 1000
+    rcs_err = np.abs(fitted["tables"]["S_RCS1"] - rcs).reshape(-1, rcs.shape[-1])
+    assert rows.sum() >= 3 and rcs_err[rows].max() < 0.03, (rcs_err.max(axis=1), behind["S_RCS1"])
+    one, _ = supervised_fit(start, drives[:1], options)
+    assert np.abs(one["camera"] - truth)[visited].mean() > err.mean()
+    assert np.abs(one["tables"]["S_RCS1"] - rcs).reshape(rcs_err.shape)[rows].mean() > rcs_err[rows].mean()
 
 
 def test_unsupervised_fit_recovers_the_camera_matrix():
