@@ -193,8 +193,8 @@ PRIOR_STRENGTH = 50.0
 
 #: The rates' prior in a fit: log-normal around the starting value, the start times or divided by
 #: this factor at one standard deviation. Weak (a few readings outweigh it) but it holds a rate that
-#: the drives hardly inform (the precipitation dwell from drives of minutes) near its start instead of
-#: letting it wander along a flat likelihood.
+#: the drives hardly inform (the pavement temperature's time constant from drives of minutes, when
+#: named) near its start instead of letting it wander along a flat likelihood.
 RATE_PRIOR_FACTOR = 4.0
 
 

@@ -108,8 +108,10 @@ IDENTIFIABILITY = (
     "length and the acoustic latency are well determined with or without a reference (half an hour of "
     "driving puts them within about 15 %); the weather's time constant and length only apart when the "
     "speed varies (h = dt / tau + ds / length); the camera mode's dwell times weakly (they trade against "
-    "the degraded matrix: half an hour with 16 degraded episodes puts them within a factor of 2); the "
-    "precipitation dwell hardly at all from drives of minutes, so its prior holds it.")
+    "the degraded matrix: half an hour with 16 degraded episodes puts them within a factor of 2). The "
+    "precipitation node is the model's only way for the road weather's target to change within seconds: "
+    "on drives whose wetness changes by place rather than by rain spells the fit shortens its dwell to "
+    "tens of seconds, and it then stands for wet stretches, not for rain.")
 
 
 def record_drives(logs: Sequence[str | Path], buses: Sequence[str | Path | None], cfg: Config,
