@@ -3,14 +3,16 @@
 The E-step is the smoother's (:meth:`~dbn.dynamic.ForwardFilter.smooth`):
 for every accepted reading with a state index, the posterior of its table's
 row (the configuration of its node's parents) given every event of the
-batch, times the probability that the reading came from the table rather
-than from the outlier floor, times the reading's tempering power (the
-weight the filter gave it; a tempered likelihood is a weighted one, so its
-maximiser weights the counts alike). Readings with a likelihood vector
-instead of a state index carry no counts. The M-step (:func:`map_table`) is
-the maximum a posteriori table under a Dirichlet prior centred on a prior
-table, so that rows the data hardly touch stay near it and no entry becomes
-zero.
+batch, times the reading's tempering power (the weight the filter gave it;
+a tempered likelihood is a weighted one, so its maximiser weights the
+counts alike). Readings with a likelihood vector instead of a state index
+carry no counts. The M-step (:func:`map_table`) is the maximum a posteriori
+table under a Dirichlet prior centred on a prior table, so that rows the
+data hardly touch stay near it and no entry becomes zero, with the
+channel's outlier floor under it: the readings' likelihood is
+``(1 - outlier) * table + outlier / k``, maximised as it is, so that an
+entry the start holds at zero (Table 6's structural zeros) still becomes
+what the data say.
 
 The transitions' rates (and any other positive scalar of the model) are
 fitted by conditional maximisation of the exact log-likelihood instead
@@ -80,7 +82,6 @@ def expected_counts(model: DynamicNetwork, times: Sequence[float] | np.ndarray,
             continue  # a label is evidence, not a sensor to fit
         ch = model.channels[name]
         table, _ = model._obs_table(ch)
-        k = table.shape[1]
         mine = accepted & (channels == c)
         power = _powers(ch, times[mine], odometer[mine], start[K.S_CH + c],
                         start[K.S_CH + len(compiled.channel_index) + c])
@@ -92,12 +93,8 @@ def expected_counts(model: DynamicNetwork, times: Sequence[float] | np.ndarray,
             post = rowpost[mine][hard, :table.shape[0]]
         else:  # the node hangs on a transient: its marginal in the reading's slice
             post = out[mine][hard][:, compiled.out_slices[via]]
-        # the share of each reading that the table, not the outlier floor, explains
-        p = table[:, obs].T   # readings x rows
-        mixed = (1.0 - ch.outlier) * p + ch.outlier / k
-        resp = np.divide((1.0 - ch.outlier) * p, mixed, out=np.zeros_like(p), where=mixed > 0)
         n = np.zeros_like(table)
-        np.add.at(n.T, obs, post * resp * weight[:, None])
+        np.add.at(n.T, obs, post * weight[:, None])
         counts.tables[name] = n
         counts.readings += int(hard.sum())
     return counts
@@ -154,17 +151,39 @@ def _powers(ch, t: np.ndarray, s: np.ndarray, t0: float, s0: float) -> np.ndarra
     return np.where(np.isnan(prev_t), 1.0, -np.expm1(-np.nan_to_num(h, nan=np.inf)))
 
 
-def map_table(counts: np.ndarray, prior: np.ndarray, strength: float) -> np.ndarray:
-    """Rows ``(counts + strength * prior) / (row total + strength)``: the maximum a posteriori table
-    under a Dirichlet prior of ``strength`` pseudo-readings per row centred on ``prior``."""
+def map_table(counts: np.ndarray, prior: np.ndarray, strength: float, outlier: float = 0.0) -> np.ndarray:
+    """The maximum a posteriori table under a Dirichlet prior of ``strength`` pseudo-readings per row
+    centred on ``prior``, for readings whose likelihood is the table with an outlier floor: each row
+    maximises ``sum(n * log((1 - outlier) * T + outlier / k)) + strength * sum(prior * log(T))`` over the
+    simplex (k: the row's length). Without a floor that is ``(n + strength * prior) / (N + strength)``;
+    with one, the Lagrange condition gives each entry as the root of a quadratic in the multiplier, which
+    bisection sets so that the row sums to 1."""
     counts = np.asarray(counts, dtype=np.float64)
     prior = np.asarray(prior, dtype=np.float64)
     if counts.shape != prior.shape:
         raise ValueError(f"counts {counts.shape} and prior {prior.shape} must have one shape")
     if not strength > 0:
         raise ValueError(f"the prior's strength must be > 0 pseudo-readings per row, got {strength!r}")
+    if not 0.0 <= outlier < 1.0:
+        raise ValueError(f"the outlier probability must lie in [0, 1), got {outlier!r}")
     post = counts + strength * prior
-    return post / post.sum(axis=-1, keepdims=True)
+    if outlier == 0.0:
+        return post / post.sum(axis=-1, keepdims=True)
+    a, b, sc = 1.0 - outlier, outlier / counts.shape[-1], strength * prior
+
+    def entries(lam):  # n a / (a T + b) + s c / T = lam, solved for T >= 0
+        q = lam * b - (counts + sc) * a
+        return (-q + np.sqrt(q * q + 4.0 * lam * a * sc * b)) / (2.0 * lam * a)
+
+    # the multiplier is the row's total weight at the optimum: between strength and N + strength
+    lo = np.full(counts.shape[:-1] + (1,), float(strength))
+    hi = counts.sum(axis=-1, keepdims=True) + strength
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        above = entries(mid).sum(axis=-1, keepdims=True) > 1.0
+        lo, hi = np.where(above, mid, lo), np.where(above, hi, mid)
+    table = entries(0.5 * (lo + hi))
+    return table / table.sum(axis=-1, keepdims=True)
 
 
 def with_labels(model: DynamicNetwork, nodes: Sequence[str]) -> DynamicNetwork:

@@ -271,14 +271,14 @@ def fit_sensor_tables(model: DynamicNetwork, counts, strength: float = PRIOR_STR
         total = np.zeros(prior.shape)
         np.add.at(total, (modes, classes), n["camera"])
         for m, key in enumerate(("camera", "degraded_camera")[:len(prior)]):
-            fitted[key] = map_table(total[m], prior[m], strength)
+            fitted[key] = map_table(total[m], prior[m], strength, model.channels["camera"].outlier)
             behind[key] = total[m].sum(axis=1)
     tables = {}
     for channel, node in SENSOR_TABLES:
         if channel in n:
             table = centre.slice.cpts[node].table
             flat = table.reshape(-1, table.shape[-1])
-            tables[node] = map_table(n[channel], flat, strength).reshape(table.shape)
+            tables[node] = map_table(n[channel], flat, strength, model.channels[channel].outlier).reshape(table.shape)
             behind[node] = n[channel].sum(axis=1)
     fitted["tables"] = tables
     return fitted, behind

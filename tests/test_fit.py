@@ -72,6 +72,35 @@ def test_map_table_is_the_dirichlet_posterior_mode():
         map_table(counts, prior, 0.0)
     with pytest.raises(ValueError, match="must have one shape"):
         map_table(counts[:1], prior, 1.0)
+    with pytest.raises(ValueError, match=r"outlier probability must lie in \[0, 1\)"):
+        map_table(counts, prior, 1.0, outlier=1.0)
+
+
+def test_map_table_under_an_outlier_floor_is_scipys_constrained_optimum():
+    """With an outlier floor, each row is the maximiser that scipy's SLSQP finds over the simplex, also
+    where the prior holds a structural zero (data give it weight) and where no reading falls (zero stays)."""
+    from scipy.optimize import minimize
+
+    rng = np.random.default_rng(SEED)
+    counts = rng.integers(0, 50, size=(4, 5)).astype(float)
+    counts[0, 2] = 0.0
+    counts[1] = 0.0
+    prior = rng.dirichlet(np.ones(5), size=4)
+    prior[0, 2] = prior[2, 1] = 0.0
+    strength, outlier = 7.0, 0.05
+    table = map_table(counts, prior, strength, outlier)
+
+    def objective(t, r):
+        return (np.sum(counts[r] * np.log((1 - outlier) * t + outlier / 5))
+                + strength * np.sum(prior[r] * np.log(np.where(prior[r] > 0, t, 1.0))))
+
+    for r in range(4):
+        best = minimize(lambda t: -objective(t, r), np.full(5, 0.2), method="SLSQP", bounds=[(1e-12, 1.0)] * 5,
+                        constraints=({"type": "eq", "fun": lambda t: t.sum() - 1.0},),
+                        options={"ftol": 1e-14, "maxiter": 1000})
+        np.testing.assert_allclose(table[r], best.x, atol=1e-5)
+        assert objective(table[r], r) >= objective(best.x, r) - 1e-8
+    assert table[0, 2] == 0.0 and table[2, 1] > 0.05
 
 
 def test_maximise_log_climbs_a_parabola_and_keeps_to_its_bounds():
