@@ -117,7 +117,8 @@ def render(d: dict) -> list[str]:
     tg = d["targets"]
     jobs2, ray = d["runs"].get("--jobs 2"), next((r for n, r in d["runs"].items() if "ray" in n), None)
     if jobs2 and ray:
-        lines += ["", f"Ray against `--jobs 2` on the same two cores: {ray['events_per_s'] / jobs2['events_per_s']:.2f}x "
+        ratio = ray["events_per_s"] / jobs2["events_per_s"]
+        lines += ["", f"Ray against `--jobs 2` on the same two cores: {ratio:.2f}x "
                   "(the engine's overhead: starting the local cluster, shipping each unit's pieces and results); "
                   "Ray's workers are its own processes, not the command's, so their memory is not in the table."]
     lines += ["", f"The test-track drive alone: its event log {tt['input_bytes'] / 1e3:.0f} kB, the estimate table "

@@ -115,9 +115,11 @@ def paper_slice(camera: str | Path | ArrayLike | None = None,
 
 
 def road_model(rcs_lag: bool = True, camera_mode: bool = True, tempering: bool = True,
-               persistent_friction: bool = False, outlier: float | Mapping[str, float] | None = None, camera: str | Path | ArrayLike | None = None,
+               persistent_friction: bool = False, outlier: float | Mapping[str, float] | None = None,
+               camera: str | Path | ArrayLike | None = None,
                decorrelation: float | Mapping[str, float] | None = None,
-               decorrelation_length: float | Mapping[str, float] | None = None, degraded_camera: ArrayLike | None = None,
+               decorrelation_length: float | Mapping[str, float] | None = None,
+               degraded_camera: ArrayLike | None = None,
                tables: Mapping[str, ArrayLike] | None = None, **params: float) -> DynamicNetwork:
     """The dynamic road model.
 

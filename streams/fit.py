@@ -338,8 +338,9 @@ def fit_recorded(steps: dict, config: Config, supervised: bool, iterations: int 
     channels of ``dbn.fit.with_labels(model, ("R", "W"))`` when ``supervised``). ``rates``: the model
     parameters to fit (default :func:`dbn.road.fitted_rates`; ``()`` for none). ``jobs``: processes that
     share the drives; ``engine="ray"``: Ray tasks instead, on the cluster at ``address`` or a local one of
-    ``jobs`` workers (the extra ``roadbn[ray]``). ``progress(iteration, log-likelihood)`` is called after each E-step. EM stops after
-    ``iterations`` or once an iteration raises the log-posterior by less than ``tol`` of its size."""
+    ``jobs`` workers (the extra ``roadbn[ray]``). ``progress(iteration, log-likelihood)`` is called after
+    each E-step. EM stops after ``iterations`` or once an iteration raises the log-posterior by less than
+    ``tol`` of its size."""
     if not (isinstance(iterations, int) and iterations >= 1):
         raise LogError(f"--iterations must be at least 1, got {iterations!r}")
     if not (isinstance(strength, (int, float)) and 0 < strength < math.inf):
