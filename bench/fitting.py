@@ -111,16 +111,17 @@ def render(doc: dict) -> list[str]:
         lines.append(f"| {label} | {f['iterations']} | {f['seconds']:.1f} | "
                      f"{f['seconds_per_iteration_per_hour']:.1f} | {f['rows_seen']} | "
                      f"{f['camera_error_seen']:.4f} | {f['defaults_error_seen']:.4f} |")
-    lines += ["", f"The fits ran on {JOBS} processes. The rates they fitted (the simulator's roads are not the "
-              "model's: these are the rates that explain its drives best):", "",
+    lines += ["", f"The fits ran on {JOBS} processes. The rates they fitted, and the air temperature's outlier "
+              "probability (its readings are likelihood vectors, so no table absorbs it; - where not fitted). "
+              "The simulator's roads are not the model's: these are the rates that explain its drives best:", "",
               "| fit | " + " | ".join(RATE_COLUMNS) + " |", "|---|" + "---:|" * len(RATE_COLUMNS)]
     for label, f in doc["fits"].items():
-        if f["fitted_parameters"]:
-            lines.append(f"| {label} | " + " | ".join(f"{f['fitted_parameters'].get(k, float('nan')):.4g}"
-                                                      for k in RATE_COLUMNS) + " |")
+        fitted = f["fitted_parameters"]
+        lines.append(f"| {label} | " + " | ".join(f"{fitted[k]:.4g}" if k in fitted else "-"
+                                                  for k in RATE_COLUMNS) + " |")
     lines.append("")
     return lines
 
 
 RATE_COLUMNS = ("segment_length", "precipitation_dwell", "weather_tau", "weather_length", "rcs_tau",
-                "camera_nominal_dwell", "camera_degraded_dwell")
+                "camera_nominal_dwell", "camera_degraded_dwell", "outlier.air_temperature")
