@@ -57,18 +57,21 @@ class Channel:
             raise ValueError(f"channel {self.name}: outlier probability must be 0 or in [1e-9, 1), "
                              f"got {self.outlier!r}")
         if not (self.decorrelation >= 0.0 and math.isfinite(self.decorrelation)):
-            raise ValueError(f"channel {self.name}: decorrelation time must be >= 0 seconds, got {self.decorrelation!r}")
+            raise ValueError(f"channel {self.name}: decorrelation time must be >= 0 seconds, "
+                             f"got {self.decorrelation!r}")
         if not (self.decorrelation_length >= 0.0 and math.isfinite(self.decorrelation_length)):
             raise ValueError(f"channel {self.name}: decorrelation length must be >= 0 metres, "
                              f"got {self.decorrelation_length!r}")
 
-    def power(self, dt: float, ds: float) -> float:
-        """The power of a reading ``dt`` seconds and ``ds`` metres after the channel's previous one."""
+    def power(self, dt, ds):
+        """The power of a reading ``dt`` seconds and ``ds`` metres after the channel's previous one
+        (floats, or arrays of them alike)."""
         if self.decorrelation == self.decorrelation_length == 0.0:
-            return 1.0
-        h = (dt / self.decorrelation if self.decorrelation > 0 else 0.0) \
-            + (ds / self.decorrelation_length if self.decorrelation_length > 0 else 0.0)
-        return -math.expm1(-h)
+            return np.ones(np.shape(dt)) if np.ndim(dt) else 1.0
+        h = (np.divide(dt, self.decorrelation) if self.decorrelation > 0 else 0.0) \
+            + (np.divide(ds, self.decorrelation_length) if self.decorrelation_length > 0 else 0.0)
+        power = -np.expm1(-h)
+        return power if np.ndim(power) else float(power)
 
 
 class DynamicNetwork:

@@ -138,17 +138,11 @@ def maximise_log(f, x: float, fx: float, step: float, lo: float, hi: float) -> t
 
 
 def _powers(ch, t: np.ndarray, s: np.ndarray, t0: float, s0: float) -> np.ndarray:
-    """The tempering power of each of a channel's accepted readings (the filter's ``channel_likelihood``)."""
-    if ch.decorrelation == ch.decorrelation_length == 0.0 or t.size == 0:
-        return np.ones(t.size)
+    """The tempering power of each of a channel's accepted readings (``Channel.power`` after the previous
+    reading of the channel; 1 for the first, where the filter's state holds no previous one: NaN)."""
     prev_t = np.concatenate([[t0], t[:-1]])
     prev_s = np.concatenate([[s0], s[:-1]])
-    h = np.zeros(t.size)
-    if ch.decorrelation > 0:
-        h += (t - prev_t) / ch.decorrelation
-    if ch.decorrelation_length > 0:
-        h += (s - prev_s) / ch.decorrelation_length
-    return np.where(np.isnan(prev_t), 1.0, -np.expm1(-np.nan_to_num(h, nan=np.inf)))
+    return np.where(np.isnan(prev_t), 1.0, ch.power(t - prev_t, s - prev_s))
 
 
 def map_table(counts: np.ndarray, prior: np.ndarray, strength: float, outlier: float = 0.0) -> np.ndarray:
@@ -171,9 +165,10 @@ def map_table(counts: np.ndarray, prior: np.ndarray, strength: float, outlier: f
         return post / post.sum(axis=-1, keepdims=True)
     a, b, sc = 1.0 - outlier, outlier / counts.shape[-1], strength * prior
 
-    def entries(lam):  # n a / (a T + b) + s c / T = lam, solved for T >= 0
+    def entries(lam):  # n a / (a T + b) + s c / T = lam, solved for T >= 0 (either root form, no cancellation)
         q = lam * b - (counts + sc) * a
-        return (-q + np.sqrt(q * q + 4.0 * lam * a * sc * b)) / (2.0 * lam * a)
+        disc = np.sqrt(q * q + 4.0 * lam * a * sc * b)
+        return np.where(q > 0, 2.0 * sc * b / np.where(q > 0, q + disc, 1.0), (disc - q) / (2.0 * lam * a))
 
     # the multiplier is the row's total weight at the optimum: between strength and N + strength
     lo = np.full(counts.shape[:-1] + (1,), float(strength))

@@ -18,6 +18,7 @@ the true mu value).
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -124,17 +125,22 @@ def simulate_scenario(name: str, seed: int = 0, drive: str | None = None,
 
 def simulate_drive(name: str, seed: int = 0, drive: str | None = None,
                    config: str | Path | Mapping[str, object] | Config | None = None,
-                   observer_events: bool = True) -> Simulated:
+                   observer_events: bool = True, seconds: float | None = None) -> Simulated:
     """A scenario simulated with the car and sensors of ``config`` (``streams.config``; default: the
     defaults). With ``observer_events`` the event log holds the friction observer's estimates (at
     50 Hz, the observer run on the bus signals); without, it has none and the bus table is the
-    observer's input (``roadbn replay --bus``)."""
+    observer's input (``roadbn replay --bus``). ``seconds``: only the drive's first seconds (the same
+    road; other random draws than the whole drive's)."""
     cfg = load_config(config)
     sc = scenario(name)
     rng = np.random.default_rng(seed)
     segs = sc["segments"]
     lap = sum(s[0] for s in segs)
     duration = sc["laps"] * lap / sc["speed"]
+    if seconds is not None:
+        if not (math.isfinite(seconds) and seconds > 0):
+            raise ValueError(f"seconds must be a positive number, got {seconds!r}")
+        duration = min(duration, float(seconds))
     road = []
     for k in range(sc["laps"]):
         start = k * lap

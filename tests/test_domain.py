@@ -29,31 +29,24 @@ def test_paper_reference_point_rcs_alone(results):
 
 
 def test_matches_a_literal_average(paper_net, results):
-    """Eqs. 7-10 assignment by assignment, with net.query, for the RCS and FO subsets."""
+    """Eqs. 7-10 assignment by assignment, with net.query, for the RCS and FO subsets: every positive
+    assignment of the full joint counts once, its sensors' values as the evidence."""
     joint = full_joint(paper_net)
     names = list(paper_net.variables)
     positive = np.argwhere(joint > 0)
+    n = len(positive)
     for sensors, label in ((("S_RCS1", "S_RCS2"), "RCS"), (("S_FO",), "FO")):
-        cache = {}
-        h_r = h_w = w_mu = 0.0
-        for k in positive:
-            key = tuple(int(k[names.index(s)]) for s in sensors)
-            if key not in cache:
-                ev = dict(zip(sensors, key))
-                cache[key] = [paper_net.query(t, ev) for t in ("R", "W", "mu_max")]
-            post_r, post_w, post_mu = cache[key]
-            for post, target, acc in ((post_r, "R", 0), (post_w, "W", 1)):
-                truth = np.eye(post.shape[0])[k[names.index(target)]]
-                h = np.linalg.norm(np.sqrt(truth) - np.sqrt(post)) / np.sqrt(2)
-                if acc == 0:
-                    h_r += h
-                else:
-                    h_w += h
-            truth_mu = np.eye(8)[k[names.index("mu_max")]]
-            w_mu += np.abs(np.cumsum(truth_mu) - np.cumsum(post_mu)).sum()
-        n = len(positive)
-        assert results["R", label].value == pytest.approx(h_r / n, rel=1e-10)
-        assert results["W", label].value == pytest.approx(h_w / n, rel=1e-10)
+        keys, which = np.unique(positive[:, [names.index(s) for s in sensors]], axis=0, return_inverse=True)
+        which = which.ravel()
+        posts = [[paper_net.query(t, dict(zip(sensors, map(int, key)))) for key in keys] for t in ("R", "W", "mu_max")]
+        for target, post in zip(("R", "W"), posts[:2]):
+            post = np.array(post)[which]  # each assignment's posterior
+            truth = np.eye(post.shape[1])[positive[:, names.index(target)]]
+            h = np.linalg.norm(np.sqrt(truth) - np.sqrt(post), axis=1) / np.sqrt(2)
+            assert results[target, label].value == pytest.approx(h.sum() / n, rel=1e-10)
+        post_mu = np.array(posts[2])[which]
+        truth_mu = np.eye(8)[positive[:, names.index("mu_max")]]
+        w_mu = np.abs(np.cumsum(truth_mu, axis=1) - np.cumsum(post_mu, axis=1)).sum()
         assert results["mu_max", label].value == pytest.approx(w_mu / n, rel=1e-10)
 
 

@@ -20,8 +20,7 @@ from tables import assert_same_rows
 
 
 def short_drive(scenario, seed, drive, seconds=20.0):
-    log = simulate_drive(scenario, seed=seed, observer_events=True).log
-    log = log.filter(pa.compute.less(log.column("t"), seconds))
+    log = simulate_drive(scenario, seed=seed, observer_events=True, seconds=seconds).log
     return log.set_column(0, "drive", pa.array([drive] * log.num_rows))
 
 
