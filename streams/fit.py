@@ -32,7 +32,7 @@ one process.
 
 With a reference (``truth``: a truth table as ``roadbn evaluate`` reads it,
 columns ``drive``, ``t``, ``R``, ``W``), its labels enter as exact evidence
-on R and W at their times, and EM sums over what they do not cover (the
+on R and W at their times (:data:`LABEL_SPACING`), and EM sums over what they do not cover (the
 camera mode, the acoustic latency, mu_max). Without one, what the sensors
 confuse symmetrically cannot be told apart from the data alone: the prior
 (the starting tables) keeps the states' meaning, and the fit never relabels
@@ -140,8 +140,26 @@ def record_drives(logs: Sequence[str | Path], buses: Sequence[str | Path | None]
     return steps
 
 
+#: A reference's labels enter once in every this many seconds, and on both sides of every change: a
+#: reference at 100 Hz would otherwise triple the events, for labels that the road's persistence makes
+#: redundant (the road would have to change and change back within the spacing).
+LABEL_SPACING = 0.1
+
+
+def _thinned(t: np.ndarray, labels: np.ndarray, spacing: float = LABEL_SPACING) -> np.ndarray:
+    """Which of the time-ordered labels to keep: the first in each ``spacing`` of time, and the last before
+    and the first after each change."""
+    keep = np.zeros(t.size, bool)
+    keep[np.unique(np.floor(t / spacing), return_index=True)[1]] = True
+    change = labels[1:] != labels[:-1]
+    keep[1:] |= change
+    keep[:-1] |= change
+    return keep
+
+
 def _label_events(truth, path, steps: dict, model: dbn.DynamicNetwork, time_unit: str | None) -> dict:
-    """The reference's labels merged into each drive's steps, at their times and the odometer there."""
+    """The reference's labels merged into each drive's steps, at their times (thinned: :data:`LABEL_SPACING`)
+    and the odometer there."""
     from .evaluation import EvaluationError, _drives, _seconds, _states
 
     try:
@@ -167,13 +185,15 @@ def _label_events(truth, path, steps: dict, model: dbn.DynamicNetwork, time_unit
         if not ok or not mine.size:
             out[drive] = (t, s, c, v, soft, rows)
             continue
+        mine = mine[np.argsort(t_true[mine], kind="stable")]
         tt = t_true[mine]
         ss = np.interp(tt, t, s)
         parts = [(t, s, c, v, rows)]
         for var, idx in states.items():
-            have = idx[mine] >= 0
-            parts.append((tt[have], ss[have], np.full(int(have.sum()), index[f"label_{var}"]), idx[mine][have],
-                          np.full(int(have.sum()), -1)))
+            have = np.flatnonzero(idx[mine] >= 0)
+            have = have[_thinned(tt[have], idx[mine][have])]
+            parts.append((tt[have], ss[have], np.full(have.size, index[f"label_{var}"]), idx[mine][have],
+                          np.full(have.size, -1)))
         cat = [np.concatenate(x) for x in zip(*parts)]
         order = np.argsort(cat[0], kind="stable")  # a label after the steps of its instant
         t2, s2, c2, v2, r2 = (x[order] for x in cat)

@@ -294,6 +294,18 @@ def test_fit_on_two_processes_is_the_fit_on_one():
         fit_recorded(steps, start, False, jobs=0)
 
 
+def test_a_reference_at_100_hz_enters_at_10_hz_and_at_every_change():
+    from streams.fit import _thinned
+
+    t = np.arange(0, 2000) * 0.01
+    labels = (np.sin(t) > 0.3).astype(int) + (t > 13.333)
+    keep = _thinned(t, labels)
+    assert 200 <= keep.sum() <= 200 + 2 * np.count_nonzero(np.diff(labels))
+    changes = np.flatnonzero(np.diff(labels))
+    assert keep[changes].all() and keep[changes + 1].all()  # both sides of every change
+    assert np.diff(t[keep]).max() < 0.2  # one label in every 0.1 s of time
+
+
 def test_roadbn_fit_learns_another_camera_from_labelled_drives(tmp_path, capsys):
     """End to end: drives simulated with a camera unlike the illustrative one; `roadbn fit` on two of
     them with their reference; replaying a third with the fitted configuration beats the defaults on
