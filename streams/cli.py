@@ -190,8 +190,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
         rates = None if args.rates is None else [r for r in args.rates.split(",") if r and r != "none"]
         result = fit(args.logs, args.bus, args.truth, config, iterations=args.iterations,
                      strength=args.prior_strength, time_unit=args.time_unit, bus_time_unit=args.bus_time_unit,
-                     progress=shown, rates=rates, jobs=args.jobs or os.cpu_count() or 1, engine=args.engine,
-                     address=args.address)
+                     progress=shown, rates=rates, jobs=(os.cpu_count() or 1) if args.jobs is None else args.jobs,
+                     engine=args.engine, address=args.address)
     except LogError as err:
         raise UsageError(str(err)) from None
     toml, report = write_fit(result, out)

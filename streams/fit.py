@@ -329,6 +329,7 @@ def fit(logs: Sequence[str | Path], buses: Sequence[str | Path | None] | None = 
     """Fit the sensor tables and the rates of ``config`` (the start; default the defaults) to the drives of
     ``logs`` (with their bus tables ``buses``, one per log or None), supervised when ``truths`` are given.
     The rest as for :func:`fit_recorded`. Raises :class:`LogError`."""
+    _check_settings(iterations, strength, jobs)  # before the drives' replay, not after it
     buses = list(buses) if buses else [None] * len(logs)
     if len(buses) != len(logs):
         raise LogError(f"give one bus table per log or none: {len(logs)} logs, {len(buses)} bus tables")
@@ -361,12 +362,7 @@ def fit_recorded(steps: dict, config: Config, supervised: bool, iterations: int 
     ``jobs`` workers (the extra ``roadbn[ray]``). ``progress(iteration, log-likelihood)`` is called after
     each E-step. EM stops after ``iterations`` or once an iteration raises the log-posterior by less than
     ``tol`` of its size."""
-    if not (isinstance(iterations, int) and iterations >= 1):
-        raise LogError(f"--iterations must be at least 1, got {iterations!r}")
-    if not (isinstance(strength, (int, float)) and 0 < strength < math.inf):
-        raise LogError(f"--prior-strength must be a positive number of pseudo-readings, got {strength!r}")
-    if not (isinstance(jobs, int) and jobs >= 1):
-        raise LogError(f"--jobs must be at least 1, got {jobs!r}")
+    _check_settings(iterations, strength, jobs)
     searched = _searched(config, rates, steps)
     start = current = config
     centre = _model(start, supervised)
@@ -400,6 +396,15 @@ def fit_recorded(steps: dict, config: Config, supervised: bool, iterations: int 
         drives.close()
     return FitResult(current, history, posterior, behind, _moved(start, current, searched), len(steps),
                      counts.readings, supervised, searched)
+
+
+def _check_settings(iterations, strength, jobs) -> None:
+    if not (isinstance(iterations, int) and iterations >= 1):
+        raise LogError(f"--iterations must be at least 1, got {iterations!r}")
+    if not (isinstance(strength, (int, float)) and 0 < strength < math.inf):
+        raise LogError(f"--prior-strength must be a positive number of pseudo-readings, got {strength!r}")
+    if not (isinstance(jobs, int) and jobs >= 1):
+        raise LogError(f"--jobs must be at least 1, got {jobs!r}")
 
 
 def _search(drives: _Drives, cfg: Config, step: dict, start: dict) -> Config:
