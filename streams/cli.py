@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from .files import (PENDING_SIGNAL, Interrupted, OutputError, OutputPathError, atomic_file, check_output,
-                    write_table, write_table_atomic)
+                    raise_if_interrupted, write_table, write_table_atomic)
 from .plots import MissingExtra
 
 if TYPE_CHECKING:
@@ -34,7 +34,7 @@ def _raise_interrupted(signum, frame):
     (numba's compiler calls back into Python) is printed and dropped there: the signal is also noted,
     and the replay loops raise it at their next batch (``files.raise_if_interrupted``)."""
     PENDING_SIGNAL[:] = [signum]
-    raise KeyboardInterrupt if signum == signal.SIGINT else Interrupted(signum)
+    raise_if_interrupted()
 
 
 class UsageError(Exception):

@@ -102,13 +102,13 @@ NOT_FITTED = (
 IDENTIFIABILITY = (
     "Without a reference, a table entry is only as well determined as the other sensors and the road's "
     "persistence make the hidden state: the acoustic sensors cannot tell asphalt from concrete (Table 6 has "
-    "one row for both), so camera confusions between those two pavements are held mostly by the prior; "
-    "rows of states the drives never visit (snow in summer) keep the starting table. The fit never "
-    "relabels states: the prior anchors their meaning. Of the rates, the segment length, the weather's "
-    "length and the acoustic latency are well determined with or without a reference (half an hour of "
-    "driving puts them within about 15 %); the weather's time constant and length only apart when the "
-    "speed varies (h = dt / tau + ds / length); the camera mode's dwell times weakly (they trade against "
-    "the degraded matrix: half an hour with 16 degraded episodes puts them within a factor of 2). The "
+    "one row for both), so camera confusions between those two pavements rest on the camera and the "
+    "road's persistence alone; rows of states the drives never visit (snow in summer) keep the starting "
+    "table. The fit never relabels states: the prior anchors their meaning. Of the rates, the segment "
+    "length, the weather's length and the acoustic latency are well determined with or without a "
+    "reference (16 km of labelled driving puts them within 20 %, the latency within 30 %); the weather's "
+    "time constant and length only apart when the speed varies (h = dt / tau + ds / length); the camera "
+    "mode's dwell times weakly (they trade against the degraded matrix). The "
     "precipitation node is the model's only way for the road weather's target to change within seconds: "
     "on drives whose wetness changes by place rather than by rain spells the fit shortens its dwell to "
     "tens of seconds, and it then stands for wet stretches, not for rain.")
@@ -213,18 +213,11 @@ class _Drives:
         self.steps, self.supervised = steps, supervised
         self.pool = self.ray = None
         if engine == "ray":
-            try:
-                import ray
-            except ImportError:
-                from .plots import MissingExtra
+            from .fleet import start_ray
 
-                raise MissingExtra("--engine ray needs Ray: pip install 'roadbn[ray]'") from None
-            self.started = not ray.is_initialized()
-            if self.started:
-                ray.init(address=address, num_cpus=None if address else jobs, include_dashboard=False,
-                         log_to_driver=False, logging_level="ERROR")
-            self.ray, self.task = ray, ray.remote(_on_ray)
-            self.refs = [ray.put(events) for events in steps.values()]
+            self.ray, self.started = start_ray(address, jobs)
+            self.task = self.ray.remote(_on_ray)
+            self.refs = [self.ray.put(events) for events in steps.values()]
         elif engine != "local":
             raise LogError(f"--engine must be 'local' or 'ray', got {engine!r}")
         elif jobs > 1 and len(steps) > 1:

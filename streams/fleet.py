@@ -299,7 +299,8 @@ def _settings_of(out: Path, schema: pa.Schema) -> None:
             if not have.equals(want) or any(meta.get(k) != schema.metadata[k]
                                             for k in (b"roadbn.config", b"roadbn.smooth")):
                 raise LogError(f"{out}: its drives were computed with another configuration, other columns or "
-                               f"other smoothing ({folder.name}); resume with the same settings, or replay into another folder")
+                               f"other smoothing ({folder.name}); resume with the same settings, or replay into another "
+                               "folder")
             return
 
 
@@ -424,10 +425,10 @@ def _ray_unit(unit: Unit, bus_pieces: list, out: str, settings: dict) -> list:
     return run_unit(unit, bus_pieces, out)
 
 
-def _on_ray(todo: list, bus_for, out: str, settings: dict, jobs: int, address, tally) -> None:
-    """The units as Ray tasks: on the cluster at ``address`` (its workers must see the inputs and ``out``,
-    a shared folder), or on a local cluster of ``jobs`` workers started (and stopped) here. A failed task
-    cancels the rest and raises its own error."""
+def start_ray(address, jobs: int):
+    """Ray, connected: to the cluster already running in this process, to the one at ``address``, or to
+    a local one of ``jobs`` workers started here. Returns (the ray module, whether this call started it:
+    the caller then shuts it down)."""
     try:
         import ray
     except ImportError:
@@ -438,6 +439,14 @@ def _on_ray(todo: list, bus_for, out: str, settings: dict, jobs: int, address, t
     if started:
         ray.init(address=address, num_cpus=None if address else jobs, include_dashboard=False,
                  log_to_driver=False, logging_level="ERROR")
+    return ray, started
+
+
+def _on_ray(todo: list, bus_for, out: str, settings: dict, jobs: int, address, tally) -> None:
+    """The units as Ray tasks: on the cluster at ``address`` (its workers must see the inputs and ``out``,
+    a shared folder), or on a local cluster of ``jobs`` workers started (and stopped) here. A failed task
+    cancels the rest and raises its own error."""
+    ray, started = start_ray(address, jobs)
     try:
         task = ray.remote(_ray_unit)
         shared = ray.put(settings)
