@@ -57,7 +57,11 @@ def render_readme(doc: dict) -> str:
             f"Model: {d['model']}. Stream: {d['stream']} (camera 15 Hz, both acoustic sensors 10 Hz, "
             "air temperature 1 Hz, friction observer 50 Hz a fifth of the time, speed 50 Hz).",
             f"Per event: state size N = {a['state_size']}, about {a['per_event']:,} multiply-adds "
-            f"(transitions {a['predict']:,}, update {a['update']:,}, marginals {a['marginals']:,}).",
+            f"(transitions {a['predict']:,}, update {a['update']:,}, marginals {a['marginals']:,}) in "
+            f"{a['sweeps_per_event']:.2f} sweeps over the state (each transition applied, the update, the "
+            "marginals). The ticked chains (" + ", ".join(v for v, sh in a["share"].items() if sh < 0.5)
+            + ") do work at a tick only, a share of "
+            + ", ".join(f"{sh:.3f}" for sh in a["share"].values() if sh < 0.5) + " of the events.",
             "",
             "| filter | median µs/event | p99 µs | ratio to roadbn | max abs diff to roadbn |",
             "|---|---:|---:|---:|---:|",
@@ -71,12 +75,10 @@ def render_readme(doc: dict) -> str:
                   f"of events after {d['results']['roadbn batch kernel']['events_before_timing']:,} "
                   "events of the same stream; the dense filter's is per event.",
                   "",
-                  f"Why: every event applies {len(a['per_transition'])} transitions, each a pass over the "
-                  f"whole state, then the update and the marginals; that is the {a['per_event']:,} "
-                  f"multiply-adds above, done at {a['per_event'] / (k * 1e3):.1f} multiply-adds per ns. "
-                  "The passes over axes with short contiguous runs (the last axes of the layout) "
-                  "vectorise poorly, and the general chain's matrix exponential is recomputed at every "
-                  "event.", ""]
+                  f"Why: an event applies its transitions, each a pass over the whole state, then the "
+                  f"update and the marginals; that is the {a['per_event']:,} multiply-adds above, done at "
+                  f"{a['per_event'] / (k * 1e3):.1f} multiply-adds per ns. The passes over axes with short "
+                  "contiguous runs (the last axes of the layout) vectorise poorly.", ""]
         mr = d.get("machine_rate")
         if mr:
             limit = a["per_event"] / mr["multiply_adds_per_ns"] / 1e3
@@ -86,9 +88,12 @@ def render_readme(doc: dict) -> str:
                       f"the kernel takes {k / limit:.1f}x that.", ""]
         bd = d.get("breakdown_us")
         if bd:
-            lines += ["Where a step's time goes (each part alone, repeated on a 10 ms, 0.15 m step):", "",
-                      "| part | µs |", "|---|---:|"] + [f"| {name} | {us:.2f} |" for name, us in bd.items()] + [
-                      f"| sum | {sum(bd.values()):.2f} |", ""]
+            lines += ["Where an event's time goes (each part alone, repeated on a 10 ms, 0.15 m step that passes "
+                      "a tick; per event: times the share of the stream's events that do it):", "",
+                      "| part | µs when done | share of events | µs per event |", "|---|---:|---:|---:|"] + [
+                      f"| {name} | {r['us']:.2f} | {r['share']:.3f} | {r['us'] * r['share']:.2f} |"
+                      for name, r in bd.items()] + [
+                      f"| sum | | | {sum(r['us'] * r['share'] for r in bd.values()):.2f} |", ""]
         var = d.get("variants")
         if var:
             lines += ["### Model variants and the smoother", "",
@@ -108,7 +113,8 @@ def render_readme(doc: dict) -> str:
         g = d.get("grid_peers")
         if g:
             lines += ["### Peers on the flattened joint", "",
-                      f"Stream: {g['stream']} (same sensor mix; the N x N transition is one matrix, and "
+                      f"Stream: {g['stream']} (same sensor mix, on the road model with continuous clocks, "
+                      "`slow_tick = 0`, so that the N x N transition is one matrix; "
                       "every reading's likelihood over the N states is computed once, outside the timing, "
                       "for all). Peers compute the filtered joint; the differences are over every "
                       "persistent variable's marginal at every event.", "",

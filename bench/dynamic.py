@@ -25,16 +25,35 @@ from .dynamic_peers import run_peers
 from .streams_mix import event_arrays
 
 
-def multiply_adds(model) -> dict:
+def shares(model, times, odometer) -> dict:
+    """The share of a stream's events at which each transition does work: every step that moves on,
+    and for a ticked transition only the steps that pass one of its ticks."""
+    moved = np.concatenate([[False], (np.diff(times) > 0) | (np.diff(odometer) > 0)])
+    out = {}
+    for v in model.order:
+        tick = model.transitions[v].tick
+        if tick > 0:
+            ticks = np.floor(times / tick)
+            out[v] = float(np.mean(np.concatenate([[False], np.diff(ticks) > 0])))
+        else:
+            out[v] = float(np.mean(moved))
+    return out
+
+
+def multiply_adds(model, share: dict) -> dict:
+    """Multiply-adds per event, each transition's weighted by its ``share`` of the events, and the
+    sweeps over the state per event (each transition applied, the update, the marginals)."""
     c = model.compiled
     n = model.size
     ops = {}
     for op in range(c.mi[K.I_NOPS]):
         r = c.mi[K.I_OPS] + op * K.OP_W
-        ops[model.order[op]] = 3 * n if c.mi[r] == K.OP_RELAX else int(c.mi[r + 1]) * n  # a chain: K per entry
+        v = model.order[op]
+        per_step = 3 * n if c.mi[r] == K.OP_RELAX else int(c.mi[r + 1]) * n  # a chain: K per entry
+        ops[v] = round(per_step * share[v])
     predict = sum(ops.values())
     return {"state_size": n, "predict": predict, "per_transition": ops, "update": 2 * n, "marginals": n,
-            "per_event": predict + 3 * n}
+            "per_event": predict + 3 * n, "sweeps_per_event": sum(share.values()) + 2.0, "share": share}
 
 
 @jit
@@ -59,38 +78,43 @@ def machine_rate(n: int, reps: int = 20000) -> dict:
 
 @jit
 def _one_part(mi, mf, state, work, kmat, part, dt, ds, reps):
-    """``reps`` times one part of a step: transition ``part`` (>= 0), the update (-1), the marginals (-2)."""
+    """``reps`` times one part of a step: transition ``part`` (>= 0), the update (-1), the marginals (-2).
+
+    A transition's steps pass the tick at t = 1 s, so that a ticked one does its work (with the kernel of
+    one tick, cached, as on a stream); the others' steps differ by 1e-9 each time, so that a chain's
+    kernels are recomputed, as on an asynchronous stream."""
     b0 = mi[K.I_BELIEF]
     p = state[b0:b0 + mi[K.I_N]]
     out = np.empty(mi[K.I_NOUT])
     soft = np.zeros(1)
     for rep in range(reps):
         if part >= 0:
-            f = 1.0 + (rep % 2) * 1e-9  # a new step each time: a chain's kernels are recomputed
-            K.transition(mi, mf, part, p, dt * f, ds * f, work, kmat)
+            f = 1.0 + (rep % 2) * 1e-9
+            K.transition(mi, mf, part, p, 1.0 - 0.5 * dt * f, 1.0 + 0.5 * dt * f, ds * f, work, kmat)
         elif part == -1:
             K.update(mi, mf, state, 0, 0, soft, 1.0 + rep * dt, work)
         else:
             K.marginals(mi, mf, state, out, work)
 
 
-def breakdown(model, reps: int = 20000) -> dict:
-    """Time of each part of one step (µs, best of 5 runs of ``reps``): each transition, update, marginals."""
+def breakdown(model, share: dict, reps: int = 20000) -> dict:
+    """Time of each part of one step (µs, best of 5 runs of ``reps``): each transition, update, marginals,
+    with the share of events that do it (``shares``)."""
     c = model.compiled
     f = model.filter()
     f.step(0.0, 0.0, "camera", 0)
     work, kmat, _ = c.buffers()
-    parts = {f"transition {v}": i for i, v in enumerate(model.order)}
-    parts.update({"update (camera)": -1, "marginals": -2})
+    parts = {f"transition {v}": (i, share[v]) for i, v in enumerate(model.order)}
+    parts.update({"update (camera)": (-1, 1.0), "marginals": (-2, 1.0)})
     out = {}
-    for name, part in parts.items():
+    for name, (part, part_share) in parts.items():
         _one_part(c.mi, c.mf, f.state, work, kmat, part, 0.01, 0.15, 10)
         best = np.inf
         for _ in range(5):
             t0 = time.perf_counter_ns()
             _one_part(c.mi, c.mf, f.state, work, kmat, part, 0.01, 0.15, reps)
             best = min(best, (time.perf_counter_ns() - t0) / reps / 1e3)
-        out[name] = best
+        out[name] = {"us": best, "share": part_share}
     return out
 
 
@@ -197,7 +221,8 @@ def run(quick: bool) -> dict:
         got = fast.marginals()
         worst = max(worst, max(float(np.abs(got[k] - want[k]).max()) for k in want))
     dense_stats = summarise(dense_ns)
-    arithmetic = multiply_adds(model)
+    share = shares(model, t, s)
+    arithmetic = multiply_adds(model, share)
     return {
         "model": repr(model),
         "stream": f"{len(t)} events over {duration:.0f} s, reused with shifted times",
@@ -210,8 +235,8 @@ def run(quick: bool) -> dict:
         },
         "target_us": 3.0,
         "machine_rate": machine_rate(model.size),
-        "breakdown_us": breakdown(model, 2000 if quick else 20000),
-        "grid_peers": run_peers(model, 100 if quick else 500),
+        "breakdown_us": breakdown(model, share, 2000 if quick else 20000),
+        "grid_peers": run_peers(dbn.road_model(slow_tick=0.0), 100 if quick else 500),
         "unrolled": unrolled_engines(quick),
         "variants": variants(quick),
     }

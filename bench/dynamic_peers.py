@@ -14,7 +14,10 @@ once, outside the timing, and handed to each peer:
   flattened joint as a homogeneous HMM with per-step likelihoods.
 
 roadbn's batch kernel runs the same stream from the same readings; every
-peer's filtered marginals are compared with roadbn's.
+peer's filtered marginals are compared with roadbn's. The model is the road
+model with continuous clocks (``slow_tick = 0``): with ticks, the transition of
+a step that crosses a tick is another matrix, which a homogeneous HMM cannot
+hold.
 """
 from __future__ import annotations
 

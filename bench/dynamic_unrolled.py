@@ -96,7 +96,7 @@ def run_unrolled(slice_counts=(4, 8, 16, 32)) -> dict:
         import pyagrum as gum
     except ImportError as err:
         return {"pyAgrum LazyPropagation (unrolled)": {"missing": f"not installed ({err})"}}
-    model = dbn.road_model()
+    model = dbn.road_model(slow_tick=0.0)  # one kernel per slice: continuous clocks
     events = max(slice_counts)
     times, odo, channels, values = grid_stream(model, events)
     lik = likelihoods(model, times, odo, channels, values)
@@ -182,7 +182,7 @@ def run_pgmpy(slice_counts=(2, 4, 8)) -> dict:
         from pgmpy.inference import DBNInference
     except ImportError as err:
         return {"pgmpy DBNInference": {"missing": f"not installed ({err})"}}
-    model = dbn.road_model(tempering=False)
+    model = dbn.road_model(tempering=False, slow_tick=0.0)  # the same CPDs in every slice: continuous clocks
     events = max(slice_counts)
     times, odo, channels, values = grid_stream(model, events)
     index = model.compiled.channel_index

@@ -24,8 +24,9 @@ HEADER = 14
 # then for a relaxation: tab_off (C, n_cfg x k), full_off (C laid out like the state), -,
 # rate_off (1/tau, 1/L); for a chain: kmat_row (its cached kernels: a row holding the clock
 # value they are for, then n_cfg k x k matrices), gen_off (n_cfg generators), clock (0 time,
-# 1 distance), per_outer (1: cfg_off is indexed by the outer index alone)
-OP_W = 10
+# 1 distance), per_outer (1: cfg_off is indexed by the outer index alone); last, tick_off (its
+# tick in seconds, 0 for a continuous clock)
+OP_W = 11
 OP_RELAX, OP_CHAIN = 0, 1
 # channel rows: k_obs, n_rows (of its table), code_off (its rows' code at each state entry),
 # tab_off, via (the transient it hangs on, or -1), f_off (outlier, decorrelation time,
@@ -343,22 +344,40 @@ def apply_chain(mi, r, p, work, kmat):
 
 
 @jit
-def transition(mi, mf, op, p, dt, ds, work, kmat):
-    """Apply transition ``op`` for (dt, ds) to the belief ``p`` in place."""
+def op_time(mi, mf, r, t0, t1):
+    """The time that transition row ``r`` moves over from ``t0`` to ``t1``: all of it, or on a ticked
+    clock the ticks passed (``dbn.transitions.ticked``)."""
+    tick = mf[mi[r + 10]]
+    if tick > 0.0:
+        return tick * (np.floor(t1 / tick) - np.floor(t0 / tick))
+    return t1 - t0
+
+
+@jit
+def op_hazard(mi, mf, r, t0, t1, ds):
+    """A relaxation's hazard over the step: its time's over tau plus ds over its length."""
+    rate = mi[r + 9]
+    h = 0.0
+    dt = op_time(mi, mf, r, t0, t1)
+    if dt > 0.0:
+        h += dt * mf[rate]
+    if ds > 0.0:
+        h += ds * mf[rate + 1]
+    return h
+
+
+@jit
+def transition(mi, mf, op, p, t0, t1, ds, work, kmat):
+    """Apply transition ``op`` for the step from time ``t0`` to ``t1`` over ``ds`` metres to ``p`` in place."""
     r = mi[I_OPS] + op * OP_W
     if mi[r] == OP_RELAX:
-        rate = mi[r + 9]
-        h = 0.0
-        if dt > 0.0:
-            h += dt * mf[rate]
-        if ds > 0.0:
-            h += ds * mf[rate + 1]
+        h = op_hazard(mi, mf, r, t0, t1, ds)
         if h == 0.0:
             return
         relax(p, mi[r + 2], mi[r + 1], mi[r + 3], math.exp(-h), -math.expm1(-h), mf, mi[r + 6], mi[r + 4], mi,
               mi[r + 5], mi[r + 7], work)
         return
-    tt = dt if mi[r + 8] == 0 else ds
+    tt = op_time(mi, mf, r, t0, t1) if mi[r + 8] == 0 else ds
     if tt <= 0.0:
         return
     chain_kernels(mi, mf, r, tt, kmat)
@@ -366,10 +385,11 @@ def transition(mi, mf, op, p, dt, ds, work, kmat):
 
 
 @jit
-def predict(mi, mf, p, dt, ds, work, kmat):
-    """Apply every transition for (dt, ds) to the belief ``p`` in place, in topological order."""
+def predict(mi, mf, p, t0, t1, ds, work, kmat):
+    """Apply every transition for the step from ``t0`` to ``t1`` over ``ds`` to ``p`` in place, in
+    topological order."""
     for op in range(mi[I_NOPS]):
-        transition(mi, mf, op, p, dt, ds, work, kmat)
+        transition(mi, mf, op, p, t0, t1, ds, work, kmat)
 
 
 @jit
@@ -632,7 +652,7 @@ def step(mi, mf, state, t, s, c, obs, soft, work, kmat, scratch):
         for j in range(state.shape[0]):
             scratch[j] = state[j]
     if dt > 0.0 or ds > 0.0:
-        predict(mi, mf, state[b0:b0 + n], dt, ds, work, kmat)
+        predict(mi, mf, state[b0:b0 + n], state[S_T], t, ds, work, kmat)
         state[S_T] = t
         state[S_S] = s
         for j in range(mi[I_LCUR], b0):

@@ -14,7 +14,8 @@ import math
 import numpy as np
 
 from ._filter_kernels import (CH_W, FLOOR, I_BELIEF, I_CH, I_LCUR, I_N, I_NOPS, I_OPS, OK, OP_RELAX, OP_W, REJECT_ZERO,
-                              S_LOGEV, S_S, S_STARTED, S_T, apply_matrix, chain_kernels, marginals, step, update)
+                              S_LOGEV, S_S, S_STARTED, S_T, apply_matrix, chain_kernels, marginals, op_hazard, op_time,
+                              step, update)
 from ._numba import jit
 
 
@@ -70,23 +71,19 @@ def apply_chain_t(mi, r, p, work, kmat):
 
 
 @jit
-def predict_t(mi, mf, p, dt, ds, work, kmat):
-    """``p <- K p`` for the transition over (dt, ds): every variable's kernel transposed, in reverse order."""
+def predict_t(mi, mf, p, t0, t1, ds, work, kmat):
+    """``p <- K p`` for the transition from ``t0`` to ``t1`` over ``ds``: every variable's kernel
+    transposed, in reverse order."""
     for op in range(mi[I_NOPS] - 1, -1, -1):
         r = mi[I_OPS] + op * OP_W
         if mi[r] == OP_RELAX:
-            rate = mi[r + 9]
-            h = 0.0
-            if dt > 0.0:
-                h += dt * mf[rate]
-            if ds > 0.0:
-                h += ds * mf[rate + 1]
+            h = op_hazard(mi, mf, r, t0, t1, ds)
             if h == 0.0:
                 continue
             relax_t(p, mi[r + 2], mi[r + 1], mi[r + 3], math.exp(-h), -math.expm1(-h), mf, mi[r + 6], mi[r + 4],
                     mi[r + 7], work)
             continue
-        tt = dt if mi[r + 8] == 0 else ds
+        tt = op_time(mi, mf, r, t0, t1) if mi[r + 8] == 0 else ds
         if tt <= 0.0:
             continue
         chain_kernels(mi, mf, r, tt, kmat)
@@ -165,6 +162,7 @@ def smooth_span(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, 
                     rp[codes[j]] += g[j]
         # the backward message through event e: its reading's factor, then the transposed transition
         temp[:b0] = aux[e - lo]
+        t0 = temp[S_T]
         dt = 0.0
         ds = 0.0
         if temp[S_STARTED] == 0.0:
@@ -190,4 +188,4 @@ def smooth_span(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, 
             for j in range(n):
                 beta[j] = g[j]
         if dt > 0.0 or ds > 0.0:
-            predict_t(mi, mf, beta, dt, ds, work, kmat)
+            predict_t(mi, mf, beta, t0, times[e], ds, work, kmat)

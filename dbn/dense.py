@@ -54,7 +54,7 @@ class DenseFilter:
             self.t, self.s = t, s
         dt, ds = t - self.t, s - self.s
         if dt > 0 or ds > 0:
-            self.p = self.p @ m.dense_transition(dt, ds)
+            self.p = self.p @ m.dense_transition(dt, ds, (self.t, t))
             self.t, self.s = t, s
             for v in self.slice_lik:
                 self.slice_lik[v] = np.ones_like(self.slice_lik[v])
@@ -118,11 +118,12 @@ def dense_smooth(model, events: Sequence[tuple]) -> list[dict[str, np.ndarray]]:
     f = DenseFilter(model)
     alphas, factors, moves, slices, liks = [], [], [], [], []
     for t, s, channel, value, scores in events:
-        dt, ds = (0.0, 0.0) if f.t is None else (t - f.t, s - f.s)
+        t0 = f.t
+        dt, ds = (0.0, 0.0) if t0 is None else (t - t0, s - f.s)
         if not liks or dt > 0 or ds > 0:
             liks.append(None)
         f.step(t, s, channel, value, scores)
-        moves.append(model.dense_transition(dt, ds) if dt > 0 or ds > 0 else None)
+        moves.append(model.dense_transition(dt, ds, (t0, t)) if dt > 0 or ds > 0 else None)
         factors.append(f.factor)
         alphas.append(f.p.copy())
         slices.append(len(liks) - 1)

@@ -31,7 +31,7 @@ from . import _filter_kernels as K
 from . import _smoother_kernels as S
 from .inference import expand
 from .network import BayesNet
-from .transitions import CTMC, BirthDeath, Relaxation
+from .transitions import CTMC, BirthDeath, Relaxation, ticked
 
 
 @dataclass(frozen=True)
@@ -207,9 +207,24 @@ class DynamicNetwork:
             joint = joint * expand(cpt.table, axes, len(self.shape))
         return joint.ravel()
 
-    def transition_tensor(self, var: str, dt: float, ds: float) -> np.ndarray:
-        """K[parents..., x_old, x_new] of one persistent variable (scipy's expm for a CTMC)."""
+    @property
+    def ticked(self) -> tuple[str, ...]:
+        """The persistent variables whose transitions tick (:mod:`dbn.transitions`)."""
+        return tuple(v for v in self.order if self.transitions[v].tick > 0)
+
+    def _elapsed(self, var: str, dt: float, at: tuple[float, float] | None) -> float:
+        tick = self.transitions[var].tick
+        if tick == 0.0 or dt == 0.0:
+            return dt
+        if at is None:
+            raise ValueError(f"{var} ticks every {tick} s: give the step's times as at=(t0, t1)")
+        return ticked(tick, *at)
+
+    def transition_tensor(self, var: str, dt: float, ds: float, at: tuple[float, float] | None = None) -> np.ndarray:
+        """K[parents..., x_old, x_new] of one persistent variable (scipy's expm for a CTMC) over ``dt``
+        seconds and ``ds`` metres; a ticked variable's needs the step's times ``at = (t0, t1)``."""
         tr = self.transitions[var]
+        dt = self._elapsed(var, dt, at)
         if isinstance(tr, CTMC):
             return tr.matrix(dt, ds)
         table = self.slice.cpts[var].table
@@ -219,8 +234,9 @@ class DynamicNetwork:
             out[cfg] = tr.matrix(dt, ds, table[cfg])
         return out
 
-    def dense_transition(self, dt: float, ds: float = 0.0) -> np.ndarray:
-        """The N x N transition, ``p_new = p_old @ K``, from each variable's kernel in turn."""
+    def dense_transition(self, dt: float, ds: float = 0.0, at: tuple[float, float] | None = None) -> np.ndarray:
+        """The N x N transition, ``p_new = p_old @ K``, from each variable's kernel in turn (``at``: the
+        step's times, which a model with ticked variables needs)."""
         letters = [chr(ord("a") + i) for i in range(len(self.shape))]
         m = np.eye(self.size).reshape((self.size,) + self.shape)
         for v in self.order:
@@ -230,7 +246,7 @@ class DynamicNetwork:
             src = "Y" + "".join(letters)
             ker = "".join(letters[self.axis[p]] for p in parents) + letters[a] + new
             dst = "Y" + "".join(new if i == a else l for i, l in enumerate(letters))
-            m = np.einsum(f"{src},{ker}->{dst}", m, self.transition_tensor(v, dt, ds))
+            m = np.einsum(f"{src},{ker}->{dst}", m, self.transition_tensor(v, dt, ds, at))
         return m.reshape(self.size, self.size)
 
     def dense_likelihood(self, channel: str, value: str | int | None = None,
@@ -297,9 +313,10 @@ class DynamicNetwork:
                         a = self.axis[v]
                         tr = self.transitions[v]
                         target = net.cpts[v].table[tuple(state[self.axis[p.name]] for p in net.cpts[v].parents)]
+                        tdt = ticked(tr.tick, last_t, times[e])
                         if isinstance(tr, (CTMC, BirthDeath)):  # the chain's own jumps over the elapsed clock
                             q = tr.generator if isinstance(tr, CTMC) else tr.generator(target)
-                            left = dt if tr.clock == "time" else ds
+                            left = tdt if tr.clock == "time" else ds
                             x = state[a]
                             while -q[x, x] > 0:
                                 left -= rng.exponential(-1.0 / q[x, x])
@@ -308,7 +325,7 @@ class DynamicNetwork:
                                 rates = np.where(np.arange(len(q)) == x, 0.0, q[x])
                                 x = draw(rates)
                             state[a] = x
-                        elif rng.random() >= math.exp(-tr.hazard(dt, ds)):  # redrawn from the slice CPT
+                        elif rng.random() >= math.exp(-tr.hazard(tdt, ds)):  # redrawn from the slice CPT
                             state[a] = min(draw(target), len(target) - 1)
                 transient = {}
                 last_t, last_s = times[e], odometer[e]
@@ -392,6 +409,7 @@ class Compiled:
             tr = model.transitions[v]
             row = [0] * K.OP_W
             row[1:4] = [k, outer, inner]
+            row[10] = put_f([tr.tick])
             if isinstance(tr, Relaxation):
                 cpt = model.slice.cpts[v]
                 table = cpt.table.reshape(-1, k)

@@ -29,7 +29,9 @@ Transitions (defaults and their reasoning in ``data/road_model.json``): R is a
 chain in distance with uniform jumps; P and S_T are chains in time with
 uniform stationary laws (S_T steps between neighbouring classes only); T is a
 birth-death chain given S_T whose stationary law is Table 2, so it too moves
-between neighbouring classes only; W and W_RCS relax toward their slice CPTs
+between neighbouring classes only (the three on a ticked clock, ``slow_tick``:
+their time advances in steps of half a second, see :data:`TICK_MOVE`); W and
+W_RCS relax toward their slice CPTs
 (Table 3, and W itself); mu_rank relaxes toward uniform; mu_max is
 transient, drawn from Table 4 given (R, W) (and the rank) at every slice, as
 in the paper's slice.
@@ -63,6 +65,13 @@ DEFAULT_OUTLIER, DEFAULT_DECORRELATION, DEFAULT_DECORRELATION_LENGTH = (
 CHANNEL_NODES = {"camera": "S_C", "rcs_left": "S_RCS1", "rcs_right": "S_RCS2",
                  "air_temperature": "S_T", "friction_observer": "S_FO"}
 
+
+#: Parameters of :data:`DEFAULTS` that 0 switches off instead of being a rate.
+MAY_BE_ZERO = tuple(k for k, v in _DOC["parameters"].items() if v.get("min") == 0.0)
+#: A chain on the time clock ticks (every ``slow_tick`` seconds, see :mod:`dbn.transitions`) when its
+#: fastest rate of leaving a state times the tick is at most this: one tick then moves at most 0.1 %
+#: of its probability, which is how far the ticked model's prediction can be from the continuous one's.
+TICK_MOVE = 1e-3
 
 #: States of the friction rank ``mu_rank`` (``persistent_friction``): equal parts of Table 4's rows.
 FRICTION_RANKS = 8
@@ -139,8 +148,14 @@ def road_model(rcs_lag: bool = True, camera_mode: bool = True, tempering: bool =
         raise ValueError(f"unknown road-model parameters {sorted(unknown)}; they are {sorted(DEFAULTS)}")
     par = {**DEFAULTS, **{k: float(v) for k, v in params.items()}}
     for k, v in par.items():
-        if not v > 0:
+        if k in MAY_BE_ZERO:
+            if not 0.0 <= v < math.inf:
+                raise ValueError(f"road-model parameter {k} must be >= 0 and finite (0 switches it off), got {v!r}")
+        elif not v > 0:
             raise ValueError(f"road-model parameter {k} must be > 0 (seconds or metres), got {v!r}")
+
+    def tick(exit_rate: float) -> float:
+        return par["slow_tick"] if exit_rate * par["slow_tick"] <= TICK_MOVE else 0.0
     outliers = _per_channel(outlier, DEFAULT_OUTLIER, "outlier")
     decor = _per_channel(decorrelation, DEFAULT_DECORRELATION, "decorrelation")
     decor_s = _per_channel(decorrelation_length, DEFAULT_DECORRELATION_LENGTH, "decorrelation_length")
@@ -156,9 +171,9 @@ def road_model(rcs_lag: bool = True, camera_mode: bool = True, tempering: bool =
             cpts[n] = CPT(old.variable, (w_rcs, v["R"]), old.table, source=old.source + "; on W_RCS, not W")
     transitions = {
         "R": CTMC.uniform_jumps(3, par["segment_length"], clock="distance"),
-        "P": CTMC.uniform_jumps(2, par["precipitation_dwell"]),
-        "S_T": CTMC.birth_death(4, par["air_class_dwell"]),
-        "T": BirthDeath(tau=par["pavement_tau"]),
+        "P": CTMC.uniform_jumps(2, par["precipitation_dwell"], tick=tick(1.0 / par["precipitation_dwell"])),
+        "S_T": CTMC.birth_death(4, par["air_class_dwell"], tick=tick(2.0 / par["air_class_dwell"])),
+        "T": BirthDeath(tau=par["pavement_tau"], tick=tick(2.0 / par["pavement_tau"])),
         "W": Relaxation(tau=par["weather_tau"], length=par["weather_length"]),
     }
     if rcs_lag:

@@ -17,6 +17,14 @@ and distance ``ds >= 0`` (metres) takes one of three forms:
   quantity that changes continuously, such as a temperature class.
 
 All are exact for any ``dt, ds >= 0``; ``K(0, 0)`` is the identity.
+
+A transition on a time clock may *tick* (``tick`` seconds, 0 for a continuous
+clock): its time then advances in whole ticks, at the multiples of ``tick``
+since time 0, so that a step from ``t0`` to ``t1`` moves it over
+``ticked(tick, t0, t1)`` seconds (:func:`ticked`); between two ticks it does
+not move. That is for variables that change over minutes: they need no work at
+the events between their ticks, and the ticked clock never lags the true one
+by a whole tick.
 """
 from __future__ import annotations
 
@@ -29,6 +37,23 @@ import numpy as np
 GENERATOR_TOL = 1e-9
 
 
+def ticked(tick: float, t0: float, t1: float) -> float:
+    """The time a clock of ``tick`` seconds advances from ``t0`` to ``t1``: ``t1 - t0`` for a continuous
+    clock (``tick = 0``), else ``tick`` times the multiples of ``tick`` passed (the compiled kernels'
+    own expression, in the same floating-point operations)."""
+    if tick == 0.0:
+        return t1 - t0
+    return float(tick * (np.floor(np.float64(t1) / tick) - np.floor(np.float64(t0) / tick)))
+
+
+def _check_tick(tick, clock: str = "time") -> None:
+    if not (isinstance(tick, (int, float)) and 0.0 <= tick < math.inf):
+        raise ValueError(f"a transition's tick must be a number of seconds >= 0 (0: a continuous clock), "
+                         f"got {tick!r}")
+    if tick > 0 and clock != "time":
+        raise ValueError("only a transition on the time clock can tick; this one runs on distance")
+
+
 @dataclass(frozen=True, eq=False)
 class CTMC:
     """A continuous-time Markov chain: rates per second (``clock='time'``) or per metre."""
@@ -36,6 +61,7 @@ class CTMC:
     generator: np.ndarray
     clock: str = "time"
     source: str = ""
+    tick: float = 0.0
 
     def __post_init__(self):
         q = np.array(self.generator, dtype=np.float64)
@@ -53,6 +79,7 @@ class CTMC:
             raise ValueError(f"each row of a generator must sum to 0; row {i} sums to {sums[i]!r}")
         if self.clock not in ("time", "distance"):
             raise ValueError(f"a CTMC's clock is 'time' or 'distance', not {self.clock!r}")
+        _check_tick(self.tick, self.clock)
         q.setflags(write=False)
         object.__setattr__(self, "generator", q)
         object.__setattr__(self, "_relaxation", _relaxation_form(q))
@@ -76,28 +103,31 @@ class CTMC:
         return np.linalg.lstsq(a, b, rcond=None)[0]
 
     @staticmethod
-    def uniform_jumps(k: int, mean_dwell: float, clock: str = "time", source: str = "") -> "CTMC":
+    def uniform_jumps(k: int, mean_dwell: float, clock: str = "time", source: str = "",
+                      tick: float = 0.0) -> "CTMC":
         """Leave the current state at rate 1/mean_dwell, to any other state alike (stationary uniform)."""
         rate = 1.0 / mean_dwell
         q = np.full((k, k), rate / (k - 1))
         np.fill_diagonal(q, -rate)
-        return CTMC(q, clock, source)
+        return CTMC(q, clock, source, tick)
 
     @staticmethod
-    def birth_death(k: int, mean_dwell: float, clock: str = "time", source: str = "") -> "CTMC":
+    def birth_death(k: int, mean_dwell: float, clock: str = "time", source: str = "",
+                    tick: float = 0.0) -> "CTMC":
         """Step to a neighbouring state only, each at the same rate (stationary uniform)."""
         rate = 1.0 / mean_dwell
         q = np.zeros((k, k))
         for i in range(k - 1):
             q[i, i + 1] = q[i + 1, i] = rate
         np.fill_diagonal(q, -q.sum(axis=1))
-        return CTMC(q, clock, source)
+        return CTMC(q, clock, source, tick)
 
     @staticmethod
-    def two_state(mean_dwell: tuple[float, float], clock: str = "time", source: str = "") -> "CTMC":
+    def two_state(mean_dwell: tuple[float, float], clock: str = "time", source: str = "",
+                  tick: float = 0.0) -> "CTMC":
         """Two states with the given mean dwell times."""
         a, b = 1.0 / mean_dwell[0], 1.0 / mean_dwell[1]
-        return CTMC(np.array([[-a, a], [b, -b]]), clock, source)
+        return CTMC(np.array([[-a, a], [b, -b]]), clock, source, tick)
 
 
 def _relaxation_form(q: np.ndarray):
@@ -119,18 +149,21 @@ class Relaxation:
     """Relax toward the slice CPT: hazard ``h = dt / tau + ds / length``.
 
     ``tau`` (seconds) and ``length`` (metres) may be ``inf`` to switch that
-    clock off; ``tau = 0`` makes the variable redrawn at every slice.
+    clock off; ``tau = 0`` makes the variable redrawn at every slice. With
+    ``tick``, ``dt`` is the ticked time (the distance clock never ticks).
     """
 
     tau: float = math.inf
     length: float = math.inf
     source: str = ""
+    tick: float = 0.0
 
     def __post_init__(self):
         for name in ("tau", "length"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v >= 0 and not math.isnan(v)):
                 raise ValueError(f"a relaxation's {name} must be a number >= 0 (inf to switch it off), got {v!r}")
+        _check_tick(self.tick)
 
     def hazard(self, dt: float, ds: float) -> float:
         h = 0.0
@@ -166,12 +199,14 @@ class BirthDeath:
     tau: float
     clock: str = "time"
     source: str = ""
+    tick: float = 0.0
 
     def __post_init__(self):
         if not (isinstance(self.tau, (int, float)) and 0 < self.tau < math.inf):
             raise ValueError(f"a birth-death chain's tau must be a finite number > 0, got {self.tau!r}")
         if self.clock not in ("time", "distance"):
             raise ValueError(f"a birth-death chain's clock is 'time' or 'distance', not {self.clock!r}")
+        _check_tick(self.tick, self.clock)
 
     def generator(self, target_row: np.ndarray) -> np.ndarray:
         """Q for one configuration of the parents, whose CPT row is ``target_row``."""

@@ -45,7 +45,7 @@ import dbn
 from dbn.network import ROW_SUM_TOL, row_label
 from dbn.paper import CAMERA_CLASSES, ILLUSTRATIVE_CAMERA, load_confusion_matrix
 from dbn.road import (_DOC as ROAD_DOC, CHANNEL_NODES, DEFAULT_DECORRELATION, DEFAULT_DECORRELATION_LENGTH,
-                      DEFAULT_OUTLIER, DEFAULTS, REPLACEABLE_TABLES, degraded_camera_matrix)
+                      DEFAULT_OUTLIER, DEFAULTS, MAY_BE_ZERO, REPLACEABLE_TABLES, degraded_camera_matrix)
 from sensors import AcousticSensor, AirTemperature, Camera, FrictionClass, Speed
 from sensors.settings import ObserverSettings
 from sensors.vehicle import VehicleParams
@@ -321,7 +321,7 @@ def _model_section(section: dict) -> dict:
     for k in DEFAULTS:
         if k in section:
             unit = ROAD_DOC["parameters"][k]["unit"]
-            parameters[k] = _number(section[k], f"model.{k}", 1e-3, 1e9, unit)
+            parameters[k] = _number(section[k], f"model.{k}", 0.0 if k in MAY_BE_ZERO else 1e-3, 1e9, unit)
     per_channel = {}
     for name, default, lo, hi, unit in (("outlier", DEFAULT_OUTLIER, 0.0, 0.5, "probability"),
                                         ("decorrelation", DEFAULT_DECORRELATION, 0.0, 1e6, "s"),

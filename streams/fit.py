@@ -51,7 +51,7 @@ import numpy as np
 
 import dbn
 from dbn.fit import Counts, expected_counts, log_likelihood, maximise_log, with_labels
-from dbn.road import (PRIOR_STRENGTH, fit_sensor_tables, fitted_rates, paper_slice, rate_log_prior,
+from dbn.road import (MAY_BE_ZERO, PRIOR_STRENGTH, fit_sensor_tables, fitted_rates, paper_slice, rate_log_prior,
                       sensor_log_prior)
 
 from .config import Config, _cached, load_config, to_toml
@@ -281,9 +281,10 @@ def _searched(cfg: Config, rates: Sequence[str] | None, steps: dict) -> list:
     with state readings has its table fitted, and a floor under a fitted table is again a table: its
     probability is not identifiable apart from the table, so it stays)."""
     names = fitted_rates(**cfg.switches) if rates is None else tuple(rates)
-    unknown = [r for r in names if r not in cfg.parameters]
+    rates_known = sorted(k for k in cfg.parameters if k not in MAY_BE_ZERO)
+    unknown = [r for r in names if r not in rates_known]
     if unknown:
-        raise LogError(f"--rates: unknown parameters {unknown}; they are {sorted(cfg.parameters)}")
+        raise LogError(f"--rates: {unknown} are not rates of the model; they are {rates_known}")
     index = cfg.road_model().compiled.channel_index
     soft_only = []
     for name, c in index.items():

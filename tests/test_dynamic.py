@@ -13,7 +13,7 @@ from dbn.dense import DenseFilter
 from dbn.dynamic import Channel, DynamicNetwork
 from dbn.network import CPT, BayesNet, Variable
 from dbn.road import quantile_rows
-from dbn.transitions import CTMC, BirthDeath, Relaxation
+from dbn.transitions import CTMC, BirthDeath, Relaxation, ticked
 
 SEED = 31337
 ROAD_CHANNELS = {"camera": 7, "rcs_left": 3, "rcs_right": 3, "air_temperature": 4, "friction_observer": 8}
@@ -126,12 +126,12 @@ def brute_force(model, events, smoothed=False):
     net = model.slice
     names = list(model.persistent)
     states = list(itertools.product(*(range(net.variables[v].card) for v in names)))
-    slices = []  # (dt, ds, [events])
+    slices = []  # ((t0, t1), ds, [events])
     last_t = last_s = None
     for ev in events:
         t, s = ev[0], ev[1]
         if last_t is None or t > last_t or s > last_s:
-            slices.append((0.0 if last_t is None else t - last_t, 0.0 if last_s is None else s - last_s, []))
+            slices.append(((t, t) if last_t is None else (last_t, t), 0.0 if last_s is None else s - last_s, []))
             last_t, last_s = t, s
         slices[-1][2].append(ev)
 
@@ -148,12 +148,12 @@ def brute_force(model, events, smoothed=False):
             return scipy.linalg.expm(tr.generator * (dt if tr.clock == "time" else ds))
         return tr.matrix(dt, ds, net.cpts[v].table[parents])
 
-    def kernel(x_old, x_new, dt, ds):
+    def kernel(x_old, x_new, at, ds):
         old, new = dict(zip(names, x_old)), dict(zip(names, x_new))
         p = 1.0
         for v in model.order:
             parents = tuple(new[q.name] for q in net.cpts[v].parents)
-            p *= matrix(v, dt, ds, parents)[old[v], new[v]]
+            p *= matrix(v, ticked(model.transitions[v].tick, *at), ds, parents)[old[v], new[v]]
         return p
 
     last_seen = {}
@@ -262,6 +262,7 @@ def small_events(model, rng, n, move=0.7):
 @pytest.mark.parametrize("seed, decorrelation, c_transition", [
     (1, 0.0, None), (2, 0.0, None), (3, 0.8, None), (4, 0.8, None),
     (5, 0.0, BirthDeath(tau=1.5)), (6, 0.8, BirthDeath(tau=0.7, clock="distance")),
+    (7, 0.8, BirthDeath(tau=1.5, tick=0.7)), (8, 0.0, Relaxation(tau=2.0, length=3.0, tick=1.3)),
 ])
 def test_filter_equals_brute_force_over_paths(seed, decorrelation, c_transition):
     model = small_model(decorrelation=decorrelation, c_transition=c_transition)
@@ -330,13 +331,38 @@ def test_no_transition_freezes_a_warm_pavement_within_seconds():
     1e-4 per second), while a single step stays possible and T returns to Table 2 in the long run."""
     model = dbn.road_model()
     for var in ("T", "S_T"):
-        k = model.transition_tensor(var, 10.0, 100.0)
+        k = model.transition_tensor(var, 10.0, 100.0, (0.0, 10.0))
         assert k[..., 0, 2:].max() < 1e-4, var
         assert k[..., 0, 1].max() > 1e-3, var
-        assert model.transition_tensor(var, 60.0, 600.0)[..., 0, 2:].max() < 2e-3, var
-    long = model.transition_tensor("T", 1e6, 0.0)
+        assert model.transition_tensor(var, 60.0, 600.0, (0.0, 60.0))[..., 0, 2:].max() < 2e-3, var
+    long = model.transition_tensor("T", 1e6, 0.0, (0.0, 1e6))
     np.testing.assert_allclose(long, np.broadcast_to(model.slice.cpts["T"].table[:, None, :], long.shape),
                                atol=1e-9)
+
+
+def test_the_slow_chains_tick_and_stay_within_their_bound_of_the_continuous_model():
+    """The precipitation, air-temperature class and pavement temperature move every slow_tick seconds
+    only: between ticks a step leaves them alone (no work), and over a minute of a realistic stream
+    the ticked filter's marginals stay within 3 x TICK_MOVE (one per ticked chain) of the continuous
+    model's; a chain too fast for the tick (a precipitation dwell of 20 s) stays continuous."""
+    ticked_model, continuous = dbn.road_model(), dbn.road_model(slow_tick=0.0)
+    assert ticked_model.ticked == ("P", "S_T", "T") and continuous.ticked == ()
+    assert dbn.road_model(precipitation_dwell=20.0).ticked == ("S_T", "T")
+    for var in ticked_model.ticked:
+        between = ticked_model.transition_tensor(var, 0.4, 6.0, (10.05, 10.45))
+        np.testing.assert_array_equal(between, np.broadcast_to(np.eye(between.shape[-1]), between.shape))
+        across = ticked_model.transition_tensor(var, 0.1, 1.5, (10.45, 10.55))
+        np.testing.assert_allclose(across, continuous.transition_tensor(var, 0.5, 7.5), rtol=1e-12, atol=1e-15)
+    rng = np.random.default_rng(SEED)
+    names = ["camera", "rcs_left", "rcs_right", "air_temperature", "friction_observer", None]
+    times = np.sort(rng.uniform(0.0, 60.0, 6000))
+    channels = [names[i] for i in rng.integers(len(names), size=times.size)]
+    values, _ = continuous.sample(times, 15.0 * times, channels, rng)
+    index = continuous.compiled.channel_index
+    args = (times, 15.0 * times, [index[c] if c else -1 for c in channels], values)
+    fast, _, _ = continuous.filter().run(*args)
+    slow, _, _ = ticked_model.filter().run(*args)
+    assert 0 < np.abs(slow - fast).max() < 3 * dbn.road.TICK_MOVE
 
 
 def test_friction_ranks_split_table_4_into_equal_parts():
@@ -502,7 +528,7 @@ def test_long_gap_returns_to_the_stationary_law():
     f.step(0.1, 1.0, "rcs_left", 2)
     f.step(0.2, 2.0, "air_temperature", scores=[0.0, 0.1, 0.9, 0.0])
     f.step(1e7, 1e7)
-    stationary = model.dense_transition(1e7, 1e7)[0]
+    stationary = model.dense_transition(1e7, 1e7, (0.2, 1e7))[0]
     np.testing.assert_allclose(f.belief, stationary, rtol=0, atol=1e-10)
     got = f.marginals()
     for var in ("R", "P", "S_T"):

@@ -288,7 +288,7 @@ def test_fit_on_two_processes_is_the_fit_on_one():
     two = fit_recorded(steps, start, False, iterations=2, rates=("segment_length",), jobs=2)
     assert one.log_posterior == two.log_posterior
     assert one.config.digest() == two.config.digest()
-    with pytest.raises(LogError, match="unknown parameters \\['segment'\\]"):
+    with pytest.raises(LogError, match="\\['segment'\\] are not rates of the model"):
         fit_recorded(steps, start, False, rates=("segment",))
     with pytest.raises(LogError, match="--jobs must be at least 1"):
         fit_recorded(steps, start, False, jobs=0)

@@ -29,6 +29,7 @@ def rows_of(model, marginals):
 
 @pytest.mark.parametrize("seed, decorrelation, c_transition", [
     (1, 0.0, None), (2, 0.8, None), (3, 0.0, BirthDeath(tau=1.5)), (4, 0.8, BirthDeath(tau=0.7, clock="distance")),
+    (5, 0.8, BirthDeath(tau=1.5, tick=0.7)),
 ])
 def test_smoother_equals_brute_force_over_paths(seed, decorrelation, c_transition):
     model = small_model(decorrelation=decorrelation, c_transition=c_transition)
