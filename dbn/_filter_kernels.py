@@ -17,8 +17,8 @@ from ._numba import jit
 
 # model header slots (mi)
 (I_N, I_NOPS, I_NCH, I_NTR, I_NAX, I_OPS, I_CH, I_TR, I_AX, I_NOUT, I_BELIEF, I_LCUR, I_BLOCK,
- I_BCFG) = range(14)
-HEADER = 14
+ I_BCFG, I_SUMAX, I_FREE) = range(16)
+HEADER = 16
 # transition rows: kind, k, outer, inner, n_cfg, cfg_off (parent configuration at each
 # (outer, inner) position; a chain whose parents are all outer axes: at each outer index),
 # then for a relaxation: tab_off (C, n_cfg x k), full_off (C laid out like the state), -,
@@ -30,14 +30,19 @@ OP_W = 11
 OP_RELAX, OP_CHAIN = 0, 1
 # channel rows: k_obs, n_rows (of its table), code_off (its rows' code at each state entry),
 # tab_off, via (the transient it hangs on, or -1), f_off (outlier, decorrelation time,
-# decorrelation length)
-CH_W = 6
+# decorrelation length), run (the factor that a reading multiplies into the belief is constant
+# over contiguous runs of this many entries: the last axes, on which it does not depend), and
+# run_code_off (the factor's code for each run)
+CH_W = 8
 # transient rows: k, n_cfg, code_off, c_off, lcur_off (into state), out_off,
-# then how its parents' marginal is found: from the block sums of one leading
-# axis (lead >= 0) or of the trailing block (lead = -1) through block_code_off,
-# or (lead = -2) by a pass over the state through code_off
+# then how its parents' marginal is found: from the block sums of the leading
+# axis I_SUMAX (lead >= 0) or of the trailing block (lead = -1) through
+# block_code_off, (lead = -3, parents the outermost axes) from the sums of the
+# state's contiguous parts, whose configurations block_code_off holds, or
+# (lead = -2) by a pass over the state through code_off
 TR_W = 8
-# axis rows: k, outer, inner, out_off, leading (1: inner >= BLOCK_MIN), sums_off (into work)
+# axis rows: k, outer, inner, out_off, leading (1: inner >= BLOCK_MIN), sums_off (into work; the
+# block sums of axis I_SUMAX)
 AX_W = 6
 #: Axes with a shorter inner run than this are "trailing": their marginals come
 #: from the summed trailing block (of I_BLOCK entries) instead of their own pass.
@@ -349,7 +354,9 @@ def op_time(mi, mf, r, t0, t1):
     clock the ticks passed (``dbn.transitions.ticked``)."""
     tick = mf[mi[r + 10]]
     if tick > 0.0:
-        return tick * (np.floor(t1 / tick) - np.floor(t0 / tick))
+        v = tick * (np.floor(t1 / tick) - np.floor(t0 / tick))
+        if v < np.inf:  # else a time over the tick overflowed: the step dwarfs any tick
+            return v
     return t1 - t0
 
 
@@ -453,7 +460,6 @@ def update(mi, mf, state, c, obs, soft, t, work):
         tr = mi[I_TR] + via * TR_W
         kv = mi[tr]
         ncfg = mi[tr + 1]
-        code = mi[tr + 2]
         cv = mi[tr + 3]
         lc = mi[tr + 4]
         ratio = work[mi[r + 1]:mi[r + 1] + ncfg]
@@ -467,14 +473,16 @@ def update(mi, mf, state, c, obs, soft, t, work):
             ratio[cfg] = g_new / g_old if g_old > 0.0 else 0.0
         factors = ratio
     else:
-        code = mi[r + 2]
         factors = lik
-    codes = mi[code:code + n]
-    z = 0.0
-    for j in range(n):
-        v = p[j] * factors[codes[j]]
-        p[j] = v
-        z += v
+    run = mi[r + 6]
+    rc = mi[r + 7]
+    for q in range(n // run):
+        f = factors[mi[rc + q]]
+        seg = p[q * run:(q + 1) * run]
+        for i in range(run):
+            seg[i] *= f
+    free = mi[I_FREE]  # scratch, past every other use of work
+    z = halving_sum(p, work[free:free + n // 2 + 1])
     if not (z > 0.0 and z < np.inf):  # p is zero or not finite now; step() restores the state it saved
         return -np.inf
     inv = 1.0 / z
@@ -496,73 +504,87 @@ def update(mi, mf, state, c, obs, soft, t, work):
 
 
 @jit
+def halving_sum(v, tmp):
+    """The sum of ``v`` by halving: each round adds the upper half to the lower, elementwise (passes
+    that vectorise), until a few entries are left; ``tmp`` holds at least half of ``v``."""
+    m = v.shape[0]
+    if m <= 16:
+        acc = 0.0
+        for i in range(m):
+            acc += v[i]
+        return acc
+    h = m // 2
+    for i in range(h):
+        tmp[i] = v[i] + v[h + i]
+    if m % 2:
+        tmp[0] += v[m - 1]
+    while h > 16:
+        q = h // 2
+        lo = tmp[:q]
+        hi = tmp[q:2 * q]
+        for i in range(q):
+            lo[i] += hi[i]
+        if h % 2:
+            tmp[0] += tmp[h - 1]
+        h = q
+    acc = 0.0
+    for i in range(h):
+        acc += tmp[i]
+    return acc
+
+
+@jit
 def marginals(mi, mf, state, out, work):
     """Every state axis's marginal, then every transient's, into ``out``.
 
-    For every leading axis a it forms the block sums S_a[x, j], the sum of p
-    over every entry with x_a = x at position j of the trailing block, in one
-    pass over the state. Their row sums are a's marginal; the trailing
-    block's own sums give the trailing axes' marginals; a transient whose
-    parents are one leading axis and trailing axes gets its parents'
-    marginal from them too.
+    The leading axes (long contiguous runs) are reduced one after the other:
+    with ``cur`` the joint over the axes from a on (C order), a's marginal is
+    the sum of each of its k contiguous parts, and the joint over the axes
+    after a is their elementwise sum. Every pass runs over contiguous
+    stretches. What is left is the trailing block's joint, which gives the
+    trailing axes' marginals; for the leading axis ``I_SUMAX`` the parts are
+    also summed down to the trailing block (the block sums), which give a
+    transient's parents' marginal.
     """
     n = mi[I_N]
     p = state[mi[I_BELIEF]:mi[I_BELIEF] + n]
     blk = mi[I_BLOCK]
+    nrows = n // blk
     tb = work[:blk]
-    tb[:] = 0.0
-    n_lead = 0
+    sa = mi[I_SUMAX]
+    ka = mi[mi[I_AX] + sa * AX_W] if sa >= 0 else 1
+    sums = work[blk + nrows:blk + nrows + ka * blk]
+    # scratch after the block sums: two joints of up to n / 2 entries and a halving buffer
+    free = mi[I_FREE]
+    half = n // 2 + 1
+    bufs = (work[free:free + half], work[free + half:free + 2 * half])
+    tmp = work[free + 2 * half:free + 3 * half]
+    cur = p
     for a in range(mi[I_NAX]):
         r = mi[I_AX] + a * AX_W
-        if mi[r + 4] == 1:
-            n_lead += 1
-            k = mi[r]
-            work[mi[r + 5]:mi[r + 5] + k * blk] = 0.0
-    if n_lead == 0:  # every axis is trailing: the block is the whole state
-        for j in range(blk):
-            tb[j] = p[j]
-    else:
-        # one pass in blocks of the deepest leading axis d times the trailing
-        # block; the states of the shallower leading axes are counted along
-        rd = mi[I_AX] + (n_lead - 1) * AX_W
-        kd = mi[rd]
-        sums_d = work[mi[rd + 5]:mi[rd + 5] + kd * blk]
-        digits = np.zeros(n_lead, np.int64)
-        vsum = work[mi[I_BCFG] - blk:mi[I_BCFG]]
-        for o in range(mi[rd + 1]):
-            # the trailing block summed over axis d ...
-            for j in range(blk):
-                vsum[j] = 0.0
-            for x in range(kd):
-                row = (o * kd + x) * blk
-                for j in range(blk):
-                    v = p[row + j]
-                    sums_d[x * blk + j] += v
-                    vsum[j] += v
-            for j in range(blk):
-                tb[j] += vsum[j]
-            if n_lead > 1:
-                # ... added for each shallower leading axis at its current state
-                for a in range(n_lead - 1):
-                    at = mi[mi[I_AX] + a * AX_W + 5] + digits[a] * blk
+        if mi[r + 4] == 0:
+            break
+        k = mi[r]
+        off = mi[r + 3]
+        rest = cur.shape[0] // k
+        nxt = bufs[a % 2][:rest]
+        for x in range(k):
+            part = cur[x * rest:(x + 1) * rest]
+            out[off + x] = halving_sum(part, tmp)
+            if x == 0:
+                nxt[:] = part
+            else:
+                for i in range(rest):
+                    nxt[i] += part[i]
+            if a == sa:
+                sx = sums[x * blk:(x + 1) * blk]
+                sx[:] = part[:blk]
+                for c in range(1, rest // blk):
+                    chunk = part[c * blk:(c + 1) * blk]
                     for j in range(blk):
-                        work[at + j] += vsum[j]
-                a = n_lead - 2
-                while a >= 0:  # the next outer index, as digits
-                    digits[a] += 1
-                    if digits[a] < mi[mi[I_AX] + a * AX_W]:
-                        break
-                    digits[a] = 0
-                    a -= 1
-        for a in range(n_lead):
-            ra = mi[I_AX] + a * AX_W
-            k = mi[ra]
-            sums = work[mi[ra + 5]:mi[ra + 5] + k * blk]
-            for x in range(k):
-                tot = 0.0
-                for j in range(blk):
-                    tot += sums[x * blk + j]
-                out[mi[ra + 3] + x] = tot
+                        sx[j] += chunk[j]
+        cur = nxt
+    tb[:] = cur
     for a in range(mi[I_NAX]):
         r = mi[I_AX] + a * AX_W
         if mi[r + 4] == 1:
@@ -585,7 +607,11 @@ def marginals(mi, mf, state, out, work):
         bcode = mi[tr + 7]
         bcfg = work[mi[I_BCFG]:mi[I_BCFG] + ncfg]  # past every block sum
         bcfg[:] = 0.0
-        if lead == -2:
+        if lead == -3:
+            size = n // ncfg
+            for q in range(ncfg):
+                bcfg[mi[bcode + q]] = halving_sum(p[q * size:(q + 1) * size], tmp)
+        elif lead == -2:
             codes = mi[mi[tr + 2]:mi[tr + 2] + n]
             for j in range(n):
                 bcfg[codes[j]] += p[j]
@@ -593,9 +619,6 @@ def marginals(mi, mf, state, out, work):
             for j in range(blk):
                 bcfg[mi[bcode + j]] += tb[j]
         else:
-            ra = mi[I_AX] + lead * AX_W
-            ka = mi[ra]
-            sums = work[mi[ra + 5]:mi[ra + 5] + ka * blk]
             for j in range(ka * blk):
                 bcfg[mi[bcode + j]] += sums[j]
         for v in range(kv):

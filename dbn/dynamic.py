@@ -136,18 +136,27 @@ class DynamicNetwork:
         self._compiled = None
 
     def _layout_rank(self, var: str):
-        """Outer axes first: general chains (those without parents first, so that
-        a birth-death chain's parents are outer to it), then relaxations with
-        parents (most parent configurations first), then the cheap ones
-        without parents."""
+        """Outer axes first, so that the passes that run most often run over long contiguous
+        stretches: the variables that move at every event before the ticked ones (which do work at
+        a tick only); among each, a transient's parents first (their joint is then the sums of
+        contiguous parts of the state), then general chains (those without parents first, so that
+        a birth-death chain's parents are outer to it), relaxations with parents (most parent
+        configurations first), the cheap ones without parents."""
         tr = self.transitions[var]
         card = self.slice.variables[var].card
         n_cfg = math.prod(p.card for p in self.slice.cpts[var].parents)
+        feeds = any(var in (p.name for p in self.slice.cpts[t].parents) for t in self.transient)
         if isinstance(tr, CTMC) and tr._relaxation is None:
-            return (0, 0, -card)
-        if isinstance(tr, BirthDeath):
-            return (0, n_cfg, -card)
-        return (1, -n_cfg, -card) if n_cfg > 1 else (2, -card)
+            kind = (0, 0, -card)
+        elif isinstance(tr, BirthDeath):
+            kind = (0, n_cfg, -card)
+        else:
+            kind = (1, -n_cfg, -card) if n_cfg > 1 else (2, -card)
+        return (tr.tick > 0, not feeds, kind)
+
+    def __getstate__(self):
+        """Pickled without its compiled arrays, which the unpickling process builds for its own kernels."""
+        return {**self.__dict__, "_compiled": None}
 
     # -- structure --------------------------------------------------------
     def __repr__(self):
@@ -450,17 +459,21 @@ class Compiled:
                 row[8] = 0 if tr.clock == "time" else 1
             ops.append(row)
 
-        # marginals: the leading axes (long inner runs) are summed blockwise,
-        # the trailing ones come from the summed trailing block
+        # marginals: the state as rows of the trailing block (the axes of short runs); the row sums
+        # give the leading axes' marginals, the sum of the rows the trailing ones'; the block sums of
+        # one leading axis (the first that a transient's parents include) serve the transients
         leading = [math.prod(shape[a + 1:]) >= K.BLOCK_MIN for a in range(len(shape))]
         n_lead = sum(leading)
         block = math.prod(shape[n_lead:])
-        sums_off = {}
-        work_off = block
-        for a in range(n_lead):
-            sums_off[a] = work_off
-            work_off += shape[a] * block
         trailing_grid = np.indices(shape[n_lead:]).reshape(len(shape) - n_lead, block)
+        lead_of = {}
+        for v in model.transient:
+            lead_parents = [model.axis[p.name] for p in model.slice.cpts[v].parents if leading[model.axis[p.name]]]
+            lead_of[v] = lead_parents
+        wanted = [lp[0] for v, lp in lead_of.items() if len(lp) == 1 and len(model.slice.cpts[v].parents) > 1]
+        sum_axis = wanted[0] if wanted else -1
+        sums_at = block + n // block
+        work_off = sums_at + (shape[sum_axis] if sum_axis >= 0 else 1) * block
 
         transients = []
         state_off = K.S_CH + 2 * len(model.channels)
@@ -469,11 +482,14 @@ class Compiled:
             table = cpt.table.reshape(-1, cpt.variable.card)
             parents = [p.name for p in cpt.parents]
             pax = [model.axis[q] for q in parents]
-            lead_parents = [a for a in pax if leading[a]]
             row = [cpt.variable.card, table.shape[0], put_i(codes(parents)), put_f(table), state_off,
                    self.out_slices[v].start, -2, 0]
-            if len(lead_parents) <= 1:
-                lead = lead_parents[0] if lead_parents else None
+            if sorted(pax) == list(range(len(pax))) and all(leading[a] for a in pax):
+                # the parents are the outermost axes: their joint is the sums of contiguous parts
+                row[6] = -3
+                row[7] = put_i(codes(parents)[::n // table.shape[0]])
+            elif lead_of[v] in ([], [sum_axis]):
+                lead = lead_of[v][0] if lead_of[v] else None
                 k_lead = shape[lead] if lead is not None else 1
                 cfg = np.zeros((k_lead, block), np.int64)
                 for x in range(k_lead):
@@ -492,18 +508,24 @@ class Compiled:
             table, rows = model._obs_table(ch)
             via = model._via(ch)
             row = [table.shape[1], table.shape[0], 0, put_f(table), -1,
-                   put_f([ch.outlier, ch.decorrelation, ch.decorrelation_length])]
+                   put_f([ch.outlier, ch.decorrelation, ch.decorrelation_length]), 0, 0]
             if via is None:
                 row[2] = put_i(codes(rows))
+                on = rows
             else:
                 row[4] = model.transient.index(via)
+                on = [p.name for p in model.slice.cpts[via].parents]
+            last = max([model.axis[v] for v in on] + [-1])
+            run = math.prod(shape[last + 1:])
+            row[6] = run
+            row[7] = put_i(codes(on)[::run])
             chans.append(row)
 
         axes = []
         for v in model.persistent:
             a = model.axis[v]
             axes.append([shape[a], math.prod(shape[:a]), math.prod(shape[a + 1:]), self.out_slices[v].start,
-                         int(leading[a]), sums_off.get(a, 0)])
+                         int(leading[a]), sums_at if a == sum_axis else 0])
 
         ints[K.I_N] = n
         ints[K.I_NOPS] = len(ops)
@@ -518,15 +540,20 @@ class Compiled:
         ints[K.I_LCUR] = K.S_CH + 2 * len(model.channels)
         ints[K.I_BELIEF] = state_off
         ints[K.I_BLOCK] = block
-        ints[K.I_BCFG] = work_off + block  # after a scratch row of one block
+        ints[K.I_BCFG] = work_off  # after the trailing block's sums, the row sums and the block sums
+        ints[K.I_SUMAX] = sum_axis
+        n_cfg = max([t[1] for t in transients] + [0])
+        # scratch for halving sums (three buffers of n / 2 + 1), past the block sums and the
+        # transients' configurations, and past a reading's likelihood and ratios
+        free = max(work_off + n_cfg, max([r[1] for r in chans] + [0]) + n_cfg)
+        ints[K.I_FREE] = free
         self.mi = np.array(ints, dtype=np.int64)
         self.mf = np.array(floats or [0.0], dtype=np.float64)
         self.n_out = n_out
         self.state_size = state_off + n
         self.belief = slice(state_off, state_off + n)
         widths = [r[1] * r[3] for r in ops] + [n] + [r[1] for r in chans]
-        n_cfg = max([t[1] for t in transients] + [0])
-        self.work_size = max(max(widths) + n_cfg, work_off + block + n_cfg) + 8
+        self.work_size = max(max(widths) + n_cfg, free + 3 * (n // 2 + 1)) + 8
         self.kmat_shape = (kmat_rows + 1, kmax)
         self.kmax_obs = max([r[0] for r in chans] + [1])
 

@@ -41,9 +41,12 @@ def ticked(tick: float, t0: float, t1: float) -> float:
     """The time a clock of ``tick`` seconds advances from ``t0`` to ``t1``: ``t1 - t0`` for a continuous
     clock (``tick = 0``), else ``tick`` times the multiples of ``tick`` passed (the compiled kernels'
     own expression, in the same floating-point operations)."""
-    if tick == 0.0:
-        return t1 - t0
-    return float(tick * (np.floor(np.float64(t1) / tick) - np.floor(np.float64(t0) / tick)))
+    if tick > 0.0:
+        with np.errstate(over="ignore", invalid="ignore"):
+            v = float(tick * (np.floor(np.float64(t1) / tick) - np.floor(np.float64(t0) / tick)))
+        if v < math.inf:  # else a time over the tick overflowed: the step dwarfs any tick
+            return v
+    return t1 - t0
 
 
 def _check_tick(tick, clock: str = "time") -> None:

@@ -760,7 +760,7 @@ class RoadFilter:
     def snapshot(self) -> dict:
         """Everything needed to resume exactly: a dict of plain values and arrays (picklable)."""
         return {
-            "version": 2, "reorder_window": self.reorder_window, "look_ahead": self.look_ahead,
+            "version": 3, "reorder_window": self.reorder_window, "look_ahead": self.look_ahead,
             "config": self.config, "model": self.model, "readers": self.readers, "state": self._filter.state.copy(),
             "dynamic": self._dyn.copy(),
             "history": [(e, s.copy(), d.copy()) for e, s, d in self._history],
@@ -775,8 +775,8 @@ class RoadFilter:
         A snapshot with a missing or mistyped entry, or whose belief is not
         finite, non-negative and normalised, raises ``ValueError``.
         """
-        if not isinstance(snapshot, dict) or snapshot.get("version") != 2:
-            raise ValueError("not a RoadFilter snapshot of this roadbn (version 2)")
+        if not isinstance(snapshot, dict) or snapshot.get("version") != 3:
+            raise ValueError("not a RoadFilter snapshot of this roadbn (version 3)")
         missing = sorted(set(_SNAPSHOT_TYPES) - set(snapshot))
         if missing:
             raise ValueError(f"RoadFilter snapshot: missing {', '.join(missing)}")

@@ -362,7 +362,10 @@ def test_the_slow_chains_tick_and_stay_within_their_bound_of_the_continuous_mode
     args = (times, 15.0 * times, [index[c] if c else -1 for c in channels], values)
     fast, _, _ = continuous.filter().run(*args)
     slow, _, _ = ticked_model.filter().run(*args)
-    assert 0 < np.abs(slow - fast).max() < 3 * dbn.road.TICK_MOVE
+    # the ticked chains are laid out last, the continuous model's state in another order: by name
+    gap = max(np.abs(slow[:, sl] - fast[:, continuous.compiled.out_slices[v]]).max()
+              for v, sl in ticked_model.compiled.out_slices.items())
+    assert 0 < gap < 3 * dbn.road.TICK_MOVE
 
 
 def test_friction_ranks_split_table_4_into_equal_parts():
