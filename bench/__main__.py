@@ -85,7 +85,7 @@ def render_readme(doc: dict) -> str:
             lines += [f"The limit: plain vectorised passes over a state of {a['state_size']:,} doubles "
                       f"(y = a y + b x, in L1) run at {mr['multiply_adds_per_ns']:.1f} multiply-adds per ns on "
                       f"one core of this machine, so the event's arithmetic needs at least {limit:.2f} µs; "
-                      f"the kernel takes {k / limit:.1f}x that.", ""]
+                      f"the kernel takes {k / limit:.1f}x that (target 1.3x).", ""]
         bd = d.get("breakdown_us")
         if bd:
             lines += ["Where an event's time goes (each part alone, repeated on a 10 ms, 0.15 m step that passes "
@@ -226,8 +226,8 @@ def render_readme(doc: dict) -> str:
                   f"(target under {tg['peak_rss_mb']:.0f} MB).",
                   f"Time to the first estimate of a fresh process (`RoadFilter()` and one event): warm numba "
                   f"cache {w['process_s']:.2f} s in all, {w['import_to_estimate_s']:.2f} s of it from the first "
-                  f"import (target {tg['warm_first_estimate_s']:.0f} s); empty cache {c['process_s']:.1f} s "
-                  "(every kernel compiled).", ""]
+                  f"import (target {tg['warm_first_estimate_s']:.1f} s); empty cache {c['process_s']:.1f} s "
+                  f"(every kernel compiled; target {tg.get('cold_first_estimate_s', 5.0):.0f} s).", ""]
     if "load" in doc["suites"]:
         lines += load.render(doc["suites"]["load"])
     if "fleet" in doc["suites"]:

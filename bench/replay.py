@@ -111,5 +111,5 @@ def run(quick: bool) -> dict:
         cold = first_estimate(env, cold=True)
         rows = replay_runs(logs, tmp, env)
     return {"runs": rows, "first_estimate": {"warm": warm, "cold": cold},
-            "targets": {"events_per_s": 300_000, "two_core_speedup": 1.8, "peak_rss_mb": 300.0,
-                        "warm_first_estimate_s": 2.0}}
+            "targets": {"events_per_s": 300_000, "two_core_speedup": 1.9, "peak_rss_mb": 200.0,
+                        "warm_first_estimate_s": 0.5, "cold_first_estimate_s": 5.0}}

@@ -22,4 +22,4 @@ def run(quick: bool) -> dict:
         f.update(*next(it))
 
     timing = time_calls(next_update, [()], repeats=len(rest), warmup=0)
-    return {"update": timing, "targets": {"update_p50_us": 10.0, "update_p99_us": 30.0}}
+    return {"update": timing, "targets": {"update_p50_us": 8.0, "update_p99_us": 20.0}}

@@ -2,6 +2,11 @@
 
 ``cache=True`` writes compiled machine code next to the sources (or into
 ``NUMBA_CACHE_DIR``), so that a second process starts without compiling.
+numba checks only the file that defines a function: after editing a kernel
+that other files' kernels call (``_filter_kernels.py``, which the smoother's
+and the benchmarks' call), delete the caches (``*.nbi`` and ``*.nbc``) or a
+stale caller may run with the old layout. An installed release is safe: its
+files are all new.
 """
 from __future__ import annotations
 
