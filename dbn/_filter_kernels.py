@@ -160,6 +160,17 @@ def relax(p, outer, k, inner, stay, move, mf, tab, ncfg, mi, pco, full, m):
                         j = (o * k + x) * inner + i
                         p[j] = stay * p[j] + move * mf[tab + cfg * k + x] * tot
         return
+    if k == 2 or k == 3:  # separate functions: one kind of loop each vectorises, a branch between them did not
+        n = outer * k * inner
+        if k == 2 and ncfg == 1:
+            relax2_fixed(p, outer, inner, stay, move * mf[tab], move * mf[tab + 1])
+        elif k == 2:
+            relax2_full(p, outer, inner, stay, move, mf[full:full + n])
+        elif ncfg == 1:
+            relax3_fixed(p, outer, inner, stay, move * mf[tab], move * mf[tab + 1], move * mf[tab + 2])
+        else:
+            relax3_full(p, outer, inner, stay, move, mf[full:full + n])
+        return
     mv = m[:inner]
     for o in range(outer):
         mv[:] = 0.0
@@ -181,6 +192,78 @@ def relax(p, outer, k, inner, stay, move, mf, tab, ncfg, mi, pco, full, m):
                 target = mf[full + j:full + j + inner]
                 for i in range(inner):
                     row[i] = stay * row[i] + move * target[i] * mv[i]
+
+
+@jit
+def relax2_fixed(p, outer, inner, stay, c0, c1):
+    """``relax`` for two states, one target (``move`` times it in c0, c1) and a long inner run: each
+    column read and written once, through views of its rows, so that the loop vectorises."""
+    for o in range(outer):
+        j = o * 2 * inner
+        r0 = p[j:j + inner]
+        r1 = p[j + inner:j + 2 * inner]
+        for i in range(inner):
+            a0 = r0[i]
+            a1 = r1[i]
+            tot = a0 + a1
+            r0[i] = stay * a0 + c0 * tot
+            r1[i] = stay * a1 + c1 * tot
+
+
+@jit
+def relax2_full(p, outer, inner, stay, move, target):
+    """``relax2_fixed`` with a target per entry (``target`` laid out like the state)."""
+    for o in range(outer):
+        j = o * 2 * inner
+        r0 = p[j:j + inner]
+        r1 = p[j + inner:j + 2 * inner]
+        t0 = target[j:j + inner]
+        t1 = target[j + inner:j + 2 * inner]
+        for i in range(inner):
+            a0 = r0[i]
+            a1 = r1[i]
+            tot = move * (a0 + a1)
+            r0[i] = stay * a0 + t0[i] * tot
+            r1[i] = stay * a1 + t1[i] * tot
+
+
+@jit
+def relax3_fixed(p, outer, inner, stay, c0, c1, c2):
+    """``relax2_fixed`` for three states."""
+    for o in range(outer):
+        j = o * 3 * inner
+        r0 = p[j:j + inner]
+        r1 = p[j + inner:j + 2 * inner]
+        r2 = p[j + 2 * inner:j + 3 * inner]
+        for i in range(inner):
+            a0 = r0[i]
+            a1 = r1[i]
+            a2 = r2[i]
+            tot = a0 + a1 + a2
+            r0[i] = stay * a0 + c0 * tot
+            r1[i] = stay * a1 + c1 * tot
+            r2[i] = stay * a2 + c2 * tot
+
+
+@jit
+def relax3_full(p, outer, inner, stay, move, target):
+    """``relax2_full`` for three states."""
+    for o in range(outer):
+        j = o * 3 * inner
+        r0 = p[j:j + inner]
+        r1 = p[j + inner:j + 2 * inner]
+        r2 = p[j + 2 * inner:j + 3 * inner]
+        t0 = target[j:j + inner]
+        t1 = target[j + inner:j + 2 * inner]
+        t2 = target[j + 2 * inner:j + 3 * inner]
+        for i in range(inner):
+            a0 = r0[i]
+            a1 = r1[i]
+            a2 = r2[i]
+            tot = move * (a0 + a1 + a2)
+            r0[i] = stay * a0 + t0[i] * tot
+            r1[i] = stay * a1 + t1[i] * tot
+            r2[i] = stay * a2 + t2[i] * tot
 
 
 @jit
@@ -481,8 +564,7 @@ def update(mi, mf, state, c, obs, soft, t, work):
         seg = p[q * run:(q + 1) * run]
         for i in range(run):
             seg[i] *= f
-    free = mi[I_FREE]  # scratch, past every other use of work
-    z = halving_sum(p, work[free:free + n // 2 + 1])
+    z = sum8(p)
     if not (z > 0.0 and z < np.inf):  # p is zero or not finite now; step() restores the state it saved
         return -np.inf
     inv = 1.0 / z
@@ -504,33 +586,23 @@ def update(mi, mf, state, c, obs, soft, t, work):
 
 
 @jit
-def halving_sum(v, tmp):
-    """The sum of ``v`` by halving: each round adds the upper half to the lower, elementwise (passes
-    that vectorise), until a few entries are left; ``tmp`` holds at least half of ``v``."""
+def sum8(v):
+    """The sum of ``v`` in eight chains of additions (which vectorise), joined as a tree."""
     m = v.shape[0]
-    if m <= 16:
-        acc = 0.0
-        for i in range(m):
-            acc += v[i]
-        return acc
-    h = m // 2
-    for i in range(h):
-        tmp[i] = v[i] + v[h + i]
-    if m % 2:
-        tmp[0] += v[m - 1]
-    while h > 16:
-        q = h // 2
-        lo = tmp[:q]
-        hi = tmp[q:2 * q]
-        for i in range(q):
-            lo[i] += hi[i]
-        if h % 2:
-            tmp[0] += tmp[h - 1]
-        h = q
-    acc = 0.0
-    for i in range(h):
-        acc += tmp[i]
-    return acc
+    m8 = m - m % 8
+    s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = 0.0
+    for i in range(0, m8, 8):
+        s0 += v[i]
+        s1 += v[i + 1]
+        s2 += v[i + 2]
+        s3 += v[i + 3]
+        s4 += v[i + 4]
+        s5 += v[i + 5]
+        s6 += v[i + 6]
+        s7 += v[i + 7]
+    for i in range(m8, m):
+        s0 += v[i]
+    return ((s0 + s4) + (s1 + s5)) + ((s2 + s6) + (s3 + s7))
 
 
 @jit
@@ -554,11 +626,10 @@ def marginals(mi, mf, state, out, work):
     sa = mi[I_SUMAX]
     ka = mi[mi[I_AX] + sa * AX_W] if sa >= 0 else 1
     sums = work[blk + nrows:blk + nrows + ka * blk]
-    # scratch after the block sums: two joints of up to n / 2 entries and a halving buffer
+    # scratch past the block sums: two joints of up to n / 2 entries
     free = mi[I_FREE]
     half = n // 2 + 1
     bufs = (work[free:free + half], work[free + half:free + 2 * half])
-    tmp = work[free + 2 * half:free + 3 * half]
     cur = p
     for a in range(mi[I_NAX]):
         r = mi[I_AX] + a * AX_W
@@ -570,7 +641,7 @@ def marginals(mi, mf, state, out, work):
         nxt = bufs[a % 2][:rest]
         for x in range(k):
             part = cur[x * rest:(x + 1) * rest]
-            out[off + x] = halving_sum(part, tmp)
+            out[off + x] = sum8(part)
             if x == 0:
                 nxt[:] = part
             else:
@@ -610,7 +681,7 @@ def marginals(mi, mf, state, out, work):
         if lead == -3:
             size = n // ncfg
             for q in range(ncfg):
-                bcfg[mi[bcode + q]] = halving_sum(p[q * size:(q + 1) * size], tmp)
+                bcfg[mi[bcode + q]] = sum8(p[q * size:(q + 1) * size])
         elif lead == -2:
             codes = mi[mi[tr + 2]:mi[tr + 2] + n]
             for j in range(n):

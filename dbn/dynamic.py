@@ -543,8 +543,8 @@ class Compiled:
         ints[K.I_BCFG] = work_off  # after the trailing block's sums, the row sums and the block sums
         ints[K.I_SUMAX] = sum_axis
         n_cfg = max([t[1] for t in transients] + [0])
-        # scratch for halving sums (three buffers of n / 2 + 1), past the block sums and the
-        # transients' configurations, and past a reading's likelihood and ratios
+        # the marginals' scratch (two joints of n / 2 + 1), past the block sums and the transients'
+        # configurations, and past a reading's likelihood and ratios
         free = max(work_off + n_cfg, max([r[1] for r in chans] + [0]) + n_cfg)
         ints[K.I_FREE] = free
         self.mi = np.array(ints, dtype=np.int64)
@@ -553,7 +553,7 @@ class Compiled:
         self.state_size = state_off + n
         self.belief = slice(state_off, state_off + n)
         widths = [r[1] * r[3] for r in ops] + [n] + [r[1] for r in chans]
-        self.work_size = max(max(widths) + n_cfg, free + 3 * (n // 2 + 1)) + 8
+        self.work_size = max(max(widths) + n_cfg, free + 2 * (n // 2 + 1)) + 8
         self.kmat_shape = (kmat_rows + 1, kmax)
         self.kmax_obs = max([r[0] for r in chans] + [1])
 
