@@ -17,8 +17,8 @@ from ._numba import jit
 
 # model header slots (mi)
 (I_N, I_NOPS, I_NCH, I_NTR, I_NAX, I_OPS, I_CH, I_TR, I_AX, I_NOUT, I_BELIEF, I_LCUR, I_BLOCK,
- I_BCFG, I_SUMAX, I_FREE) = range(16)
-HEADER = 16
+ I_BCFG, I_SUMAX, I_FREE, I_GROUP) = range(17)
+HEADER = 17
 # transition rows: kind, k, outer, inner, n_cfg, cfg_off (parent configuration at each
 # (outer, inner) position; a chain whose parents are all outer axes: at each outer index),
 # then for a relaxation: tab_off (C, n_cfg x k), full_off (C laid out like the state), -,
@@ -609,10 +609,13 @@ def sum8(v):
 def marginals(mi, mf, state, out, work):
     """Every state axis's marginal, then every transient's, into ``out``.
 
-    The leading axes (long contiguous runs) are reduced one after the other:
-    with ``cur`` the joint over the axes from a on (C order), a's marginal is
-    the sum of each of its k contiguous parts, and the joint over the axes
-    after a is their elementwise sum. Every pass runs over contiguous
+    The leading axes (long contiguous runs) are reduced outermost first. The
+    first ``I_GROUP`` of them (the parents of a transient, if they are the
+    outermost axes) together: the state is their joint's number of
+    contiguous parts, each part's sum is an entry of their joint (which gives
+    their marginals and, when they are a transient's parents, its parents'
+    marginal), and the parts' elementwise sum is the joint over the other
+    axes. Then one axis at a time, alike. Every pass runs over contiguous
     stretches. What is left is the trailing block's joint, which gives the
     trailing axes' marginals; for the leading axis ``I_SUMAX`` the parts are
     also summed down to the trailing block (the block sums), which give a
@@ -631,7 +634,34 @@ def marginals(mi, mf, state, out, work):
     half = n // 2 + 1
     bufs = (work[free:free + half], work[free + half:free + 2 * half])
     cur = p
-    for a in range(mi[I_NAX]):
+    g = mi[I_GROUP]
+    nparts = 1
+    for a in range(g):
+        nparts *= mi[mi[I_AX] + a * AX_W]
+    joint = work[free + 2 * half:free + 2 * half + nparts]
+    if g > 0:
+        rest = n // nparts
+        nxt = bufs[1][:rest]
+        for q in range(nparts):
+            part = p[q * rest:(q + 1) * rest]
+            joint[q] = sum8(part)
+            if q == 0:
+                nxt[:] = part
+            else:
+                for i in range(rest):
+                    nxt[i] += part[i]
+        inner = nparts
+        for a in range(g):
+            r = mi[I_AX] + a * AX_W
+            k = mi[r]
+            off = mi[r + 3]
+            inner //= k
+            for x in range(k):
+                out[off + x] = 0.0
+            for q in range(nparts):
+                out[off + (q // inner) % k] += joint[q]
+        cur = nxt
+    for a in range(g, mi[I_NAX]):
         r = mi[I_AX] + a * AX_W
         if mi[r + 4] == 0:
             break
@@ -678,7 +708,10 @@ def marginals(mi, mf, state, out, work):
         bcode = mi[tr + 7]
         bcfg = work[mi[I_BCFG]:mi[I_BCFG] + ncfg]  # past every block sum
         bcfg[:] = 0.0
-        if lead == -3:
+        if lead == -3 and ncfg == nparts:  # the parents are the group: their joint is at hand
+            for q in range(ncfg):
+                bcfg[mi[bcode + q]] = joint[q]
+        elif lead == -3:
             size = n // ncfg
             for q in range(ncfg):
                 bcfg[mi[bcode + q]] = sum8(p[q * size:(q + 1) * size])

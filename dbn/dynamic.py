@@ -501,6 +501,17 @@ class Compiled:
             transients.append(row)
             state_off += cpt.variable.card
 
+        # the outermost axes reduced together in the marginals: a transient's parents when they are
+        # the outermost axes (their joint is then the sums of the state's parts); a transient whose
+        # block sums would come from one of them gets a pass of its own
+        prefix = [len(model.slice.cpts[v].parents) for v, t in zip(model.transient, transients) if t[6] == -3]
+        group = prefix[0] if prefix else 0
+        if 0 <= sum_axis < group:
+            for t in transients:
+                if t[6] >= 0:
+                    t[6] = -2
+            sum_axis = -1
+
         chans = []
         self.channel_index = {}
         for i, ch in enumerate(model.channels.values()):
@@ -542,6 +553,7 @@ class Compiled:
         ints[K.I_BLOCK] = block
         ints[K.I_BCFG] = work_off  # after the trailing block's sums, the row sums and the block sums
         ints[K.I_SUMAX] = sum_axis
+        ints[K.I_GROUP] = group
         n_cfg = max([t[1] for t in transients] + [0])
         # the marginals' scratch (two joints of n / 2 + 1), past the block sums and the transients'
         # configurations, and past a reading's likelihood and ratios
@@ -553,7 +565,7 @@ class Compiled:
         self.state_size = state_off + n
         self.belief = slice(state_off, state_off + n)
         widths = [r[1] * r[3] for r in ops] + [n] + [r[1] for r in chans]
-        self.work_size = max(max(widths) + n_cfg, free + 2 * (n // 2 + 1)) + 8
+        self.work_size = max(max(widths) + n_cfg, free + 2 * (n // 2 + 1) + n) + 8  # and the group's joint
         self.kmat_shape = (kmat_rows + 1, kmax)
         self.kmax_obs = max([r[0] for r in chans] + [1])
 
