@@ -77,8 +77,10 @@ def render_readme(doc: dict) -> str:
                   "",
                   f"Why: an event applies its transitions, each a pass over the whole state, then the "
                   f"update and the marginals; that is the {a['per_event']:,} multiply-adds above, done at "
-                  f"{a['per_event'] / (k * 1e3):.1f} multiply-adds per ns. The passes over axes with short "
-                  "contiguous runs (the last axes of the layout) vectorise poorly.", ""]
+                  f"{a['per_event'] / (k * 1e3):.1f} multiply-adds per ns. The update passes over the state "
+                  "three times (the reading's factor, the sum, the normalisation) and the marginals twice "
+                  "(the outermost axes' parts summed, and added up into the joint over the others); each "
+                  "transition is a pass of its own: fusing them into fewer sweeps is what is left.", ""]
         mr = d.get("machine_rate")
         if mr:
             limit = a["per_event"] / mr["multiply_adds_per_ns"] / 1e3

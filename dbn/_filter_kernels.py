@@ -41,9 +41,8 @@ CH_W = 8
 # state's contiguous parts, whose configurations block_code_off holds, or
 # (lead = -2) by a pass over the state through code_off
 TR_W = 8
-# axis rows: k, outer, inner, out_off, leading (1: inner >= BLOCK_MIN), sums_off (into work; the
-# block sums of axis I_SUMAX)
-AX_W = 6
+# axis rows: k, outer, inner, out_off, leading (1: inner >= BLOCK_MIN)
+AX_W = 5
 #: Axes with a shorter inner run than this are "trailing": their marginals come
 #: from the summed trailing block (of I_BLOCK entries) instead of their own pass.
 BLOCK_MIN = 8
@@ -624,11 +623,10 @@ def marginals(mi, mf, state, out, work):
     n = mi[I_N]
     p = state[mi[I_BELIEF]:mi[I_BELIEF] + n]
     blk = mi[I_BLOCK]
-    nrows = n // blk
     tb = work[:blk]
     sa = mi[I_SUMAX]
     ka = mi[mi[I_AX] + sa * AX_W] if sa >= 0 else 1
-    sums = work[blk + nrows:blk + nrows + ka * blk]
+    sums = work[blk:blk + ka * blk]
     # scratch past the block sums: two joints of up to n / 2 entries
     free = mi[I_FREE]
     half = n // 2 + 1
@@ -708,7 +706,7 @@ def marginals(mi, mf, state, out, work):
         bcode = mi[tr + 7]
         bcfg = work[mi[I_BCFG]:mi[I_BCFG] + ncfg]  # past every block sum
         bcfg[:] = 0.0
-        if lead == -3 and ncfg == nparts:  # the parents are the group: their joint is at hand
+        if lead == -3 and g > 0 and ncfg == nparts:  # the parents are the group: their joint is at hand
             for q in range(ncfg):
                 bcfg[mi[bcode + q]] = joint[q]
         elif lead == -3:

@@ -459,21 +459,21 @@ class Compiled:
                 row[8] = 0 if tr.clock == "time" else 1
             ops.append(row)
 
-        # marginals: the state as rows of the trailing block (the axes of short runs); the row sums
-        # give the leading axes' marginals, the sum of the rows the trailing ones'; the block sums of
-        # one leading axis (the first that a transient's parents include) serve the transients
+        # marginals: the leading axes (long runs) are reduced outermost first down to the trailing
+        # block (the axes of short runs), whose joint gives the trailing axes' marginals; the block
+        # sums of one leading axis (the one that a transient's parents include with trailing axes)
+        # serve that transient
         leading = [math.prod(shape[a + 1:]) >= K.BLOCK_MIN for a in range(len(shape))]
         n_lead = sum(leading)
         block = math.prod(shape[n_lead:])
         trailing_grid = np.indices(shape[n_lead:]).reshape(len(shape) - n_lead, block)
-        lead_of = {}
-        for v in model.transient:
-            lead_parents = [model.axis[p.name] for p in model.slice.cpts[v].parents if leading[model.axis[p.name]]]
-            lead_of[v] = lead_parents
-        wanted = [lp[0] for v, lp in lead_of.items() if len(lp) == 1 and len(model.slice.cpts[v].parents) > 1]
+        lead_of = {v: [model.axis[p.name] for p in model.slice.cpts[v].parents if leading[model.axis[p.name]]]
+                   for v in model.transient}
+        prefix_of = {v: sorted(lp) == list(range(len(lp))) and len(lp) == len(model.slice.cpts[v].parents)
+                     for v, lp in lead_of.items()}
+        wanted = [lp[0] for v, lp in lead_of.items() if len(lp) == 1 and not prefix_of[v]]
         sum_axis = wanted[0] if wanted else -1
-        sums_at = block + n // block
-        work_off = sums_at + (shape[sum_axis] if sum_axis >= 0 else 1) * block
+        work_off = block + (shape[sum_axis] if sum_axis >= 0 else 1) * block  # the trailing block's, the block sums
 
         transients = []
         state_off = K.S_CH + 2 * len(model.channels)
@@ -484,7 +484,7 @@ class Compiled:
             pax = [model.axis[q] for q in parents]
             row = [cpt.variable.card, table.shape[0], put_i(codes(parents)), put_f(table), state_off,
                    self.out_slices[v].start, -2, 0]
-            if sorted(pax) == list(range(len(pax))) and all(leading[a] for a in pax):
+            if prefix_of[v]:
                 # the parents are the outermost axes: their joint is the sums of contiguous parts
                 row[6] = -3
                 row[7] = put_i(codes(parents)[::n // table.shape[0]])
@@ -536,7 +536,7 @@ class Compiled:
         for v in model.persistent:
             a = model.axis[v]
             axes.append([shape[a], math.prod(shape[:a]), math.prod(shape[a + 1:]), self.out_slices[v].start,
-                         int(leading[a]), sums_at if a == sum_axis else 0])
+                         int(leading[a])])
 
         ints[K.I_N] = n
         ints[K.I_NOPS] = len(ops)
@@ -551,7 +551,7 @@ class Compiled:
         ints[K.I_LCUR] = K.S_CH + 2 * len(model.channels)
         ints[K.I_BELIEF] = state_off
         ints[K.I_BLOCK] = block
-        ints[K.I_BCFG] = work_off  # after the trailing block's sums, the row sums and the block sums
+        ints[K.I_BCFG] = work_off
         ints[K.I_SUMAX] = sum_axis
         ints[K.I_GROUP] = group
         n_cfg = max([t[1] for t in transients] + [0])

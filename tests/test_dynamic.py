@@ -279,6 +279,44 @@ def test_filter_equals_brute_force_over_paths(seed, decorrelation, c_transition)
         assert total == pytest.approx(log_z, abs=1e-11)
 
 
+@pytest.mark.parametrize("transients", [
+    {"X": ("A", "B"), "Y": ("C", "E"), "Z": ("B",)},  # the outermost axes; trailing axes; an inner one (a pass)
+    {"Z": ("B", "D"), "Y": ("A", "C"), "V": ()},       # a leading axis with a trailing one (block sums); another
+])                                                      # such (a pass); no parents
+def test_transients_anywhere_in_the_layout_equal_the_dense_filter(transients):
+    """Each way the marginals find a transient's parents' marginal (the outermost axes' joint, the
+    trailing block, the block sums of one leading axis, a pass of its own), against the dense filter."""
+    rng = np.random.default_rng(SEED)
+
+    def rows(*shape):
+        t = rng.random(shape) + 0.05
+        return t / t.sum(axis=-1, keepdims=True)
+
+    axes = {"A": 3, "B": 3, "C": 3, "D": 2, "E": 2}
+    var = {n: Variable(n, [f"{n.lower()}{i}" for i in range(k)]) for n, k in axes.items()}
+    cpts = [CPT(var[n], (), rows(k)) for n, k in axes.items()]
+    channels = []
+    for name, parents in transients.items():
+        t, o = Variable(name, ["lo", "mid", "hi"]), Variable(f"O{name}", ["o0", "o1"])
+        cpts += [CPT(t, tuple(var[q] for q in parents), rows(*[axes[q] for q in parents], 3)),
+                 CPT(o, (t,), rows(3, 2))]
+        channels.append(Channel(f"o{name}", f"O{name}", 0.02, 0.3))
+    transitions = {n: Relaxation(tau=1.0 + i, length=2.0 + i) for i, n in enumerate(axes)}
+    model = DynamicNetwork(BayesNet(cpts), transitions, channels)
+    fast, dense = model.filter(), DenseFilter(model)
+    t = s = 0.0
+    for e in range(12):
+        t += float(rng.exponential(0.5))
+        s += float(rng.exponential(1.0))
+        ch = channels[e % len(channels)].name
+        value = int(rng.integers(2))
+        assert fast.step(t, s, ch, value) == K.OK
+        dense.step(t, s, ch, value)
+        got, want = fast.marginals(), dense.marginals()
+        for v in want:
+            np.testing.assert_allclose(got[v], want[v], rtol=0, atol=1e-12, err_msg=f"{v} event {e}")
+
+
 def test_birth_death_chain_with_parents_anywhere_equals_dense_filter():
     """Chains given parents that are outer axes (one kernel per outer block) and inner ones
     (one per entry), on a state where both occur, against the dense filter."""
