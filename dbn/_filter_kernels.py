@@ -382,6 +382,28 @@ def apply_matrix4(p, outer, inner, kmat):
 
 
 @jit
+def apply_matrix4_each(p, outer, inner, kmat, base, mi, codes):
+    """``apply_matrix4`` with the kernel of each outer index (rows ``base + 4 * mi[codes + o]``), loaded
+    once per outer index: no views, so that short inner runs cost no call or slice each."""
+    for o in range(outer):
+        at = base + mi[codes + o] * 4
+        k00, k01, k02, k03 = kmat[at, 0], kmat[at, 1], kmat[at, 2], kmat[at, 3]
+        k10, k11, k12, k13 = kmat[at + 1, 0], kmat[at + 1, 1], kmat[at + 1, 2], kmat[at + 1, 3]
+        k20, k21, k22, k23 = kmat[at + 2, 0], kmat[at + 2, 1], kmat[at + 2, 2], kmat[at + 2, 3]
+        k30, k31, k32, k33 = kmat[at + 3, 0], kmat[at + 3, 1], kmat[at + 3, 2], kmat[at + 3, 3]
+        j0 = o * 4 * inner
+        for j in range(j0, j0 + inner):
+            a0 = p[j]
+            a1 = p[j + inner]
+            a2 = p[j + 2 * inner]
+            a3 = p[j + 3 * inner]
+            p[j] = a0 * k00 + a1 * k10 + a2 * k20 + a3 * k30
+            p[j + inner] = a0 * k01 + a1 * k11 + a2 * k21 + a3 * k31
+            p[j + 2 * inner] = a0 * k02 + a1 * k12 + a2 * k22 + a3 * k32
+            p[j + 3 * inner] = a0 * k03 + a1 * k13 + a2 * k23 + a3 * k33
+
+
+@jit
 def chain_kernels(mi, mf, r, tt, kmat):
     """The chain's kernels expm(Q_cfg tt) for every parent configuration, into its kmat rows.
 
@@ -414,6 +436,9 @@ def apply_chain(mi, r, p, work, kmat):
     if ncfg == 1:
         apply_matrix(p, outer, k, inner, kmat[base:base + k, :k], work)
     elif mi[r + 9] == 1:
+        if k == 4:
+            apply_matrix4_each(p, outer, inner, kmat, base, mi, codes)
+            return
         for o in range(outer):
             at = base + mi[codes + o] * k
             apply_matrix(p[o * k * inner:(o + 1) * k * inner], 1, k, inner, kmat[at:at + k, :k], work)
