@@ -7,6 +7,12 @@ true road state with a seeded ``numpy.random.Generator``). A reading that is
 not valid raises ``ValueError`` naming the sensor and the value. The network
 turns evidence on the sensor node into a likelihood over its parents through
 the node's CPT.
+
+The same readings in bulk: ``states`` (camera), ``classify_many`` (acoustic,
+friction), ``likelihoods`` (air temperature) and ``values`` (speed) take an
+array of raw readings and return the results with a mask of the valid ones;
+a valid reading gives exactly what the one-reading method gives, and the
+one-reading method names what is wrong with the others.
 """
 from __future__ import annotations
 
@@ -21,6 +27,7 @@ import dbn
 from dbn.paper import CAMERA_CLASSES, ILLUSTRATIVE_CAMERA, camera_matrix, camera_row, load_confusion_matrix
 from dbn.road import degraded_camera_matrix
 
+_erfc = np.frompyfunc(math.erfc, 1, 1)  # scipy.special's would cost its import (a quarter second) at start
 PAVEMENTS = ("asphalt", "concrete", "cobblestone")
 WEATHERS = ("dry", "wet", "snow")
 #: Upper edges (degC) of the temperature intervals T1..T4 (T1 > 5, T2 (0, 5], T3 (-21, 0], T4 <= -21).
@@ -99,6 +106,11 @@ class Camera:
             raise ValueError(f"camera: class index {value!r} must be an integer 0-6 ({', '.join(CAMERA_CLASSES)})")
         return Evidence(self.channel, state=int(x))
 
+    def states(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Class indices (float array) as states, and which are valid (integers 0-6)."""
+        ok = np.isfinite(values) & (values >= 0) & (values <= 6) & (values == np.floor(values))
+        return np.where(ok, values, 0).astype(np.int64), ok
+
     def sample(self, pavement: str, weather: str, rng: np.random.Generator, degraded: bool = False) -> int:
         """A label index for the true (pavement, weather), from the nominal or degraded matrix."""
         matrix = self.degraded if degraded else self.nominal
@@ -138,6 +150,11 @@ class AcousticSensor:
             raise ValueError(f"{self.channel}: level {level!r} is outside the 16-bit range 0..65535")
         return 0 if x < self.thresholds[0] else (1 if x < self.thresholds[1] else 2)
 
+    def classify_many(self, levels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``classify`` over an array of levels, and which are valid."""
+        ok = np.isfinite(levels) & (levels >= 0) & (levels <= 65535)
+        return (levels >= self.thresholds[0]).astype(np.int64) + (levels >= self.thresholds[1]), ok
+
     def evidence(self, level: float) -> Evidence:
         return Evidence(self.channel, state=self.classify(level))
 
@@ -172,11 +189,20 @@ class AirTemperature:
         lo, hi = self.valid_range
         if not lo <= x <= hi:
             raise ValueError(f"air temperature: {celsius!r} degC is outside the valid range {lo}..{hi} degC")
+        return self.likelihoods(np.array([x]))[0][0]
+
+    def likelihoods(self, celsius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``likelihood`` of an array of readings (one row each; zeros where not valid), and which are valid."""
+        lo, hi = self.valid_range
+        ok = np.isfinite(celsius) & (celsius >= lo) & (celsius <= hi)
+        x = np.where(ok, celsius, 0.0)
         # the normal CDF at each interval edge: Phi(z) = erfc(-z / sqrt 2) / 2
-        cdf = np.array([0.5 * math.erfc((x - e) / (self.noise * math.sqrt(2.0)))
-                        for e in (math.inf, *TEMPERATURE_EDGES, -math.inf)])
-        lik = np.clip(cdf[:-1] - cdf[1:], 0.0, None)
-        return lik / lik.sum()
+        edges = np.array([math.inf, *TEMPERATURE_EDGES, -math.inf])
+        cdf = 0.5 * _erfc((x[:, None] - edges) / (self.noise * math.sqrt(2.0))).astype(np.float64)
+        lik = np.clip(cdf[:, :-1] - cdf[:, 1:], 0.0, None)
+        lik /= lik.sum(axis=1, keepdims=True)
+        lik[~ok] = 0.0
+        return lik, ok
 
     def evidence(self, celsius: float) -> Evidence:
         return Evidence(self.channel, likelihood=self.likelihood(celsius))
@@ -203,6 +229,12 @@ class FrictionClass:
         if not lo <= x <= hi:
             raise ValueError(f"friction observer: estimate {mu!r} is outside {lo}..{hi}")
         return min(int(x / 0.15), 7)
+
+    def classify_many(self, mu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``classify`` over an array of estimates, and which are valid."""
+        lo, hi = self.valid_range
+        ok = np.isfinite(mu) & (mu >= lo) & (mu <= hi)
+        return np.minimum((np.where(ok, mu, 0.0) / 0.15).astype(np.int64), 7), ok
 
     def evidence(self, mu: float) -> Evidence:
         return Evidence(self.channel, state=self.classify(mu))
@@ -236,3 +268,8 @@ class Speed:
         if not lo <= x <= hi:
             raise ValueError(f"speed: {speed!r} m/s is outside the valid range {lo:g}..{hi:g} m/s")
         return x
+
+    def values(self, speeds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """An array of speeds, and which are valid."""
+        lo, hi = self.valid_range
+        return speeds, np.isfinite(speeds) & (speeds >= lo) & (speeds <= hi)

@@ -26,7 +26,7 @@ from dbn.paper import CAMERA_CLASSES
 from sensors import Evidence
 
 from .config import load_config
-from .filter import Posterior, Posteriors, _value, apply_event, event_time, read, rejected
+from .filter import Posterior, Posteriors, ReadingList, _value, apply_event, event_time, read, rejected
 
 _PAVEMENT_OF = {"AD": 0, "AW": 0, "CD": 1, "CW": 1, "CbD": 2, "CbW": 2}
 _WEATHER_OF = {"AD": 0, "AW": 1, "CD": 0, "CW": 1, "CbD": 0, "CbW": 1, "S": 2}
@@ -94,6 +94,17 @@ class _PerSample:
             return self.sync.check(t, sensor, _value(value, scores), scores)
         except ValueError as err:
             return f"rejected: {err}"
+
+    def parse_many(self, times: Sequence[float] | np.ndarray, sensors: Sequence[str],
+                   values: Sequence[str | float | None] | np.ndarray,
+                   scores: Sequence[Sequence[float] | np.ndarray | None] | None = None) -> ReadingList:
+        scores = [None] * len(times) if scores is None else scores
+        values = values.tolist() if isinstance(values, np.ndarray) else values
+        return ReadingList(self.parse(t, s, v, sc) for t, s, v, sc in zip(np.asarray(times).tolist(), sensors,
+                                                                          values, scores))
+
+    def as_readings(self, parsed: list) -> ReadingList:
+        return ReadingList(parsed)
 
     def run_final(self, times: Sequence[float] | np.ndarray, readings: list[tuple | str]) -> Posteriors:
         posts = []

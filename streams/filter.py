@@ -46,6 +46,7 @@ import dbn
 from dbn.dynamic import STATUS_TEXT
 from sensors import AcousticSensor, AirTemperature, Camera, Speed, readings
 
+from ._schedule import NOTE_AT_ONCE, NOTE_DEFERRED, PREDICT, REFUSED, SPEED
 from .config import MAX_LOOK_AHEAD, MAX_REORDER_WINDOW, Config, load_config
 
 if TYPE_CHECKING:
@@ -252,6 +253,80 @@ def rejected(latest: Posterior, t: object, status: str) -> Posterior:
     """A rejected event's row: the latest belief, at the event's own time, without log-evidence."""
     t = float(t) if isinstance(t, (Real, np.integer, np.floating)) and not isinstance(t, bool) else math.nan
     return Posterior(t, latest.R, latest.W, latest.T, latest.P, latest.mu, math.nan, status)
+
+
+class Readings:
+    """Parsed events as columns (:meth:`RoadFilter.parse_many`), for :meth:`RoadFilter.run_final`.
+
+    Per event: ``chan``, the model's channel index (``compiled.channel_index``) or one of
+    ``REFUSED``, ``SPEED``, ``PREDICT``; ``obs``, the state index, or -1 with ``row`` the
+    likelihood's row of ``soft``; ``value``, a speed (m/s); ``text``, a refused reading's
+    rejection by event. ``take`` and ``join`` select and concatenate (as a list's indexing
+    and ``+``), ``refuse`` turns an event into a rejection.
+    """
+
+    __slots__ = ("chan", "obs", "value", "row", "soft", "text")
+
+    def __init__(self, chan, obs, value, row, soft, text):
+        self.chan, self.obs, self.value, self.row, self.soft, self.text = chan, obs, value, row, soft, text
+
+    @classmethod
+    def empty(cls, n: int, width: int) -> "Readings":
+        return cls(np.full(n, PREDICT, np.int64), np.zeros(n, np.int64), np.full(n, math.nan),
+                   np.full(n, -1, np.int64), np.zeros((0, width)), {})
+
+    def __len__(self) -> int:
+        return self.chan.shape[0]
+
+    @property
+    def valid(self) -> np.ndarray:
+        return self.chan != REFUSED
+
+    def refuse(self, i: int, text: str) -> None:
+        self.chan[i], self.obs[i], self.value[i], self.row[i] = REFUSED, 0, math.nan, -1
+        self.text[i] = text
+
+    def predicts(self, n: int) -> "Readings":
+        return Readings.empty(n, self.soft.shape[1])
+
+    def take(self, idx) -> "Readings":
+        idx = np.arange(len(self))[idx] if isinstance(idx, slice) else np.asarray(idx, np.int64)
+        row = self.row[idx]
+        used = row >= 0
+        out = Readings(self.chan[idx], self.obs[idx], self.value[idx], np.where(used, np.cumsum(used) - 1, -1),
+                       self.soft[row[used]], {})
+        for j in np.flatnonzero(out.chan == REFUSED).tolist():
+            out.text[j] = self.text[int(idx[j])]
+        return out
+
+    def join(self, other: "Readings") -> "Readings":
+        n = len(self)
+        return Readings(np.concatenate([self.chan, other.chan]), np.concatenate([self.obs, other.obs]),
+                        np.concatenate([self.value, other.value]),
+                        np.concatenate([self.row, np.where(other.row >= 0, other.row + self.soft.shape[0], -1)]),
+                        np.concatenate([self.soft, other.soft]),
+                        {**self.text, **{i + n: x for i, x in other.text.items()}})
+
+
+class ReadingList(list):
+    """Parsed events as a list (a reading tuple, or the text of its rejection), with the methods of
+    :class:`Readings`: what ``parse_many`` gives for the baselines."""
+
+    @property
+    def valid(self) -> np.ndarray:
+        return valid_mask(self)
+
+    def refuse(self, i: int, text: str) -> None:
+        self[i] = text
+
+    def predicts(self, n: int) -> "ReadingList":
+        return ReadingList([("predict", None, None)] * n)
+
+    def take(self, idx) -> "ReadingList":
+        return ReadingList(self[idx] if isinstance(idx, slice) else [self[i] for i in np.asarray(idx).tolist()])
+
+    def join(self, other: "ReadingList") -> "ReadingList":
+        return ReadingList(list.__add__(self, other))
 
 
 @dataclass(frozen=True)
@@ -564,14 +639,13 @@ class RoadFilter:
         with self._undone_on_error():
             for lo in range(0, n, BATCH_SPAN):
                 hi = min(lo + BATCH_SPAN, n)
-                readings = [self.parse(t, sensors[e], values[e], scores[e])
-                            for e, t in enumerate(times[lo:hi].tolist(), start=lo)]
-                valid = valid_mask(readings)
+                readings = self.parse_many(times[lo:hi], sensors[lo:hi], values[lo:hi], scores[lo:hi])
+                valid = readings.valid
                 i = lo
                 while i < hi:
                     fast = self._fast_prefix(times[i:hi], valid[i - lo:])
                     if fast:
-                        self._run_batch(times[i:i + fast], readings[i - lo:i - lo + fast],
+                        self._run_batch(times[i:i + fast], readings.take(slice(i - lo, i - lo + fast)),
                                         tuple(c[i:i + fast] for c in (r, w, tt, p, mu, logev)), status, i)
                         i += fast
                         continue
@@ -581,17 +655,20 @@ class RoadFilter:
                     i += 1
         return Posteriors(*out)
 
-    def run_final(self, times: Sequence[float] | np.ndarray, readings: list) -> Posteriors:
-        """Parsed events (:meth:`parse`) that are final: the valid ones in time order from the latest,
-        and no later event older than them will come. All run through the compiled kernel, and the
-        reorder history is dropped (a later event older than the latest is rejected). Row i holds
-        the belief after event i (for a refused reading, the latest belief) at ``times[i]``;
-        ``("predict", None, None)`` advances without evidence."""
+    def run_final(self, times: Sequence[float] | np.ndarray, readings: Readings | list) -> Posteriors:
+        """Parsed events (:meth:`parse_many`, or a list of :meth:`parse`'s results) that are final: the valid
+        ones in time order from the latest, and no later event older than them will come. All run
+        through the compiled kernel, and the reorder history is dropped (a later event older than the
+        latest is rejected). Row i holds the belief after event i (for a refused reading, the latest
+        belief) at ``times[i]``; a ``PREDICT`` reading (in a list: ``("predict", None, None)``)
+        advances without evidence."""
         times = np.asarray(times, dtype=np.float64)
         n = times.shape[0]
         if len(readings) != n:
             raise ValueError(f"times has {n} entries but readings has {len(readings)}")
-        vt = times[valid_mask(readings)]
+        if not isinstance(readings, Readings):
+            readings = self.as_readings(readings)
+        vt = times[readings.valid]
         if vt.size and not (np.all(np.isfinite(vt)) and vt[0] >= self._dyn.last_t and np.all(np.diff(vt) >= 0)):
             raise ValueError("run_final needs the valid events in time order, none before the latest event")
         out = _columns(times)
@@ -599,8 +676,8 @@ class RoadFilter:
         with self._undone_on_error():
             for lo in range(0, n, BATCH_SPAN):
                 hi = min(lo + BATCH_SPAN, n)
-                self._run_batch(times[lo:hi], readings[lo:hi], tuple(c[lo:hi] for c in out[1:7]), out[7], lo,
-                                None if steps is None else steps[lo:hi])
+                self._run_batch(times[lo:hi], readings.take(slice(lo, hi)), tuple(c[lo:hi] for c in out[1:7]),
+                                out[7], lo, None if steps is None else steps[lo:hi])
             self._history.clear()
         return Posteriors(*out, step=steps)
 
@@ -645,6 +722,90 @@ class RoadFilter:
         except ValueError as err:
             return f"rejected: {err}"
 
+    def parse_many(self, times: Sequence[float] | np.ndarray, sensors: Sequence[str],
+                   values: Sequence[str | float | None] | np.ndarray,
+                   scores: Sequence[Sequence[float] | np.ndarray | None] | None = None) -> Readings:
+        """:meth:`parse` of many events at once, as :class:`Readings`: each sensor's readings converted in
+        bulk (the one-event path only for classifier scores and for a reading it refuses, to name why)."""
+        n = len(times)
+        t = np.asarray(times)
+        t = t.astype(np.float64) if t.dtype.kind in "fiu" and t.ndim == 1 else np.full(n, math.nan)
+        if isinstance(values, np.ndarray) and values.dtype.kind in "fiu":
+            x = values.astype(np.float64)
+        else:
+            x = np.fromiter((v if type(v) in (float, int) else math.nan for v in values), np.float64, n)
+        name = np.asarray(sensors, dtype=object) if n else np.empty(0, object)
+        by_one = ~(np.isfinite(t) & (np.abs(t) <= MAX_TIME))
+        if scores is not None:
+            by_one |= np.fromiter((sc is not None for sc in scores), bool, n)
+        out = Readings.empty(n, self.model.compiled.kmax_obs)
+        index = self.model.compiled.channel_index
+        for sensor in SENSORS:
+            at = np.flatnonzero((name == sensor) & ~by_one)
+            if not at.size:
+                continue
+            v = x[at]
+            reader = self.readers[sensor]
+            if sensor == "speed":
+                value, ok = reader.values(v)
+                out.value[at] = value
+                out.chan[at] = SPEED
+            elif sensor == "air_temperature":  # the only soft evidence besides scores
+                lik, ok = reader.likelihoods(v)
+                good = at[ok]
+                out.chan[good] = index[reader.channel]
+                out.obs[good] = -1
+                out.row[good] = np.arange(good.size)
+                out.soft = np.pad(lik[ok], ((0, 0), (0, out.soft.shape[1] - lik.shape[1])))
+            else:
+                state, ok = reader.states(v) if sensor == "camera" else reader.classify_many(v)
+                out.chan[at] = index[reader.channel]
+                out.obs[at] = state
+            by_one[at[~ok]] = True
+        known = np.isin(name, SENSORS) if n else np.zeros(0, bool)
+        by_one |= ~known
+        one = np.flatnonzero(by_one)
+        if one.size:
+            def items(col):  # python values, as parse's messages show them
+                return col[one].tolist() if isinstance(col, np.ndarray) else [col[i] for i in one.tolist()]
+
+            parsed = [self.parse(*event) for event in zip(
+                items(times), name[one].tolist(), items(values), [None] * one.size if scores is None else items(scores))]
+            out = self._put(out, one, parsed)
+        return out
+
+    def as_readings(self, parsed: list) -> Readings:
+        """Parsed events (:meth:`parse`'s tuples and rejection texts) as :class:`Readings`."""
+        return self._put(Readings.empty(len(parsed), self.model.compiled.kmax_obs), np.arange(len(parsed)), parsed)
+
+    def _put(self, out: Readings, at: np.ndarray, parsed: list) -> Readings:
+        """``out`` with the events ``at`` set from :meth:`parse`'s results ``parsed``."""
+        index = self.model.compiled.channel_index
+        rows = []
+        for i, r in zip(at.tolist(), parsed):
+            if isinstance(r, str):
+                out.refuse(i, r)
+                continue
+            channel, state, lik = r
+            out.row[i] = -1
+            if channel == "predict":
+                out.chan[i] = PREDICT
+            elif channel == "speed":
+                out.chan[i], out.value[i] = SPEED, state
+            else:
+                out.chan[i] = index[channel]
+                if lik is None:
+                    out.obs[i] = state
+                else:
+                    out.obs[i] = -1
+                    out.row[i] = out.soft.shape[0] + len(rows)
+                    vec = np.zeros(out.soft.shape[1])
+                    vec[:len(lik)] = lik
+                    rows.append(vec)
+        if rows:
+            out.soft = np.concatenate([out.soft, np.array(rows)])
+        return out
+
     def _fast_prefix(self, times: np.ndarray, valid: np.ndarray) -> int:
         """How many leading events can go through the batch kernel: the valid readings in order from
         the latest event, each older than the reorder window's reach from where the latest will
@@ -661,70 +822,67 @@ class RoadFilter:
         late_enough = np.flatnonzero(valid[:end] & (times[:end] >= horizon - self.reorder_window))
         return int(late_enough[0]) if late_enough.size else end
 
-    def _run_batch(self, times, readings, columns, status, offset, steps=None):
+    def _run_batch(self, times, readings: Readings, columns, status, offset, steps=None):
         """In-order events through the compiled kernel: the steps ``_apply`` would take one by one,
-        collected by ``_schedule`` and run in one call. Nothing changes until the kernel has run.
-        ``steps`` (when recording) gets each row's recorded step."""
-        model = self.model
-        index = model.compiled.channel_index
-        k_t, k_s, k_c, k_v, k_row = [], [], [], [], []
-        soft = [np.zeros(model.compiled.kmax_obs)]
-        own = np.full(len(times), -1, dtype=np.int64)   # each event's own kernel event
-        latest = np.full(len(times), -1, dtype=np.int64)  # for a refused reading: the kernel event before it
-        notes: list = [None] * len(times)
-        dyn = self._dyn.copy()
+        scheduled in one compiled pass (:mod:`streams._schedule`) and run in one call. Nothing changes
+        until the kernel has run. ``steps`` (when recording) gets each row's recorded step."""
+        from ._schedule import schedule
 
-        def kernel_event(t, s, channel=None, state=None, lik=None):
-            k_t.append(t)
-            k_s.append(s)
-            if channel is None:
-                k_c.append(-1)
-                k_v.append(0)
-                k_row.append(-1)
-                return
-            obs, vec = model.observation_vector(channel, state, lik)
-            k_c.append(index[channel])
-            k_v.append(obs)
-            if vec is None:
-                k_row.append(-1)
-            else:
-                row = np.zeros(model.compiled.kmax_obs)
-                row[:vec.shape[0]] = vec
-                k_row.append(len(soft))
-                soft.append(row)
-
-        for e, t in enumerate(times.tolist()):
-            if isinstance(readings[e], str):
-                notes[e] = readings[e]
-                latest[e] = len(k_t) - 1
-                continue
-            notes[e] = self._schedule(dyn, t, readings[e], kernel_event)
-            own[e] = len(k_t) - 1
+        compiled = self.model.compiled
+        n = len(times)
+        dyn = self._dyn
+        frames = dyn.frames[dyn.head:dyn.tail]
+        cap = len(frames) + n
+        q_due, q_obs, q_row = np.empty(cap), np.empty(cap, np.int64), np.empty(cap, np.int64)
+        # soft rows: a zero row, the readings', then the waiting frames' (their likelihoods as given)
+        q_liks = []
+        for j, (due, state, lik) in enumerate(frames):
+            q_due[j] = due
+            q_obs[j] = state if lik is None else -1
+            q_row[j] = -1 if lik is None else 1 + readings.soft.shape[0] + len(q_liks)
+            if lik is not None:
+                q_liks.append(np.pad(np.asarray(lik, np.float64), (0, compiled.kmax_obs - len(lik))))
+        soft = np.concatenate([np.zeros((1, compiled.kmax_obs)), readings.soft,
+                               np.reshape(q_liks, (len(q_liks), compiled.kmax_obs))])
+        row = np.where(readings.row >= 0, readings.row + 1, -1)
+        state = np.array([dyn.last_t, dyn.odo_t, dyn.odo_s, dyn.speed])
+        k_t, k_s = np.empty(cap + n), np.empty(cap + n)
+        k_c, k_v, k_row = (np.empty(cap + n, np.int64) for _ in range(3))
+        own, note, due_of = np.empty(n, np.int64), np.empty(n, np.int8), np.empty(n)
+        nk, head, tail = schedule(np.asarray(times, np.float64), readings.chan, readings.obs, readings.value, row,
+                                  compiled.channel_index.get("camera", -9), float(self.look_ahead), state,
+                                  q_due, q_obs, q_row, len(frames), k_t, k_s, k_c, k_v, k_row, own, note, due_of)
         before = self.current()
         r, w, tt, p, mu, logev = columns
-        refused = own < 0
+        refused = readings.chan == REFUSED
+        latest = np.where(refused, own, -1)  # for a refused reading: the kernel step before it
+        own = np.where(refused, -1, own)
         if steps is not None:
             base = self._recording.count
             steps[:] = np.where(refused, latest, own) + base  # a refused reading before any: base - 1
-        if not k_t:  # only refused readings: nothing to run, nothing changes
+        texts = [readings.text[e] for e in np.flatnonzero(refused).tolist()]
+        if nk == 0:  # only refused readings: nothing to run, nothing changes
             for col, value in ((r, before.R), (w, before.W), (tt, before.T), (p, before.P), (mu, before.mu)):
                 col[:] = value
             logev[:] = math.nan
-            status[offset:offset + len(times)] = notes
+            status[offset:offset + n] = texts
             return
         logev_before = self._filter.log_evidence
-        kernel = (np.array(k_t), np.array(k_s), np.array(k_c, dtype=np.int64), np.array(k_v, dtype=np.int64),
-                  np.array(soft), np.array(k_row, dtype=np.int64))
+        kernel = (k_t[:nk], k_s[:nk], k_c[:nk], k_v[:nk], soft, k_row[:nk])
         out, k_logev, codes = self._filter.run(*kernel)
         if self._recording is not None:
             self._recording.add(kernel)
-        self._dyn = dyn
+        k_cam = self.model.slice.variables[self.model.channel("camera").node].card
+        self._dyn = _Dynamic(float(state[0]), float(state[1]), float(state[2]), float(state[3]),
+                             [(float(q_due[j]), None if q_row[j] >= 0 else int(q_obs[j]),
+                               soft[q_row[j], :k_cam].copy() if q_row[j] >= 0 else None)
+                              for j in range(head, tail)], 0, tail - head)
         self._history.clear()  # nothing later can reach back past these events (see _fast_prefix)
         # a rejected step leaves the filter's log-evidence as the step before it left it
         ok = codes == 0
-        last_ok = np.maximum.accumulate(np.where(ok, np.arange(len(k_t)), -1))
+        last_ok = np.maximum.accumulate(np.where(ok, np.arange(nk), -1))
         k_logev = np.where(last_ok >= 0, k_logev[np.maximum(last_ok, 0)], logev_before)
-        sl = self.model.compiled.out_slices
+        sl = compiled.out_slices
         rows = np.where(refused, latest, own)
         from_kernel = rows >= 0
         for col, var in ((r, "R"), (w, "W"), (tt, "T"), (p, "P"), (mu, "mu_max")):
@@ -732,12 +890,29 @@ class RoadFilter:
         for col, value in ((r, before.R), (w, before.W), (tt, before.T), (p, before.P), (mu, before.mu)):
             col[~from_kernel] = value
         logev[:] = np.where(refused, math.nan, k_logev[np.maximum(own, 0)])
-        for e in range(len(times)):
-            if refused[e]:
-                status[offset + e] = notes[e]
-                continue
-            status[offset + e] = text = self._status(int(codes[own[e]]), notes[e])
-            self._count(text)
+        # the statuses: "ok" but where a step was refused, a reading refused, or a camera frame noted
+        code = np.where(refused, 0, codes[np.maximum(own, 0)])
+        text = ["ok"] * n
+        for e in np.flatnonzero(note == NOTE_DEFERRED).tolist():
+            text[e] = f"deferred by the look-ahead to odometer {due_of[e]:.2f} m"
+        for e in np.flatnonzero(note == NOTE_AT_ONCE).tolist():
+            text[e] = "applied at once: no speed known for the look-ahead"
+        for e in np.flatnonzero(code != 0).tolist():
+            text[e] = self._status(int(code[e]), None)
+        for e, x in zip(np.flatnonzero(refused).tolist(), texts):
+            text[e] = x
+        status[offset:offset + n] = text
+        # the counts of update (a refused reading changes nothing, its count neither)
+        st = self.status
+        plain = ~refused & (code == 0)
+        st.applied += int(np.count_nonzero(plain & (note == 0)))
+        st.deferred += int(np.count_nonzero(plain & (note == NOTE_DEFERRED)))
+        st.without_look_ahead += int(np.count_nonzero(plain & (note == NOTE_AT_ONCE)))
+        for e in np.flatnonzero(~refused & (code != 0)).tolist():
+            self._count(text[e])
+        taken = np.flatnonzero(~refused)
+        if taken.size:
+            st.last = text[int(taken[-1])]
 
     @property
     def latest(self) -> float:

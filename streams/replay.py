@@ -37,7 +37,7 @@ import pyarrow.parquet as pq
 
 from .bus import OBSERVER_RESET, SILENT
 from .files import OutputError, check_output, commit, progress_bar, raise_if_interrupted, temp_beside
-from .filter import SENSORS, RoadFilter, mu_intervals, mu_means, valid_mask
+from .filter import SENSORS, RoadFilter, mu_intervals, mu_means
 
 if TYPE_CHECKING:
     from .baseline import CameraOnly, StaticBaseline
@@ -378,14 +378,14 @@ class _DriveReplay:
         # held back: place, arrival number, reading (or rejection text), came late
         self.h_place = np.empty(0)
         self.h_seq = np.empty(0, np.int64)
-        self.h_reading: list = []
+        self.h_reading = f.as_readings([])
         self.h_late = np.empty(0, bool)
         # rows run or waiting, in arrival order from arrival number self.emitted
         self.emitted = 0
         self.o_t = np.empty(0)
-        self.o_sensor: list = []
-        self.o_status: list = []
-        self.o_row: list = []   # None: an ordinary row; False: no row; text: the row's status
+        self.o_sensor = np.empty(0, object)
+        self.o_status = np.empty(0, object)
+        self.o_row = np.empty(0, object)   # None: an ordinary row; False: no row; text: the row's status
         self.o_num = np.empty((0, 21))  # 20 probabilities, log-evidence
         self.o_step = np.empty(0, np.int64)  # when smoothing: the filter's recorded step behind the row
         self.o_done = np.empty(0, bool)
@@ -393,16 +393,16 @@ class _DriveReplay:
         self.g0 = math.nan
         self.last_applied = -math.inf
 
-    def parse(self, times: np.ndarray, sensors: list, values: Sequence[float], scores: list) -> list:
-        """The readings of events (``RoadFilter.parse``: a reading, or the text of its rejection)."""
-        return [self.f.parse(t, s, v, sc) for t, s, v, sc in zip(times.tolist(), sensors, values, scores)]
+    def parse(self, times: np.ndarray, sensors: list, values: np.ndarray, scores: list):
+        """The readings of events (the filter's ``parse_many``)."""
+        return self.f.parse_many(times, sensors, values, scores)
 
-    def push(self, times: np.ndarray, sensors: list, readings: list, rows: list | None = None
+    def push(self, times: np.ndarray, sensors: list, readings, rows: list | None = None
              ) -> list[pa.RecordBatch]:
-        """Events in arrival order with their readings (:meth:`parse`, or ``PREDICT``); ``rows`` per event,
-        None for an ordinary row, False for none (a step without evidence that writes nothing), or
-        the text that replaces the row's status."""
-        valid = valid_mask(readings)
+        """Events in arrival order with their readings (:meth:`parse`); ``rows`` per event, None for an
+        ordinary row, False for none (a step without evidence that writes nothing), or the text that
+        replaces the row's status."""
+        valid = readings.valid
         vt = np.where(valid, times, -math.inf)
         prev = np.maximum.accumulate(np.concatenate([[self.latest], vt]))
         self.latest = float(prev[-1])
@@ -410,11 +410,11 @@ class _DriveReplay:
         beyond = valid & ((times < prev - self.window) | (times < self.floor))
         for i in np.flatnonzero(beyond).tolist():
             if times[i] < prev[i] - self.window:
-                readings[i] = (f"rejected: older than the reorder window ({prev[i] - times[i]:.3g} s before "
-                               f"the latest event; the window is {self.window:g} s)")
+                readings.refuse(i, f"rejected: older than the reorder window ({prev[i] - times[i]:.3g} s "
+                                   f"before the latest event; the window is {self.window:g} s)")
             else:
-                readings[i] = (f"rejected: older than events already replayed (more than {HOLDBACK_ROWS:,} "
-                               "events waited for late ones)")
+                readings.refuse(i, f"rejected: older than events already replayed (more than {HOLDBACK_ROWS:,} "
+                                   "events waited for late ones)")
         applied = valid & ~beyond
         place = np.maximum(np.where(applied, times, prev), self.floor)
         n = len(readings)
@@ -422,18 +422,21 @@ class _DriveReplay:
         self.seq += n
         self.h_place = np.concatenate([self.h_place, place])
         self.h_seq = np.concatenate([self.h_seq, seq])
-        self.h_reading += readings
+        self.h_reading = self.h_reading.join(readings)
         self.h_late = np.concatenate([self.h_late, applied & (times < prev)])
         if self.every is None:
             self.o_t = np.concatenate([self.o_t, times])
-            self.o_sensor += list(sensors)
-            self.o_status += [""] * n
-            self.o_row += [None] * n if rows is None else rows
+            self.o_sensor = np.concatenate([self.o_sensor, np.asarray(sensors, object)])
+            self.o_status = np.concatenate([self.o_status, np.full(n, "", object)])
+            given = np.full(n, None, object)
+            if rows is not None:
+                given[:] = rows
+            self.o_row = np.concatenate([self.o_row, given])
             self.o_num = np.concatenate([self.o_num, np.empty((n, 21))])
             self.o_step = np.concatenate([self.o_step, np.full(n, -1, np.int64)])
             self.o_done = np.concatenate([self.o_done, np.zeros(n, bool)])
         cut = self.latest - self.window
-        if len(self.h_reading) > HOLDBACK_ROWS:
+        if len(self.h_place) > HOLDBACK_ROWS:
             cut = max(cut, float(np.nextafter(self.h_place.max(), math.inf)))
         return self._run(cut)
 
@@ -465,10 +468,10 @@ class _DriveReplay:
         idx = np.flatnonzero(final)
         idx = idx[np.lexsort((self.h_seq[idx], self.h_place[idx]))]
         times = self.h_place[idx]
-        readings = [self.h_reading[i] for i in idx.tolist()]
+        readings = self.h_reading.take(idx)
         seq, late = self.h_seq[idx], self.h_late[idx]
-        keep = np.flatnonzero(~final).tolist()
-        self.h_reading = [self.h_reading[i] for i in keep]
+        keep = np.flatnonzero(~final)
+        self.h_reading = self.h_reading.take(keep)
         self.h_place, self.h_seq, self.h_late = self.h_place[keep], self.h_seq[keep], self.h_late[keep]
         previous, self.floor = self.floor, max(self.floor, cut)
         if self.every is not None:
@@ -479,10 +482,14 @@ class _DriveReplay:
         self.o_num[pos, 20] = posts.log_evidence
         if posts.step is not None:
             self.o_step[pos] = posts.step
-        for k, p in enumerate(pos.tolist()):
-            given = self.o_row[p]
-            self.o_status[p] = (given if isinstance(given, str) else
-                                "reordered: " + posts.status[k] if late[k] else posts.status[k])
+        status = np.array(posts.status, object)
+        for k in np.flatnonzero(late).tolist():
+            status[k] = "reordered: " + status[k]
+        given = self.o_row[pos]
+        for k in np.flatnonzero(np.not_equal(given, None)).tolist():
+            if isinstance(given[k], str):
+                status[k] = given[k]
+        self.o_status[pos] = status
         self.o_done[pos] = True
         return self._emit()
 
@@ -492,19 +499,19 @@ class _DriveReplay:
         k = int(pending[0]) if pending.size else len(self.o_done)
         if k == 0:
             return []
-        keep = [i for i, r in enumerate(self.o_row[:k]) if r is not False]
-        batches = self._rows(self.o_t[keep], [self.o_sensor[i] for i in keep], [self.o_status[i] for i in keep],
-                             self.o_num[keep], self.o_step[keep]) if keep else []
+        keep = np.flatnonzero(np.not_equal(self.o_row[:k], False))
+        batches = self._rows(self.o_t[keep], self.o_sensor[keep], self.o_status[keep],
+                             self.o_num[keep], self.o_step[keep]) if keep.size else []
         self.emitted += k
         self.o_t, self.o_num, self.o_step, self.o_done = self.o_t[k:], self.o_num[k:], self.o_step[k:], self.o_done[k:]
-        del self.o_sensor[:k], self.o_status[:k], self.o_row[:k]
+        self.o_sensor, self.o_status, self.o_row = self.o_sensor[k:], self.o_status[k:], self.o_row[k:]
         return batches
 
-    def _run_grid(self, times: np.ndarray, readings: list, since: float, cut: float) -> list[pa.RecordBatch]:
+    def _run_grid(self, times: np.ndarray, readings, since: float, cut: float) -> list[pa.RecordBatch]:
         """The grid points in [since, cut) among the final events: a row every ``every`` seconds from the
         drive's first valid event, while the latest event is at most ``max_gap`` old, up to the drive's
         last event. Points come in pieces of at most ``GRID_PIECE``, so that memory stays bounded."""
-        applied = np.unique(times[valid_mask(readings)])
+        applied = np.unique(times[readings.valid])
         if applied.size and math.isnan(self.g0):
             self.g0 = float(applied[0])
         if math.isnan(self.g0):
@@ -527,18 +534,18 @@ class _DriveReplay:
             upto = int(np.searchsorted(times, until, side="left"))
             grid = self.g0 + np.concatenate([np.arange(a, b) for a, b in zip(k_lo[sel], k_hi[sel]) if b > a]
                                             or [np.empty(0)]) * self.every
-            out += self._grid_rows(times[done:upto], readings[done:upto], grid)
+            out += self._grid_rows(times[done:upto], readings.take(slice(done, upto)), grid)
             done = upto
         if done < len(times):
-            self.f.run_final(times[done:], readings[done:])
+            self.f.run_final(times[done:], readings.take(slice(done, None)))
         return out
 
-    def _grid_rows(self, times: np.ndarray, readings: list, grid: np.ndarray) -> list[pa.RecordBatch]:
+    def _grid_rows(self, times: np.ndarray, readings, grid: np.ndarray) -> list[pa.RecordBatch]:
         """Events and grid points in time order through the filter (a point after the events at its
         time); the points' rows."""
         all_t = np.concatenate([times, grid])
         order = np.lexsort((np.arange(len(all_t)) >= len(times), all_t))
-        steps = [readings[i] if i < len(times) else ("predict", None, None) for i in order.tolist()]
+        steps = readings.join(readings.predicts(len(grid))).take(order)
         posts = self.f.run_final(all_t[order], steps)
         is_grid = order >= len(times)
         if not is_grid.any():
@@ -566,8 +573,12 @@ def estimate_batch(drive: str, t: Sequence[float] | np.ndarray, sensors: list, s
     """Estimate rows as a record batch of ``schema`` (:func:`estimate_schema`): ``status`` holds the filter's
     status texts, ``num`` the 20 probabilities and the log-evidence."""
     n = len(sensors)
-    parts = [("ok", None) if x == "ok" else split_status(x) for x in status]
-    codes = np.fromiter((_CODES[c] for c, _ in parts), np.int8, n)
+    status = np.asarray(status, object)
+    codes = np.zeros(n, np.int8)
+    detail = np.full(n, None, object)
+    for i in np.flatnonzero(status != "ok").tolist():
+        code, detail[i] = split_status(status[i])
+        codes[i] = _CODES[code]
     names = schema.names[5:]
     values = dict(zip(PROB_COLUMNS, num[:, :20].T))
     if any(c in names for c in MU_COLUMNS):
@@ -575,10 +586,10 @@ def estimate_batch(drive: str, t: Sequence[float] | np.ndarray, sensors: list, s
         values["mu_mean"] = mu_means(mu)
         values["mu_lo90"], values["mu_hi90"] = mu_intervals(mu, 0.9)
     values["log_evidence"] = num[:, 20]
-    cols = [pa.array([drive] * n, pa.string()), pa.array(np.asarray(t, dtype=np.float64)),
-            pa.array(sensors, pa.string()),
+    cols = [pa.repeat(pa.scalar(drive, pa.string()), n), pa.array(np.asarray(t, dtype=np.float64)),
+            pa.array(np.asarray(sensors, object), pa.string()),
             pa.DictionaryArray.from_arrays(pa.array(codes, pa.int8()), _STATUS_DICTIONARY),
-            pa.array([d for _, d in parts], pa.string())]
+            pa.array(detail, pa.string())]
     for name in names:
         kind = schema.field(name).type
         cols.append(pa.array(np.ascontiguousarray(values[name], dtype=kind.to_pandas_dtype())))
@@ -641,11 +652,11 @@ class _Writer:
 
 def _runs(drives: list):
     """(drive, start, end) of each run of consecutive rows of one drive."""
-    start = 0
-    for i in range(1, len(drives) + 1):
-        if i == len(drives) or drives[i] != drives[start]:
-            yield drives[start], start, i
-            start = i
+    ids = np.asarray(drives, object)
+    bounds = [0, *(np.flatnonzero(ids[1:] != ids[:-1]) + 1).tolist(), len(ids)]
+    for start, end in zip(bounds[:-1], bounds[1:]):
+        if end > start:
+            yield drives[start], start, end
 
 
 class _BusRows:
@@ -658,24 +669,23 @@ class _BusRows:
         self.k = 0
         self.latest = -math.inf
 
-    def merge(self, times: np.ndarray, sensors: list, readings: list,
-              parse: Callable[[float, str, float], tuple | str]) -> tuple[np.ndarray, list, list, list | None]:
+    def merge(self, times: np.ndarray, sensors: list, readings, f) -> tuple[np.ndarray, list, object, list | None]:
         """The events of a batch (times, sensors, parsed readings) with the bus rows due before them, and
-        the ``rows`` list of ``_DriveReplay.push``; ``parse`` reads an observer estimate as an event.
-        Only valid events count for the running latest time, as in ``push``."""
-        valid_t = np.where(valid_mask(readings), times, -math.inf)
+        the ``rows`` list of ``_DriveReplay.push``; the drive's filter ``f`` reads an observer estimate as an
+        event. Only valid events count for the running latest time, as in ``push``."""
+        valid_t = np.where(readings.valid, times, -math.inf)
         prefix = np.fmax.accumulate(np.concatenate([[self.latest], valid_t]))[1:]
         self.latest = float(prefix[-1]) if len(prefix) else self.latest
         # before the first event later than the row (bus rows keep their order: by their running latest time)
         rest = np.fmax.accumulate(np.concatenate([[-math.inf], self.t[self.k:]]))[1:]
         pos = np.searchsorted(prefix, rest, side="right")
         n_bus = int(np.searchsorted(pos, len(times), side="left"))  # rows due within this batch
-        return self._merged(times, sensors, readings, pos[:n_bus], parse)
+        return self._merged(times, sensors, readings, pos[:n_bus], f)
 
-    def rest(self, parse: Callable[[float, str, float], tuple | str]) -> tuple[np.ndarray, list, list, list | None]:
-        return self._merged(np.empty(0), [], [], np.zeros(len(self.t) - self.k, np.int64), parse)
+    def rest(self, f) -> tuple[np.ndarray, list, object, list | None]:
+        return self._merged(np.empty(0), [], f.as_readings([]), np.zeros(len(self.t) - self.k, np.int64), f)
 
-    def _merged(self, times, sensors, readings, pos, parse):
+    def _merged(self, times, sensors, readings, pos, f):
         n, m = len(times), len(pos)
         if m == 0:
             return times, sensors, readings, None
@@ -685,7 +695,7 @@ class _BusRows:
         bus_readings, bus_rows = [], []
         for t, r in zip(self.t[k:k + m].tolist(), self.readings[k:k + m]):
             if isinstance(r, float):     # an estimate: a friction_observer event
-                bus_readings.append(parse(t, "friction_observer", r))
+                bus_readings.append(f.parse(t, "friction_observer", r))
                 bus_rows.append(None)
             elif r is OBSERVER_RESET or r is SILENT:
                 bus_readings.append(PREDICT)
@@ -693,8 +703,9 @@ class _BusRows:
             else:                        # the text of a rejected sample
                 bus_readings.append(r)
                 bus_rows.append(None)
-        merged = (list(sensors) + self.sensors[k:k + m], list(readings) + bus_readings, [None] * n + bus_rows)
-        return (np.concatenate([times, self.t[k:k + m]])[order], *([col[i] for i in order] for col in merged))
+        merged = (list(sensors) + self.sensors[k:k + m], [None] * n + bus_rows)
+        return (np.concatenate([times, self.t[k:k + m]])[order], [merged[0][i] for i in order],
+                readings.join(f.as_readings(bus_readings)).take(order), [merged[1][i] for i in order])
 
 
 PREDICT = ("predict", None, None)
@@ -812,7 +823,7 @@ def _estimates(log, bus, cfg, schema, make_filter, every, max_gap, time_unit, bu
 
     def finish():
         if rows is not None:
-            yield from drive.push(*rows.rest(drive.f.parse))
+            yield from drive.push(*rows.rest(drive.f))
         yield from drive.finish()
 
     for _, drives, times, sensors, values, scores in read_events(log, time_unit, _grouped_batches(log)):
@@ -825,8 +836,8 @@ def _estimates(log, bus, cfg, schema, make_filter, every, max_gap, time_unit, bu
                     started(d, drive.f)
                 rows = bus_rows(d)
             t, s = times[lo:hi], sensors[lo:hi]
-            readings = drive.parse(t, s, values[lo:hi].tolist(), scores[lo:hi])
-            yield from drive.push(*(rows.merge(t, s, readings, drive.f.parse) if rows is not None
+            readings = drive.parse(t, s, values[lo:hi], scores[lo:hi])
+            yield from drive.push(*(rows.merge(t, s, readings, drive.f) if rows is not None
                                     else (t, s, readings)))
         done += len(times)
         raise_if_interrupted()

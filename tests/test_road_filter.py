@@ -290,3 +290,39 @@ def test_posteriors_as_arrow_and_reprs_with_labelled_states():
         assert label in text, label
     assert "events applied; t=0.2 s; R: asphalt" in repr(f)
     assert repr(posts) == "Posteriors(3 rows, t 0..0.2 s)" and isinstance(table, pa.Table)
+
+
+def test_parse_many_equals_parse_one_by_one():
+    """The bulk conversion of readings against the one-event path, on every sensor with bad values among good
+    ones (the boundaries of each range, NaN, infinities, a label, a bool, a wrong sensor, scores of a non-camera)."""
+    rng = np.random.default_rng(SEED + 5)
+    f = RoadFilter()
+    values = [0.0, 6.0, 6.5, 7.0, -1.0, 3.0, 65535.0, 65535.5, 1500.0, 8000.0, 1499.9, -60.0, 70.0, 70.1, 0.15,
+              0.3, 1.2, 1.5, 2.0, 2.1, 100.0, 100.5, float("nan"), float("inf"), -float("inf"), 1e300]
+    sensors = ["camera", "rcs_left", "rcs_right", "air_temperature", "friction_observer", "speed", "lidar", 3]
+    events = []
+    for _ in range(600):
+        s = sensors[int(rng.integers(len(sensors)))]
+        v = values[int(rng.integers(len(values)))] if rng.random() < 0.8 else float(rng.uniform(-5, 70000))
+        sc = None
+        if rng.random() < 0.1:
+            sc = rng.dirichlet(np.ones(7)) if rng.random() < 0.8 else [0.5, 0.5]
+            v = float("nan") if rng.random() < 0.7 else v
+        if rng.random() < 0.03:
+            v = rng.choice(["AD", "CbW", "glare", True])
+        t = float(rng.uniform(-10, 10)) if rng.random() < 0.97 else rng.choice([float("nan"), 2e10, -float("inf")])
+        events.append((t, s, v, sc))
+    times, names, vals, scores = (list(c) for c in zip(*events))
+    for args in ((times, names, vals, scores), (np.array(times), names, np.array([v if isinstance(v, float) else
+                                                                                 float("nan") for v in vals]), None)):
+        bulk = f.parse_many(*args)
+        plain = [a.tolist() if isinstance(a, np.ndarray) else a for a in args[:3]]  # as a log's values are shown
+        one = f.as_readings([f.parse(*e) for e in zip(*plain, args[3] or [None] * len(times))])
+        for col in ("chan", "obs"):
+            np.testing.assert_array_equal(getattr(bulk, col), getattr(one, col), err_msg=col)
+        speed, soft = bulk.chan == -2, bulk.row >= 0
+        np.testing.assert_array_equal(bulk.value[speed], one.value[speed])
+        np.testing.assert_array_equal(soft, one.row >= 0)
+        np.testing.assert_array_equal(bulk.soft[bulk.row[soft]], one.soft[one.row[soft]])
+        assert bulk.text == one.text and len(bulk.text) > 50
+    assert f.status.applied == 0  # parsing changes nothing

@@ -1,0 +1,76 @@
+"""The filter steps of a batch of in-order events, compiled: the odometer and the camera's look-ahead.
+
+``schedule`` is ``RoadFilter._schedule`` over a whole batch (that method is
+the reference, taken one event at a time by ``update``): every deferred camera
+frame falls due at its own moment, before the event that passes it, and each
+event's own step comes last. The events arrive as columns of
+:class:`streams.filter.Readings`; the steps leave as the batch kernel's
+columns (``dbn.ForwardFilter.run``).
+"""
+import math
+
+from dbn._numba import jit
+
+#: Readings' channel codes besides the model's channel indices (>= 0).
+REFUSED, SPEED, PREDICT = -3, -2, -1
+#: Notes of an event: none, a camera frame applied at once (no speed yet), deferred by the look-ahead.
+NOTE_NONE, NOTE_AT_ONCE, NOTE_DEFERRED = 0, 1, 2
+
+
+@jit
+def schedule(times, chan, obs, value, row, camera, look_ahead, dyn, q_due, q_obs, q_row, q_tail,
+             k_t, k_s, k_c, k_v, k_row, own, note, due_of):
+    """The kernel steps of the events into ``k_*``; returns their number and the queue's new head and tail.
+
+    ``dyn`` holds (latest event time, time and odometer of the latest speed sample, that speed) and is
+    updated; the deferred frames (due odometer, state, soft row) wait in ``q_*[head:tail]``, from
+    ``q_tail`` frames on entry (the queue must hold ``q_tail`` plus the batch's camera frames).
+    ``own[e]`` is event e's own step (for a refused reading: the step before it, -1 for none),
+    ``note[e]`` its ``NOTE_*`` and ``due_of[e]`` a deferred frame's due odometer."""
+    last_t, odo_t, odo_s, speed = dyn[0], dyn[1], dyn[2], dyn[3]
+    head, tail, nk = 0, q_tail, 0
+    for e in range(times.shape[0]):
+        c = chan[e]
+        note[e] = NOTE_NONE
+        if c == REFUSED:
+            own[e] = nk - 1
+            continue
+        t = times[e]
+        s = odo_s if math.isnan(speed) else odo_s + speed * max(t - odo_t, 0.0)
+        while head < tail and q_due[head] <= s:
+            due = q_due[head]
+            at = odo_t + (due - odo_s) / speed if speed > 0.0 else odo_t
+            k_t[nk] = min(max(at, last_t), t)
+            k_s[nk] = due
+            k_c[nk] = camera
+            k_v[nk] = q_obs[head]
+            k_row[nk] = q_row[head]
+            nk += 1
+            head += 1
+        k_t[nk] = t
+        k_s[nk] = s
+        k_c[nk] = -1
+        k_v[nk] = 0
+        k_row[nk] = -1
+        if c == SPEED:
+            odo_s, odo_t, speed = s, t, value[e]
+        elif c == camera and look_ahead > 0.0 and not math.isnan(speed):
+            due = s + look_ahead  # the odometer only grows: the queue stays in due order
+            q_due[tail] = due
+            q_obs[tail] = obs[e]
+            q_row[tail] = row[e]
+            tail += 1
+            note[e] = NOTE_DEFERRED
+            due_of[e] = due
+        elif c >= 0:
+            if c == camera and look_ahead > 0.0:
+                note[e] = NOTE_AT_ONCE
+            k_c[nk] = c
+            k_v[nk] = obs[e]
+            k_row[nk] = row[e]
+        own[e] = nk
+        nk += 1
+        if t > last_t:
+            last_t = t
+    dyn[0], dyn[1], dyn[2], dyn[3] = last_t, odo_t, odo_s, speed
+    return nk, head, tail
