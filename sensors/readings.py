@@ -8,7 +8,7 @@ not valid raises ``ValueError`` naming the sensor and the value. The network
 turns evidence on the sensor node into a likelihood over its parents through
 the node's CPT.
 
-The same readings in bulk: ``states`` (camera), ``classify_many`` (acoustic,
+The same readings in bulk: ``states`` and ``score_rows`` (camera), ``classify_many`` (acoustic,
 friction), ``likelihoods`` (air temperature) and ``values`` (speed) take an
 array of raw readings and return the results with a mask of the valid ones;
 a valid reading gives exactly what the one-reading method gives, and the
@@ -110,6 +110,18 @@ class Camera:
         """Class indices (float array) as states, and which are valid (integers 0-6)."""
         ok = np.isfinite(values) & (values >= 0) & (values <= 6) & (values == np.floor(values))
         return np.where(ok, values, 0).astype(np.int64), ok
+
+    def score_rows(self, scores: Sequence) -> tuple[np.ndarray, np.ndarray]:
+        """Many readings' scores (7 each) as likelihood rows, and which are valid (all of them invalid unless
+        every entry has 7 numbers)."""
+        try:
+            mat = np.array(scores, dtype=np.float64)
+        except (TypeError, ValueError):
+            mat = None
+        if mat is None or mat.shape != (len(scores), 7):
+            return np.zeros((len(scores), 7)), np.zeros(len(scores), bool)
+        ok = np.all(np.isfinite(mat) & (mat >= 0), axis=1) & (np.abs(mat.sum(axis=1) - 1.0) <= 1e-6)
+        return mat, ok
 
     def sample(self, pavement: str, weather: str, rng: np.random.Generator, degraded: bool = False) -> int:
         """A label index for the true (pavement, weather), from the nominal or degraded matrix."""

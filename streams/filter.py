@@ -726,42 +726,57 @@ class RoadFilter:
                    values: Sequence[str | float | None] | np.ndarray,
                    scores: Sequence[Sequence[float] | np.ndarray | None] | None = None) -> Readings:
         """:meth:`parse` of many events at once, as :class:`Readings`: each sensor's readings converted in
-        bulk (the one-event path only for classifier scores and for a reading it refuses, to name why)."""
+        bulk (the one-event path only for the readings it refuses, to name why)."""
         n = len(times)
         t = np.asarray(times)
         t = t.astype(np.float64) if t.dtype.kind in "fiu" and t.ndim == 1 else np.full(n, math.nan)
+        by_one = ~(np.isfinite(t) & (np.abs(t) <= MAX_TIME))
         if isinstance(values, np.ndarray) and values.dtype.kind in "fiu":
             x = values.astype(np.float64)
-        else:
+        else:  # labels and what is not a number go the one-event way; None is an empty value, as NaN
             x = np.fromiter((v if type(v) in (float, int) else math.nan for v in values), np.float64, n)
+            by_one |= np.fromiter((type(v) not in (float, int) and v is not None for v in values), bool, n)
         name = np.asarray(sensors, dtype=object) if n else np.empty(0, object)
-        by_one = ~(np.isfinite(t) & (np.abs(t) <= MAX_TIME))
-        if scores is not None:
-            by_one |= np.fromiter((sc is not None for sc in scores), bool, n)
+        scored = (np.zeros(n, bool) if scores is None else
+                  np.fromiter((sc is not None for sc in scores), bool, n))
         out = Readings.empty(n, self.model.compiled.kmax_obs)
         index = self.model.compiled.channel_index
+        soft = []
+
+        def likelihoods(at, lik, ok, channel):
+            good = at[ok]
+            out.chan[good], out.obs[good] = index[channel], -1
+            out.row[good] = sum(len(b) for b in soft) + np.arange(good.size)
+            soft.append(np.pad(lik[ok], ((0, 0), (0, out.soft.shape[1] - lik.shape[1]))))
+
         for sensor in SENSORS:
-            at = np.flatnonzero((name == sensor) & ~by_one)
+            mine = (name == sensor) & ~by_one
+            at = np.flatnonzero(mine & ~scored)
+            reader = self.readers[sensor]
+            if sensor == "camera" and scored.any():  # classifier scores, beside an empty value
+                with_scores = np.flatnonzero(mine & scored)
+                lik, ok = reader.score_rows([scores[i] for i in with_scores.tolist()])
+                ok &= np.isnan(x[with_scores])
+                likelihoods(with_scores, lik, ok, reader.channel)
+                by_one[with_scores[~ok]] = True
             if not at.size:
                 continue
             v = x[at]
-            reader = self.readers[sensor]
             if sensor == "speed":
                 value, ok = reader.values(v)
                 out.value[at] = value
                 out.chan[at] = SPEED
-            elif sensor == "air_temperature":  # the only soft evidence besides scores
+            elif sensor == "air_temperature":
                 lik, ok = reader.likelihoods(v)
-                good = at[ok]
-                out.chan[good] = index[reader.channel]
-                out.obs[good] = -1
-                out.row[good] = np.arange(good.size)
-                out.soft = np.pad(lik[ok], ((0, 0), (0, out.soft.shape[1] - lik.shape[1])))
+                likelihoods(at, lik, ok, reader.channel)
             else:
                 state, ok = reader.states(v) if sensor == "camera" else reader.classify_many(v)
                 out.chan[at] = index[reader.channel]
                 out.obs[at] = state
             by_one[at[~ok]] = True
+        if soft:
+            out.soft = np.concatenate(soft)
+        by_one |= scored & (name != "camera")
         known = np.isin(name, SENSORS) if n else np.zeros(0, bool)
         by_one |= ~known
         one = np.flatnonzero(by_one)

@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
@@ -57,6 +58,8 @@ COLUMN_GROUPS = {"R": PROB_COLUMNS[0:3], "W": PROB_COLUMNS[3:6], "T": PROB_COLUM
 STATUSES = ("ok", "deferred", "applied_at_once", "reordered", "rejected")
 STATUS_TYPE = pa.dictionary(pa.int8(), pa.string())
 _STATUS_DICTIONARY = pa.array(STATUSES, pa.string())
+_CODES = {c: i for i, c in enumerate(STATUSES)}
+_SENSOR_NAMES = pa.array(SENSORS, pa.string())
 #: The estimate table's version, in its schema metadata with the roadbn version and the configuration's digest.
 SCHEMA_VERSION = "2"
 
@@ -103,6 +106,25 @@ def split_status(text: str) -> tuple[str, str | None]:
         inner = text[len("reordered: "):]
         return "reordered", None if inner == "ok" else inner
     return "ok", text  # what happened beside an ordinary row (a friction observer that started afresh)
+
+
+def _split_statuses(status) -> tuple[pa.Array, pa.Array]:
+    """:func:`split_status` of many texts at once: the status codes (int8, :data:`STATUSES` order) and details."""
+    text = pa.array(status, pa.string())
+    none = pa.scalar(None, pa.string())
+    codes = np.zeros(len(text), np.int8)
+    detail = pc.if_else(pc.equal(text, "ok"), none, text)
+    for prefix, code in (("rejected: ", "rejected"), ("deferred by the look-ahead to ", "deferred"),
+                         ("applied at once: ", "applied_at_once"), ("reordered: ", "reordered")):
+        at = pc.starts_with(text, prefix)
+        if not pc.any(at).as_py():
+            continue
+        rest = pc.utf8_slice_codeunits(text, len(prefix))
+        if code == "reordered":
+            rest = pc.if_else(pc.equal(rest, "ok"), none, rest)
+        detail = pc.if_else(at, rest, detail)
+        codes[at.to_numpy(zero_copy_only=False)] = _CODES[code]
+    return pa.array(codes, pa.int8()), detail
 
 
 ESTIMATE_SCHEMA = estimate_schema()
@@ -281,7 +303,8 @@ def _drive_ids(path: Path, batch: pa.RecordBatch, row: int) -> list:
 
 def read_events(path: str | Path | pa.Table | _Table, time_unit: str | None = None,
                 batches: Iterable[tuple[int, pa.RecordBatch, np.ndarray | None]] | None = None) -> Iterator[tuple]:
-    """Batches of (first row number, drives, times, sensors, values, scores) from an event log.
+    """Batches of (first row number, drives, times, sensors, values, scores) from an event log (scores
+    None where the batch holds none).
 
     ``batches`` replaces the file's own, for a log grouped by drive: ``(row, record batch, the
     input row number of each of its rows)``, so that an error names the row of the file.
@@ -294,16 +317,17 @@ def read_events(path: str | Path | pa.Table | _Table, time_unit: str | None = No
     for row, batch, rows in batches:
         n = batch.num_rows
         times = _seconds(_column(batch, "t"), time_unit)
-        sensors = _column(batch, "sensor").cast(pa.string()).to_pylist()
+        names = _column(batch, "sensor").cast(pa.string())
+        known = pc.fill_null(pc.is_in(names, value_set=_SENSOR_NAMES), False)
+        if not pc.all(known).as_py():
+            i = int(np.flatnonzero(~known.to_numpy(zero_copy_only=False))[0])
+            raise LogError(f"{path}: row {row + i if rows is None else rows[i]}: unknown sensor "
+                           f"{names[i].as_py()!r} in column 'sensor'; sensors are {', '.join(SENSORS)}")
+        sensors = names.to_numpy(zero_copy_only=False)
         values = _column(batch, "value").cast(pa.float64()).to_numpy(zero_copy_only=False)
         scores_col = _column(batch, "scores")
-        scores = scores_col.to_pylist() if scores_col is not None else [None] * n
+        scores = scores_col.to_pylist() if scores_col is not None and scores_col.null_count < n else None
         drives = _drive_ids(path, batch, row)
-        for i, s in enumerate(sensors):
-            if s not in SENSORS:
-                raise LogError(f"{path}: row {row + i if rows is None else rows[i]}: unknown sensor {s!r} "
-                               "in column 'sensor'; "
-                               f"sensors are {', '.join(SENSORS)}")
         yield row, drives, times, sensors, values, scores
 
 
@@ -565,7 +589,6 @@ def _grid_range(g0: float, every: float, bound: np.ndarray) -> np.ndarray:
     return np.maximum(k, 0).astype(np.int64)
 
 
-_CODES = {c: i for i, c in enumerate(STATUSES)}
 
 
 def estimate_batch(drive: str, t: Sequence[float] | np.ndarray, sensors: list, status: list, num: np.ndarray,
@@ -573,12 +596,7 @@ def estimate_batch(drive: str, t: Sequence[float] | np.ndarray, sensors: list, s
     """Estimate rows as a record batch of ``schema`` (:func:`estimate_schema`): ``status`` holds the filter's
     status texts, ``num`` the 20 probabilities and the log-evidence."""
     n = len(sensors)
-    status = np.asarray(status, object)
-    codes = np.zeros(n, np.int8)
-    detail = np.full(n, None, object)
-    for i in np.flatnonzero(status != "ok").tolist():
-        code, detail[i] = split_status(status[i])
-        codes[i] = _CODES[code]
+    codes, detail = _split_statuses(np.asarray(status, object))
     names = schema.names[5:]
     values = dict(zip(PROB_COLUMNS, num[:, :20].T))
     if any(c in names for c in MU_COLUMNS):
@@ -588,8 +606,7 @@ def estimate_batch(drive: str, t: Sequence[float] | np.ndarray, sensors: list, s
     values["log_evidence"] = num[:, 20]
     cols = [pa.repeat(pa.scalar(drive, pa.string()), n), pa.array(np.asarray(t, dtype=np.float64)),
             pa.array(np.asarray(sensors, object), pa.string()),
-            pa.DictionaryArray.from_arrays(pa.array(codes, pa.int8()), _STATUS_DICTIONARY),
-            pa.array(detail, pa.string())]
+            pa.DictionaryArray.from_arrays(codes, _STATUS_DICTIONARY), detail]
     for name in names:
         kind = schema.field(name).type
         cols.append(pa.array(np.ascontiguousarray(values[name], dtype=kind.to_pandas_dtype())))
@@ -836,7 +853,7 @@ def _estimates(log, bus, cfg, schema, make_filter, every, max_gap, time_unit, bu
                     started(d, drive.f)
                 rows = bus_rows(d)
             t, s = times[lo:hi], sensors[lo:hi]
-            readings = drive.parse(t, s, values[lo:hi], scores[lo:hi])
+            readings = drive.parse(t, s, values[lo:hi], None if scores is None else scores[lo:hi])
             yield from drive.push(*(rows.merge(t, s, readings, drive.f) if rows is not None
                                     else (t, s, readings)))
         done += len(times)

@@ -308,8 +308,8 @@ def test_parse_many_equals_parse_one_by_one():
         if rng.random() < 0.1:
             sc = rng.dirichlet(np.ones(7)) if rng.random() < 0.8 else [0.5, 0.5]
             v = float("nan") if rng.random() < 0.7 else v
-        if rng.random() < 0.03:
-            v = rng.choice(["AD", "CbW", "glare", True])
+        if rng.random() < 0.1:
+            v = [None, "AD", "CbW", "glare", True][int(rng.integers(5))]
         t = float(rng.uniform(-10, 10)) if rng.random() < 0.97 else rng.choice([float("nan"), 2e10, -float("inf")])
         events.append((t, s, v, sc))
     times, names, vals, scores = (list(c) for c in zip(*events))
