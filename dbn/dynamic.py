@@ -812,9 +812,14 @@ class ForwardFilter:
         return at_mid
 
     def marginals(self) -> dict[str, np.ndarray]:
-        out = np.empty(self.compiled.n_out)  # fresh: the marginals are views of it
-        K.marginals(self.compiled.mi, self.compiled.mf, self.state, out, self._work)
+        out = self.marginal_row()
         return {v: out[sl] for v, sl in self.compiled.out_slices.items()}
+
+    def marginal_row(self) -> np.ndarray:
+        """Every variable's marginal in one fresh array, at ``compiled.out_slices``."""
+        out = np.empty(self.compiled.n_out)
+        K.marginals(self.compiled.mi, self.compiled.mf, self.state, out, self._work)
+        return out
 
     def copy(self) -> "ForwardFilter":
         return ForwardFilter(self.model, self.state)

@@ -201,14 +201,17 @@ class AirTemperature:
         lo, hi = self.valid_range
         if not lo <= x <= hi:
             raise ValueError(f"air temperature: {celsius!r} degC is outside the valid range {lo}..{hi} degC")
-        return self.likelihoods(np.array([x]))[0][0]
+        # the normal CDF at each interval edge: Phi(z) = erfc(-z / sqrt 2) / 2 (as in likelihoods, one reading)
+        cdf = np.array([0.5 * math.erfc((x - e) / (self.noise * math.sqrt(2.0)))
+                        for e in (math.inf, *TEMPERATURE_EDGES, -math.inf)])
+        lik = np.clip(cdf[:-1] - cdf[1:], 0.0, None)
+        return lik / lik.sum()
 
     def likelihoods(self, celsius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``likelihood`` of an array of readings (one row each; zeros where not valid), and which are valid."""
         lo, hi = self.valid_range
         ok = np.isfinite(celsius) & (celsius >= lo) & (celsius <= hi)
         x = np.where(ok, celsius, 0.0)
-        # the normal CDF at each interval edge: Phi(z) = erfc(-z / sqrt 2) / 2
         edges = np.array([math.inf, *TEMPERATURE_EDGES, -math.inf])
         cdf = 0.5 * _erfc((x[:, None] - edges) / (self.noise * math.sqrt(2.0))).astype(np.float64)
         lik = np.clip(cdf[:, :-1] - cdf[:, 1:], 0.0, None)

@@ -57,6 +57,8 @@ if TYPE_CHECKING:
 
 #: Events per call of the batch kernel in ``update_many``.
 BATCH_SPAN = 16384
+#: Arrays of the reorder history's dropped states kept for reuse (``update`` allocates none in steady state).
+SPARE_STATES = 64
 SENSORS = ("camera", "rcs_left", "rcs_right", "air_temperature", "friction_observer", "speed")
 MU_EDGES = np.array(readings.MU_EDGES)
 #: The states of the reported variables, in the order of a Posterior's arrays.
@@ -77,6 +79,8 @@ def read(readers: dict, sensor: str, value: str | float | None,
     if sensor == "speed":
         return "speed", readers["speed"].value(value), None
     reader = readers[sensor]
+    if sensor in _CLASSIFIED:  # a hard class, without an Evidence object (update's path)
+        return reader.channel, reader.classify(value), None
     if sensor == "camera":
         if scores is not None and value is not None:
             raise ValueError(f"camera: give a label or scores, not both (label {value!r})")
@@ -84,6 +88,9 @@ def read(readers: dict, sensor: str, value: str | float | None,
     else:
         ev = reader.evidence(value)
     return ev.channel, ev.state, ev.likelihood
+
+
+_CLASSIFIED = frozenset({"rcs_left", "rcs_right", "friction_observer"})
 
 
 def number(name: str, value: object, lo: float, hi: float) -> float:
@@ -100,6 +107,8 @@ def number(name: str, value: object, lo: float, hi: float) -> float:
 
 def event_time(t: float) -> float:
     """An event time in seconds, finite and within +-``MAX_TIME``."""
+    if type(t) is float and -MAX_TIME <= t <= MAX_TIME:  # the common case, first (NaN fails it)
+        return t
     return number("event time", t, -MAX_TIME, MAX_TIME)
 
 
@@ -329,7 +338,7 @@ class ReadingList(list):
         return ReadingList(list.__add__(self, other))
 
 
-@dataclass(frozen=True)
+@dataclass
 class _Event:
     t: float
     sensor: str
@@ -387,7 +396,9 @@ class _Dynamic:
         self.tail += 1
 
     def copy(self) -> "_Dynamic":
-        return dataclasses.replace(self)
+        new = object.__new__(_Dynamic)  # dataclasses.replace takes microseconds; this is on update's path
+        new.__dict__.update(self.__dict__)
+        return new
 
 
 @dataclass
@@ -437,8 +448,11 @@ class RoadFilter:
             if reader is not None:
                 self.readers[name] = reader
         self._filter = self.model.filter()
+        self._slices = tuple(self.model.compiled.out_slices[v] for v in ("R", "W", "T", "P", "mu_max"))
         self._dyn = _Dynamic()
         self._history: deque = deque()  # (event, filter state before it, dynamic state before it)
+        self._spare: list = []  # arrays of dropped saved states, for the next ones
+        self._guarded = 0       # calls under way that put everything back if they fail
         self.status = FilterStatus()
         self.observer = None  # the friction observer of the configured car, made by the first update_bus
         self._bus_t = -math.inf
@@ -498,8 +512,9 @@ class RoadFilter:
         return self._status(codes[-1], note)
 
     def _posterior(self, t: float, status: str) -> Posterior:
-        m = self._filter.marginals()
-        return Posterior(t, m["R"], m["W"], m["T"], m["P"], m["mu_max"], self._filter.log_evidence, status)
+        m = self._filter.marginal_row()
+        r, w, tt, p, mu = self._slices
+        return Posterior(t, m[r], m[w], m[tt], m[p], m[mu], self._filter.log_evidence, status)
 
     def _count(self, status: str):
         st = self.status
@@ -609,6 +624,7 @@ class RoadFilter:
         """Everything a call can change is put back as it was if the call fails half-way."""
         saved = (self._filter.state.copy(), self._dyn.copy(), deque(self._history), self.status.copy())
         recorded = self._recording and self._recording.mark()
+        self._guarded += 1
         try:
             yield
         except BaseException:
@@ -617,6 +633,8 @@ class RoadFilter:
             if recorded:
                 self._recording.undo(recorded)
             raise
+        finally:
+            self._guarded -= 1
 
     def update_many(self, times: Sequence[float] | np.ndarray, sensors: Sequence[str] | np.ndarray,
                     values: Sequence[str | float | None] | np.ndarray,
@@ -939,12 +957,18 @@ class RoadFilter:
         return self._posterior(self._dyn.last_t, status)
 
     def _remember(self, ev: _Event):
-        self._history.append((ev, self._filter.state.copy(), self._dyn.copy()))
+        state = self._spare.pop() if self._spare else np.empty_like(self._filter.state)
+        np.copyto(state, self._filter.state)
+        self._history.append((ev, state, self._dyn.copy()))
 
     def _forget(self):
+        """Drop the saved states that no late event can reach any more, and keep their arrays for reuse
+        (not within a call that may still be undone: its saved history holds them)."""
         horizon = self._dyn.last_t - self.reorder_window
         while len(self._history) > 1 and self._history[1][0].t < horizon:
-            self._history.popleft()
+            state = self._history.popleft()[1]
+            if not self._guarded and len(self._spare) < SPARE_STATES:
+                self._spare.append(state)
 
     # -- snapshots ------------------------------------------------------------
     def snapshot(self) -> dict:
