@@ -820,12 +820,13 @@ def step(mi, mf, state, t, s, c, obs, soft, work, kmat, scratch):
 
 @jit
 def run(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, work, kmat, scratch,
-        out, logev, status):
-    """The batch kernel: every event in order, marginals and log-evidence per event."""
+        out, logev, status, want):
+    """The batch kernel: every event in order, log-evidence per event and the marginals where ``want``."""
     for e in range(times.shape[0]):
         row = soft_rows[e]
         vec = soft[row] if row >= 0 else soft[0]
         st = step(mi, mf, state, times[e], odometer[e], channels[e], obs[e], vec, work, kmat, scratch)
         status[e] = st
         logev[e] = state[S_LOGEV] if st == OK else (-np.inf if st == REJECT_ZERO else np.nan)
-        marginals(mi, mf, state, out[e], work)
+        if want[e]:
+            marginals(mi, mf, state, out[e], work)

@@ -679,22 +679,30 @@ class ForwardFilter:
 
     def run(self, times: Sequence[float] | np.ndarray, odometer: Sequence[float] | np.ndarray,
             channels: Sequence[int] | np.ndarray, values: Sequence[int] | np.ndarray, soft: np.ndarray | None = None,
-            soft_rows: Sequence[int] | np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            soft_rows: Sequence[int] | np.ndarray | None = None, want: Sequence[bool] | np.ndarray | None = None
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The batch kernel: every event in one compiled loop.
 
         ``channels`` are channel indices (``compiled.channel_index``; -1 to
         only advance), ``values`` state indices (-1 for soft evidence, whose
         likelihood is ``soft[soft_rows[e]]``). Returns (marginals, one row per
         event with the columns of ``compiled.out_slices``; log-evidence;
-        status codes).
+        status codes). ``want`` (default: every event) says after which
+        events the marginals are needed: the others' rows are NaN, and cost
+        no pass over the state.
         """
         args = self._batch(times, odometer, channels, values, soft, soft_rows)
         n = args[0].shape[0]
+        wanted = np.ones(n, np.bool_) if want is None else np.ascontiguousarray(want, dtype=np.bool_)
+        if wanted.shape != (n,):
+            raise ValueError("want must hold one flag per event")
         out = np.empty((n, self.compiled.n_out))
         logev = np.empty(n)
         status = np.empty(n, dtype=np.int8)
         K.run(self.compiled.mi, self.compiled.mf, self.state, *args[:4], args[5], args[4], self._work, self._kmat,
-              self._scratch, out, logev, status)
+              self._scratch, out, logev, status, wanted)
+        if want is not None:
+            out[~wanted] = np.nan
         return out, logev, status
 
     def smooth(self, times: Sequence[float] | np.ndarray, odometer: Sequence[float] | np.ndarray,

@@ -103,7 +103,8 @@ def expected_counts(model: DynamicNetwork, times: Sequence[float] | np.ndarray,
 def log_likelihood(model: DynamicNetwork, times, odometer, channels, values, soft=None, soft_rows=None) -> float:
     """The filter's log-evidence of one batch from the model's prior: :func:`expected_counts`'
     ``log_likelihood`` without the smoother (``ForwardFilter.run``, a third of its cost)."""
-    _, logev, status = ForwardFilter(model).run(times, odometer, channels, values, soft, soft_rows)
+    _, logev, status = ForwardFilter(model).run(times, odometer, channels, values, soft, soft_rows,
+                                                want=np.zeros(len(times), np.bool_))
     return float(logev[status == K.OK].sum())
 
 

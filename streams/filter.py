@@ -902,7 +902,10 @@ class RoadFilter:
             return
         logev_before = self._filter.log_evidence
         kernel = (k_t[:nk], k_s[:nk], k_c[:nk], k_v[:nk], soft, k_row[:nk])
-        out, k_logev, codes = self._filter.run(*kernel)
+        want = np.zeros(nk, np.bool_)  # the rows' steps (not those of the frames that fell due)
+        want[own[own >= 0]] = True
+        want[latest[latest >= 0]] = True
+        out, k_logev, codes = self._filter.run(*kernel, want=want)
         if self._recording is not None:
             self._recording.add(kernel)
         k_cam = self.model.slice.variables[self.model.channel("camera").node].card

@@ -87,6 +87,16 @@ def test_batch_kernel_equals_single_steps():
     assert np.all(status == K.OK)
     np.testing.assert_array_equal(out, np.array(rows))
     np.testing.assert_array_equal(batch.state, single.state)
+    # marginals after some events only: the same rows there, NaN elsewhere, the same state and log-evidence
+    want = rng.random(len(events)) < 0.5
+    some = model.filter()
+    part, logev_part, _ = some.run([e[0] for e in events], [e[1] for e in events],
+                                   [index[e[2]] if e[2] else -1 for e in events],
+                                   [e[3] if e[3] is not None else -1 for e in events], soft, soft_rows, want=want)
+    np.testing.assert_array_equal(part[want], out[want])
+    assert np.all(np.isnan(part[~want]))
+    np.testing.assert_array_equal(logev_part, logev)
+    np.testing.assert_array_equal(some.state, single.state)
 
 
 # -- brute force over every state path of a small model ---------------------
