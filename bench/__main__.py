@@ -230,6 +230,18 @@ def render_readme(doc: dict) -> str:
                   f"cache {w['process_s']:.2f} s in all, {w['import_to_estimate_s']:.2f} s of it from the first "
                   f"import (target {tg['warm_first_estimate_s']:.1f} s); empty cache {c['process_s']:.1f} s "
                   f"(every kernel compiled; target {tg.get('cold_first_estimate_s', 5.0):.0f} s).", ""]
+        sp = rp.get("split")
+        if sp:
+            bound = 1e6 / (sp["kernel_us_per_event"] + 0.5)
+            lines += [f"Where replay's time goes ({sp['events']:,} events in this process, best of runs): "
+                      f"{sp['us_per_event']:.2f} µs per event, of which the compiled batch kernel "
+                      f"{sp['kernel_us_per_event']:.2f} µs ({sp['kernel_steps'] / sp['events']:.2f} kernel steps "
+                      f"per event: deferred camera frames fall due as steps of their own; "
+                      f"{sp['kernel_us_per_step']:.2f} µs a step) and everything else "
+                      f"{sp['rest_us_per_event']:.2f} µs: reading the log, converting the readings in bulk, "
+                      "the compiled schedule, the statuses and writing the compressed Parquet output (target: "
+                      f"at most 0.5 µs besides the kernel, {bound:,.0f} events per second at this kernel's "
+                      "speed).", ""]
     if "load" in doc["suites"]:
         lines += load.render(doc["suites"]["load"])
     if "fleet" in doc["suites"]:

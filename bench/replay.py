@@ -7,7 +7,10 @@ peak resident memory is its own high-water mark (``VmHWM``, read as it
 exits, so that the benchmark's own memory, shared at the fork, does not
 count). The time to the first
 estimate is that of a fresh ``python`` process making a ``RoadFilter`` and
-taking one event, with the numba cache warm and with an empty one.
+taking one event, with the numba cache warm and with an empty one. Where
+replay's time goes is measured in this process on the 10^6-event log: the
+compiled batch kernel's calls (``dbn.ForwardFilter.run``, timed around
+each) against the whole replay.
 """
 from __future__ import annotations
 
@@ -97,6 +100,43 @@ def first_estimate(env, cold: bool) -> dict:
     return {"import_to_estimate_s": float(inside), "process_s": float(whole)}
 
 
+def split(log: Path, tmp: Path, repeats: int = 3) -> dict:
+    """Replay in this process: the whole replay's seconds and those of the batch kernel's calls in it
+    (the run with the least time besides the kernel)."""
+    import dbn
+    from streams.replay import replay
+
+    kernel = [0.0, 0]
+    plain = dbn.ForwardFilter.run
+
+    def timed(self, times, *args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return plain(self, times, *args, **kwargs)
+        finally:
+            kernel[0] += time.perf_counter() - t0
+            kernel[1] += len(times)
+
+    out = tmp / "split.parquet"
+    replay(log, out, progress=False)  # compiled and warm
+    runs = []
+    dbn.ForwardFilter.run = timed
+    try:
+        for _ in range(repeats):
+            kernel[:] = [0.0, 0]
+            t0 = time.perf_counter()
+            events = replay(log, out, progress=False)
+            runs.append({"events": events, "seconds": time.perf_counter() - t0, "kernel_s": kernel[0],
+                         "kernel_steps": kernel[1]})
+    finally:
+        dbn.ForwardFilter.run = plain
+    best = min(runs, key=lambda r: r["seconds"] - r["kernel_s"])
+    n = best["events"]
+    return {**best, "us_per_event": best["seconds"] / n * 1e6, "kernel_us_per_event": best["kernel_s"] / n * 1e6,
+            "kernel_us_per_step": best["kernel_s"] / best["kernel_steps"] * 1e6,
+            "rest_us_per_event": (best["seconds"] - best["kernel_s"]) / n * 1e6}
+
+
 def run(quick: bool) -> dict:
     sizes = (20_000,) if quick else (100_000, 1_000_000, 10_000_000)
     env = dict(os.environ)
@@ -110,6 +150,7 @@ def run(quick: bool) -> dict:
         warm = first_estimate(env, cold=False)  # also fills the cache the replays use
         cold = first_estimate(env, cold=True)
         rows = replay_runs(logs, tmp, env)
-    return {"runs": rows, "first_estimate": {"warm": warm, "cold": cold},
+        where = split(logs[sizes[min(1, len(sizes) - 1)]], tmp, 1 if quick else 3)
+    return {"runs": rows, "first_estimate": {"warm": warm, "cold": cold}, "split": where,
             "targets": {"events_per_s": 300_000, "two_core_speedup": 1.9, "peak_rss_mb": 200.0,
                         "warm_first_estimate_s": 0.5, "cold_first_estimate_s": 5.0}}

@@ -93,7 +93,7 @@ def camera_matrix(matrix: ArrayLike, units: str = "probability",
             raise ValueError(f"{name}: row {CAMERA_CLASSES[int(np.argmin(sums))]} has no counts")
         arr = arr / sums[:, None]
     elif units in UNITS:
-        arr = arr / UNITS[units]
+        arr = from_percent(arr) if units == "percent" else arr / UNITS[units]
     else:
         raise ValueError(f"{name}: units must be 'probability', 'percent' or 'counts', got {units!r}")
     true = Variable("true class", CAMERA_CLASSES)
@@ -133,7 +133,13 @@ def _table_from_rows(name: str, spec: dict, variable: Variable, parents: list[Va
             table[config + (variable.index(state),)] = value
         if fix.get("normalise"):
             table[config] = table[config] / table[config].sum() * 100.0
-    return table / 100.0
+    return from_percent(table)
+
+
+def from_percent(arr: np.ndarray) -> np.ndarray:
+    """Percentages as the probabilities they stand for: 0.9 % is 0.009 (the float nearest it), not
+    0.9 / 100 = 0.009000000000000001, so that a table written back reads as it was given."""
+    return np.array([float(f"{x:.15g}") for x in (arr / 100.0).ravel()]).reshape(arr.shape)
 
 
 def load_network(path: str | Path = PAPER_FILE, camera: str | Path | ArrayLike | None = None) -> BayesNet:
