@@ -53,6 +53,8 @@ S_CH = 4
 #: Belief entries below this (after normalisation) are flushed to zero, so that
 #: long streams never compute on subnormal numbers.
 FLOOR = 1e-200
+#: The codes of a kernel that does not change with its parents (``apply_matrix4``).
+_NO_CODES = np.zeros(1, np.int64)
 #: Step results
 OK, REJECT_TIME, REJECT_DISTANCE, REJECT_ZERO, REJECT_OVERFLOW = 0, 1, 2, 3, 4
 
@@ -344,7 +346,7 @@ def relax_short3(p, outer, inner, stay, move, mf, tab, ncfg, mi, pco):
 def apply_matrix(p, outer, k, inner, kmat, tmp):
     """p[o, :, i] <- p[o, :, i] @ K for every (o, i)."""
     if k == 4:
-        apply_matrix4(p, outer, inner, kmat)
+        apply_matrix4(p, outer, inner, kmat, 0, _NO_CODES, -1)
         return
     buf = tmp[:k * inner]
     for o in range(outer):
@@ -361,32 +363,12 @@ def apply_matrix(p, outer, k, inner, kmat, tmp):
 
 
 @jit
-def apply_matrix4(p, outer, inner, kmat):
-    """``apply_matrix`` for four states: each column read and written once, K in registers."""
-    k00, k01, k02, k03 = kmat[0, 0], kmat[0, 1], kmat[0, 2], kmat[0, 3]
-    k10, k11, k12, k13 = kmat[1, 0], kmat[1, 1], kmat[1, 2], kmat[1, 3]
-    k20, k21, k22, k23 = kmat[2, 0], kmat[2, 1], kmat[2, 2], kmat[2, 3]
-    k30, k31, k32, k33 = kmat[3, 0], kmat[3, 1], kmat[3, 2], kmat[3, 3]
+def apply_matrix4(p, outer, inner, kmat, base, mi, codes):
+    """``apply_matrix`` for four states, each column read and written once, the kernel in registers: the
+    one at rows ``base``.. of ``kmat`` (``codes < 0``), or outer index o's at ``base + 4 mi[codes + o]``,
+    loaded once per outer index (no views, so that short inner runs cost no call or slice each)."""
     for o in range(outer):
-        base = o * 4 * inner
-        for i in range(inner):
-            j = base + i
-            a0 = p[j]
-            a1 = p[j + inner]
-            a2 = p[j + 2 * inner]
-            a3 = p[j + 3 * inner]
-            p[j] = a0 * k00 + a1 * k10 + a2 * k20 + a3 * k30
-            p[j + inner] = a0 * k01 + a1 * k11 + a2 * k21 + a3 * k31
-            p[j + 2 * inner] = a0 * k02 + a1 * k12 + a2 * k22 + a3 * k32
-            p[j + 3 * inner] = a0 * k03 + a1 * k13 + a2 * k23 + a3 * k33
-
-
-@jit
-def apply_matrix4_each(p, outer, inner, kmat, base, mi, codes):
-    """``apply_matrix4`` with the kernel of each outer index (rows ``base + 4 * mi[codes + o]``), loaded
-    once per outer index: no views, so that short inner runs cost no call or slice each."""
-    for o in range(outer):
-        at = base + mi[codes + o] * 4
+        at = base if codes < 0 else base + mi[codes + o] * 4
         k00, k01, k02, k03 = kmat[at, 0], kmat[at, 1], kmat[at, 2], kmat[at, 3]
         k10, k11, k12, k13 = kmat[at + 1, 0], kmat[at + 1, 1], kmat[at + 1, 2], kmat[at + 1, 3]
         k20, k21, k22, k23 = kmat[at + 2, 0], kmat[at + 2, 1], kmat[at + 2, 2], kmat[at + 2, 3]
@@ -437,7 +419,7 @@ def apply_chain(mi, r, p, work, kmat):
         apply_matrix(p, outer, k, inner, kmat[base:base + k, :k], work)
     elif mi[r + 9] == 1:
         if k == 4:
-            apply_matrix4_each(p, outer, inner, kmat, base, mi, codes)
+            apply_matrix4(p, outer, inner, kmat, base, mi, codes)
             return
         for o in range(outer):
             at = base + mi[codes + o] * k

@@ -31,10 +31,21 @@ EXIT_USAGE = 2
 
 def _raise_interrupted(signum, frame):
     """Raise the signal as an exception where the program is. One raised inside a callback from C
-    (numba's compiler calls back into Python) is printed and dropped there: the signal is also noted,
-    and the replay loops raise it at their next batch (``files.raise_if_interrupted``)."""
+    (numba's compiler calls back into Python, the garbage collector calls ``__del__``) is dropped
+    there (:func:`_quiet_unraisable`): the signal is also noted, and the replay loops raise it at
+    their next batch (``files.raise_if_interrupted``)."""
     PENDING_SIGNAL[:] = [signum]
     raise_if_interrupted()
+
+
+def _quiet_unraisable(hook):
+    """``sys.unraisablehook`` that says nothing of a noted signal's exception dropped in a callback (it is
+    raised again at the next batch) and passes everything else to ``hook``."""
+    def quiet(unraisable):
+        if PENDING_SIGNAL and isinstance(unraisable.exc_value, (KeyboardInterrupt, Interrupted)):
+            return
+        hook(unraisable)
+    return quiet
 
 
 class UsageError(Exception):
@@ -562,6 +573,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             handlers[sig] = signal.signal(sig, _raise_interrupted)
         except ValueError:  # not the main thread: leave the signals alone
             break
+    unraisable = sys.unraisablehook
+    if handlers:
+        sys.unraisablehook = _quiet_unraisable(unraisable)
     try:
         return args.func(args)
     except (UsageError, OutputPathError, MissingExtra) as err:
@@ -578,6 +592,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         for sig, handler in handlers.items():
             signal.signal(sig, handler)
+        sys.unraisablehook = unraisable
 
 
 def run() -> None:
