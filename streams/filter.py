@@ -802,8 +802,8 @@ class RoadFilter:
             def items(col):  # python values, as parse's messages show them
                 return col[one].tolist() if isinstance(col, np.ndarray) else [col[i] for i in one.tolist()]
 
-            parsed = [self.parse(*event) for event in zip(
-                items(times), name[one].tolist(), items(values), [None] * one.size if scores is None else items(scores))]
+            given = [None] * one.size if scores is None else items(scores)
+            parsed = [self.parse(*event) for event in zip(items(times), name[one].tolist(), items(values), given)]
             out = self._put(out, one, parsed)
         return out
 
