@@ -60,6 +60,14 @@ OK, REJECT_TIME, REJECT_DISTANCE, REJECT_ZERO, REJECT_OVERFLOW = 0, 1, 2, 3, 4
 
 
 @jit
+def copy_into(dst, src):
+    """``dst[:] = src`` for arrays of one length, without the shape check whose error message alone
+    costs numba seconds to compile (for every caller, when the cache is empty)."""
+    for i in range(dst.shape[0]):
+        dst[i] = src[i]
+
+
+@jit
 def expm_small(q, k, t, out, tmp, term):
     """expm(Q t) of a k x k generator by uniformisation with scaling and squaring (overwrites q).
 
@@ -359,7 +367,7 @@ def apply_matrix(p, outer, k, inner, kmat, tmp):
                 for i in range(inner):
                     dst[i] += kx * src[i]
         block = p[o * k * inner:(o + 1) * k * inner]
-        block[:] = buf
+        copy_into(block, buf)
 
 
 @jit
@@ -651,7 +659,7 @@ def marginals(mi, mf, state, out, work):
             part = p[q * rest:(q + 1) * rest]
             joint[q] = sum8(part)
             if q == 0:
-                nxt[:] = part
+                copy_into(nxt, part)
             else:
                 for i in range(rest):
                     nxt[i] += part[i]
@@ -678,19 +686,19 @@ def marginals(mi, mf, state, out, work):
             part = cur[x * rest:(x + 1) * rest]
             out[off + x] = sum8(part)
             if x == 0:
-                nxt[:] = part
+                copy_into(nxt, part)
             else:
                 for i in range(rest):
                     nxt[i] += part[i]
             if a == sa:
                 sx = sums[x * blk:(x + 1) * blk]
-                sx[:] = part[:blk]
+                copy_into(sx, part[:blk])
                 for c in range(1, rest // blk):
                     chunk = part[c * blk:(c + 1) * blk]
                     for j in range(blk):
                         sx[j] += chunk[j]
         cur = nxt
-    tb[:] = cur
+    copy_into(tb, cur)
     for a in range(mi[I_NAX]):
         r = mi[I_AX] + a * AX_W
         if mi[r + 4] == 1:

@@ -14,8 +14,8 @@ import math
 import numpy as np
 
 from ._filter_kernels import (CH_W, FLOOR, I_BELIEF, I_CH, I_LCUR, I_N, I_NOPS, I_OPS, OK, OP_RELAX, OP_W, REJECT_ZERO,
-                              S_LOGEV, S_S, S_STARTED, S_T, apply_matrix, chain_kernels, marginals, op_hazard, op_time,
-                              step, update)
+                              S_LOGEV, S_S, S_STARTED, S_T, apply_matrix, chain_kernels, copy_into, marginals, op_hazard,
+                              op_time, step, update)
 from ._numba import jit
 
 
@@ -121,16 +121,16 @@ def smooth_span(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, 
     n = mi[I_N]
     b0 = mi[I_BELIEF]
     for e in range(lo, hi):
-        aux[e - lo, :] = state[:b0]
+        copy_into(aux[e - lo], state[:b0])
         row = soft_rows[e]
         st = step(mi, mf, state, times[e], odometer[e], channels[e], obs[e], soft[row] if row >= 0 else soft[0],
                   work, kmat, scratch)
         status[e] = st
         logev[e] = state[S_LOGEV] if st == OK else (-np.inf if st == REJECT_ZERO else np.nan)
-        alpha[e - lo, :] = state[b0:b0 + n]
+        copy_into(alpha[e - lo], state[b0:b0 + n])
         if e == keep:
-            kept[:] = state
-    aux[hi - lo, :] = state[:b0]
+            copy_into(kept, state)
+    copy_into(aux[hi - lo], state[:b0])
     g = temp[b0:b0 + n]
     for e in range(hi - 1, lo - 1, -1):
         moved[e] = 0
