@@ -268,21 +268,25 @@ def propagate(sigmas, u, p, dt, substeps, acc, out, kinematic=False):
     pk = p.copy()
     h = dt / substeps
     for k in range(sigmas.shape[0]):
+        # copies as loops: a slice assignment's shape check (its message) takes numba seconds to compile
         mu[:] = min(max(sigmas[k, 7], MU_RANGE[0]), MU_RANGE[1])
-        uk[1:] = sigmas[k, 8:12]
+        for i in range(4):
+            uk[1 + i] = sigmas[k, 8 + i]
+            aux[AUX_LX + i] = acc[2 + i]
         _stiffness(p, sigmas[k], pk)
         aux[AUX_AX] = acc[0]
         aux[AUX_AY] = acc[1]
-        aux[AUX_LX:AUX_LYD + 1] = acc[2:6]
-        cur[:] = sigmas[k, :7]
+        for i in range(7):
+            cur[i] = sigmas[k, i]
         for _ in range(substeps):
             step(cur, uk, mu, pk, h, new, aux, dx, 1)
             if kinematic:
                 cb, sb = math.cos(cur[1]), math.sin(cur[1])
                 new[6] = max(cur[6] + h * (acc[0] * cb + acc[1] * sb), 0.0)
-            cur[:] = new
-        out[k, :7] = cur
-        out[k, 7:] = sigmas[k, 7:]
+            for i in range(7):
+                cur[i] = new[i]
+        for i in range(sigmas.shape[1]):
+            out[k, i] = cur[i] if i < 7 else sigmas[k, i]
 
 
 @jit(fast=True)
@@ -304,11 +308,13 @@ def measure(sigmas, u, p, out, sens, body=False, load=None):
     pk = p.copy()
     for k in range(sigmas.shape[0]):
         mu[:] = min(max(sigmas[k, 7], MU_RANGE[0]), MU_RANGE[1])
-        uk[1:] = sigmas[k, 8:12]
+        for i in range(4):
+            uk[1 + i] = sigmas[k, 8 + i]
         _stiffness(p, sigmas[k], pk)
         aux[:] = 0.0
         if load is not None:
-            aux[AUX_LX:AUX_LYD + 1] = load
+            for i in range(4):
+                aux[AUX_LX + i] = load[i]
         dynamics(sigmas[k, :7], uk, mu, pk, dx, aux)
         for i in range(4):
             out[k, i] = sigmas[k, 8 + i]
