@@ -201,11 +201,13 @@ class AirTemperature:
         lo, hi = self.valid_range
         if not lo <= x <= hi:
             raise ValueError(f"air temperature: {celsius!r} degC is outside the valid range {lo}..{hi} degC")
-        # the normal CDF at each interval edge: Phi(z) = erfc(-z / sqrt 2) / 2 (as in likelihoods, one reading)
-        cdf = np.array([0.5 * math.erfc((x - e) / (self.noise * math.sqrt(2.0)))
-                        for e in (math.inf, *TEMPERATURE_EDGES, -math.inf)])
-        lik = np.clip(cdf[:-1] - cdf[1:], 0.0, None)
-        return lik / lik.sum()
+        # the normal CDF at each interval edge: Phi(z) = erfc(-z / sqrt 2) / 2; the operations of
+        # likelihoods, in Python floats (a reading a second would otherwise be update's slowest event)
+        scale = self.noise * math.sqrt(2.0)
+        cdf = [0.5 * math.erfc((x - e) / scale) for e in (math.inf, *TEMPERATURE_EDGES, -math.inf)]
+        lik = [max(a - b, 0.0) for a, b in zip(cdf[:-1], cdf[1:])]
+        total = ((lik[0] + lik[1]) + lik[2]) + lik[3]
+        return np.array([v / total for v in lik])
 
     def likelihoods(self, celsius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``likelihood`` of an array of readings (one row each; zeros where not valid), and which are valid."""
