@@ -568,13 +568,17 @@ class Compiled:
         self.work_size = max(max(widths) + n_cfg, free + 2 * (n // 2 + 1) + n) + 8  # and the group's joint
         self.kmat_shape = (kmat_rows + 1, kmax)
         self.kmax_obs = max([r[0] for r in chans] + [1])
+        self._initial = None
 
     def initial_state(self) -> np.ndarray:
-        state = np.zeros(self.state_size)
-        state[K.S_CH:K.S_CH + 2 * len(self.model.channels)] = np.nan
-        state[self.mi[K.I_LCUR]:self.belief.start] = 1.0
-        state[self.belief] = self.model.prior()
-        return state
+        """A fresh filter's state (a copy of one made once: a fleet's thousands of drives each start one)."""
+        if self._initial is None:
+            state = np.zeros(self.state_size)
+            state[K.S_CH:K.S_CH + 2 * len(self.model.channels)] = np.nan
+            state[self.mi[K.I_LCUR]:self.belief.start] = 1.0
+            state[self.belief] = self.model.prior()
+            self._initial = state
+        return self._initial.copy()
 
     def buffers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return (np.zeros(self.work_size), np.zeros(self.kmat_shape), np.zeros(self.state_size))

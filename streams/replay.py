@@ -110,9 +110,17 @@ def split_status(text: str) -> tuple[str, str | None]:
 
 def _split_statuses(status) -> tuple[pa.Array, pa.Array]:
     """:func:`split_status` of many texts at once: the status codes (int8, :data:`STATUSES` order) and details."""
+    n = len(status)
+    codes = np.zeros(n, np.int8)
+    special = np.flatnonzero(np.asarray(status, object) != "ok")
+    if special.size < 64:  # few rows to split (a short drive's batch): one at a time is quicker
+        detail = np.full(n, None, object)
+        for i in special.tolist():
+            code, detail[i] = split_status(status[i])
+            codes[i] = _CODES[code]
+        return pa.array(codes, pa.int8()), pa.array(detail, pa.string())
     text = pa.array(status, pa.string())
     none = pa.scalar(None, pa.string())
-    codes = np.zeros(len(text), np.int8)
     detail = pc.if_else(pc.equal(text, "ok"), none, text)
     for prefix, code in (("rejected: ", "rejected"), ("deferred by the look-ahead to ", "deferred"),
                          ("applied at once: ", "applied_at_once"), ("reordered: ", "reordered")):
@@ -607,10 +615,21 @@ def estimate_batch(drive: str, t: Sequence[float] | np.ndarray, sensors: list, s
     cols = [pa.repeat(pa.scalar(drive, pa.string()), n), pa.array(np.asarray(t, dtype=np.float64)),
             pa.array(np.asarray(sensors, object), pa.string()),
             pa.DictionaryArray.from_arrays(codes, _STATUS_DICTIONARY), detail]
-    for name in names:
-        kind = schema.field(name).type
-        cols.append(pa.array(np.ascontiguousarray(values[name], dtype=kind.to_pandas_dtype())))
+    for name, dtype in _value_dtypes(schema):
+        cols.append(pa.array(np.ascontiguousarray(values[name], dtype=dtype)))
     return pa.record_batch(cols, schema=schema)
+
+
+_DTYPES: dict = {}  # id of a schema -> (the schema, its posterior columns' numpy types)
+
+
+def _value_dtypes(schema: pa.Schema) -> list:
+    """The posterior columns of ``schema`` with their numpy types, worked out once per schema (by identity:
+    hashing a schema costs more than the conversion it saves)."""
+    known = _DTYPES.get(id(schema))
+    if known is None or known[0] is not schema:
+        known = _DTYPES[id(schema)] = (schema, [(f.name, f.type.to_pandas_dtype()) for f in list(schema)[5:]])
+    return known[1]
 
 
 # -- writing -------------------------------------------------------------------
