@@ -607,6 +607,8 @@ class ForwardFilter:
             raise ValueError(f"a filter state for this model has {self.compiled.state_size} entries, "
                              f"got {self.state.shape}")
         self._work, self._kmat, self._scratch = self.compiled.buffers()
+        self._hard = {name: (c, model.slice.variables[model.channels[name].node].card)
+                      for name, c in self.compiled.channel_index.items()}
         self._soft = np.zeros(self.compiled.kmax_obs)
 
     @property
@@ -632,7 +634,10 @@ class ForwardFilter:
 
     def step(self, t: float, s: float, channel: str | None = None, value: str | int | None = None,
              scores: Sequence[float] | np.ndarray | None = None) -> int:
-        if channel is None:
+        hard = self._hard.get(channel)  # a state index of a known channel: nothing to look up
+        if hard is not None and scores is None and type(value) is int and 0 <= value < hard[1]:
+            c, obs, soft = hard[0], value, self._soft
+        elif channel is None:
             c, obs, soft = -1, 0, self._soft
         else:
             c = self.compiled.channel_index.get(channel)
