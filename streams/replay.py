@@ -298,7 +298,8 @@ def drive_column(col: pa.ChunkedArray | pa.Array, where: str | Path,
     return col.cast(pa.string())
 
 
-def _drive_ids(path: Path, batch: pa.RecordBatch, row: int) -> list:
+def _drive_ids(path: Path, batch: pa.RecordBatch, row: int, as_list: bool = True) -> list | pa.Array:
+    """A batch's drive ids as strings (a list, or ``as_list=False`` the Arrow array of a batch that has them)."""
     col = _column(batch, "drive")
     if col is None:
         return [""] * batch.num_rows
@@ -306,7 +307,8 @@ def _drive_ids(path: Path, batch: pa.RecordBatch, row: int) -> list:
         bad = row + int(np.flatnonzero(col.is_null().to_numpy(zero_copy_only=False))[0])
         raise LogError(f"{path}: row {bad}: column 'drive' is empty; give every row a drive id "
                        "(or leave the column out for a log of one drive)")
-    return col.cast(pa.string()).to_pylist()
+    ids = col.cast(pa.string())
+    return ids.to_pylist() if as_list else ids
 
 
 def read_events(path: str | Path | pa.Table | _Table, time_unit: str | None = None,
@@ -354,8 +356,9 @@ def _grouped_batches(path: Path):
     current = None
     interleaved = False
     for row, batch in _batches(path, raw):
-        ids = _drive_ids(path, batch, row)
-        part = np.fromiter((codes.setdefault(d, len(codes)) for d in ids), np.int64, len(ids))
+        ids = _drive_ids(path, batch, row, as_list=False).dictionary_encode()
+        known = np.array([codes.setdefault(d, len(codes)) for d in ids.dictionary.to_pylist()], np.int64)
+        part = known[ids.indices.to_numpy(zero_copy_only=False)] if len(ids) else np.empty(0, np.int64)
         parts.append(part)
         if len(part) == 0:
             continue
