@@ -620,6 +620,20 @@ def sum8(v):
 
 
 @jit
+def fold_parts(v, parts, sums, rest):
+    """``v`` as ``parts`` contiguous parts: each part's sum into ``sums``, their elementwise sum into ``rest``."""
+    size = v.shape[0] // parts
+    for q in range(parts):
+        part = v[q * size:(q + 1) * size]
+        sums[q] = sum8(part)
+        if q == 0:
+            copy_into(rest, part)
+        else:
+            for i in range(size):
+                rest[i] += part[i]
+
+
+@jit
 def marginals(mi, mf, state, out, work):
     """Every state axis's marginal, then every transient's, into ``out``.
 
@@ -653,16 +667,8 @@ def marginals(mi, mf, state, out, work):
         nparts *= mi[mi[I_AX] + a * AX_W]
     joint = work[free + 2 * half:free + 2 * half + nparts]
     if g > 0:
-        rest = n // nparts
-        nxt = bufs[1][:rest]
-        for q in range(nparts):
-            part = p[q * rest:(q + 1) * rest]
-            joint[q] = sum8(part)
-            if q == 0:
-                copy_into(nxt, part)
-            else:
-                for i in range(rest):
-                    nxt[i] += part[i]
+        nxt = bufs[1][:n // nparts]
+        fold_parts(p, nparts, joint, nxt)
         inner = nparts
         for a in range(g):
             r = mi[I_AX] + a * AX_W
@@ -682,15 +688,10 @@ def marginals(mi, mf, state, out, work):
         off = mi[r + 3]
         rest = cur.shape[0] // k
         nxt = bufs[a % 2][:rest]
-        for x in range(k):
-            part = cur[x * rest:(x + 1) * rest]
-            out[off + x] = sum8(part)
-            if x == 0:
-                copy_into(nxt, part)
-            else:
-                for i in range(rest):
-                    nxt[i] += part[i]
-            if a == sa:
+        fold_parts(cur, k, out[off:off + k], nxt)
+        if a == sa:  # the parts summed down to the trailing block too: the block sums
+            for x in range(k):
+                part = cur[x * rest:(x + 1) * rest]
                 sx = sums[x * blk:(x + 1) * blk]
                 copy_into(sx, part[:blk])
                 for c in range(1, rest // blk):
