@@ -2,8 +2,10 @@
 
 ``schedule`` is ``RoadFilter._schedule`` over a whole batch (that method is
 the reference, taken one event at a time by ``update``): every deferred camera
-frame falls due at its own moment, before the event that passes it, and each
-event's own step comes last. The events arrive as columns of
+frame falls due at its own moment, before the event that passes it, and an
+event's own step comes last. Only events with evidence take a step of their
+own (and predictions, which ask for the belief at their time): a speed sample
+or a deferred frame takes none. The events arrive as columns of
 :class:`streams.filter.Readings`; the steps leave as the batch kernel's
 columns (``dbn.ForwardFilter.run``).
 """
@@ -25,7 +27,8 @@ def schedule(times, chan, obs, value, row, camera, look_ahead, dyn, q_due, q_obs
     ``dyn`` holds (latest event time, time and odometer of the latest speed sample, that speed) and is
     updated; the deferred frames (due odometer, state, soft row) wait in ``q_*[head:tail]``, from
     ``q_tail`` frames on entry (the queue must hold ``q_tail`` plus the batch's camera frames).
-    ``own[e]`` is event e's own step (for a refused reading: the step before it, -1 for none),
+    ``own[e]`` is the step whose belief event e's row shows: its own step, or for an event that takes none
+    (a refused reading, a speed sample, a deferred frame) the latest step before it (-1: none yet);
     ``note[e]`` its ``NOTE_*`` and ``due_of[e]`` a deferred frame's due odometer."""
     last_t, odo_t, odo_s, speed = dyn[0], dyn[1], dyn[2], dyn[3]
     head, tail, nk = 0, q_tail, 0
@@ -47,13 +50,9 @@ def schedule(times, chan, obs, value, row, camera, look_ahead, dyn, q_due, q_obs
             k_row[nk] = q_row[head]
             nk += 1
             head += 1
-        k_t[nk] = t
-        k_s[nk] = s
-        k_c[nk] = -1
-        k_v[nk] = 0
-        k_row[nk] = -1
-        if c == SPEED:
+        if c == SPEED:  # no evidence: no step of its own (the next step's prediction spans its time)
             odo_s, odo_t, speed = s, t, value[e]
+            own[e] = nk - 1
         elif c == camera and look_ahead > 0.0 and not math.isnan(speed):
             due = s + look_ahead  # the odometer only grows: the queue stays in due order
             q_due[tail] = due
@@ -62,14 +61,21 @@ def schedule(times, chan, obs, value, row, camera, look_ahead, dyn, q_due, q_obs
             tail += 1
             note[e] = NOTE_DEFERRED
             due_of[e] = due
-        elif c >= 0:
-            if c == camera and look_ahead > 0.0:
-                note[e] = NOTE_AT_ONCE
-            k_c[nk] = c
-            k_v[nk] = obs[e]
-            k_row[nk] = row[e]
-        own[e] = nk
-        nk += 1
+            own[e] = nk - 1
+        else:
+            k_t[nk] = t
+            k_s[nk] = s
+            k_c[nk] = -1
+            k_v[nk] = 0
+            k_row[nk] = -1
+            if c >= 0:
+                if c == camera and look_ahead > 0.0:
+                    note[e] = NOTE_AT_ONCE
+                k_c[nk] = c
+                k_v[nk] = obs[e]
+                k_row[nk] = row[e]
+            own[e] = nk
+            nk += 1
         if t > last_t:
             last_t = t
     dyn[0], dyn[1], dyn[2], dyn[3] = last_t, odo_t, odo_s, speed

@@ -12,7 +12,11 @@ once. The pavement transitions use it, and so does the camera's look-ahead:
 a frame shows the road ``look_ahead`` metres (6.3 m by default) in front of
 the vehicle, so its evidence is due when the odometer has covered that
 distance, and it is applied at that moment. Before any speed is known a
-frame is applied at once, and its status says so.
+frame is applied at once, and its status says so. Only readings and
+predictions take a slice: a speed sample or a deferred frame, which carry no
+evidence at their time, show the belief after the latest slice, and the next
+slice's prediction spans their time in one step (so the belief does not
+depend on how often the speed is sampled).
 
 Order: events may arrive up to ``reorder_window`` seconds late (0.5 s by
 default). A late event is put back in its place: the filter returns to the
@@ -471,35 +475,38 @@ class RoadFilter:
         return read(self.readers, sensor, value, scores)
 
     # -- the core: apply one event in order -------------------------------------
-    def _schedule(self, dyn: _Dynamic, t: float, reading, emit) -> str | None:
+    def _schedule(self, dyn: _Dynamic, t: float, reading, emit) -> tuple[str | None, bool]:
         """The filter steps of one in-order event, through ``emit(t, s, channel, state, lik)``: first
         every deferred camera frame that falls due by ``t`` (each at its own moment), then the event's
-        own step, always the last. Updates ``dyn``; returns the event's note (None: nothing to say)."""
+        own step, always the last; a speed sample and a deferred frame, which carry no evidence at
+        ``t``, take none. Updates ``dyn``; returns the event's note (None: nothing to say) and whether
+        it took a step of its own."""
         channel, state, lik = reading
         while dyn.pending and dyn.first()[0] <= dyn.odometer(t):
             due, st, lk = dyn.first()
             emit(min(max(dyn.time_at(due), dyn.last_t), t), due, "camera", st, lk)
             dyn.pop()
         s = dyn.odometer(t)
-        note = None
+        note, stepped = None, False
         if channel == "predict":
             emit(t, s)
+            stepped = True
         elif channel == "speed":
             dyn.odo_s, dyn.odo_t, dyn.speed = s, t, state
-            emit(t, s)
         elif channel == "camera" and self.look_ahead > 0:
             if math.isnan(dyn.speed):
                 emit(t, s, channel, state, lik)
+                stepped = True
                 note = "applied at once: no speed known for the look-ahead"
             else:
                 due = s + self.look_ahead  # the odometer only grows: the pending frames stay in due order
                 dyn.push((due, state, lik))
-                emit(t, s)
                 note = f"deferred by the look-ahead to odometer {due:.2f} m"
         else:
             emit(t, s, channel, state, lik)
+            stepped = True
         dyn.last_t = max(dyn.last_t, t)
-        return note
+        return note, stepped
 
     @staticmethod
     def _status(code: int, note: str | None) -> str:
@@ -507,9 +514,9 @@ class RoadFilter:
 
     def _apply(self, ev: _Event, reading) -> str:
         codes = []
-        note = self._schedule(self._dyn, ev.t, reading,
-                              lambda *step: codes.append(self._filter.step(*step)))
-        return self._status(codes[-1], note)
+        note, stepped = self._schedule(self._dyn, ev.t, reading,
+                                       lambda *step: codes.append(self._filter.step(*step)))
+        return self._status(codes[-1] if stepped else 0, note)
 
     def _posterior(self, t: float, status: str) -> Posterior:
         m = self._filter.marginal_row()
@@ -536,7 +543,8 @@ class RoadFilter:
     # -- the public API -------------------------------------------------------
     def update(self, t: float, sensor: str, value: str | float | None = None,
                scores: Sequence[float] | np.ndarray | None = None) -> Posterior:
-        """Take one event; returns the belief at ``t`` (for a late event: at the latest time)."""
+        """Take one event; returns the belief at ``t`` (for a late event: at the latest time). A speed
+        sample or a deferred camera frame takes no slice: its belief is the one after the latest reading."""
         t = event_time(t)
         _not_predict(sensor)
         return self._take(_Event(t, sensor, value, scores))
@@ -888,26 +896,26 @@ class RoadFilter:
         before = self.current()
         r, w, tt, p, mu, logev = columns
         refused = readings.chan == REFUSED
-        latest = np.where(refused, own, -1)  # for a refused reading: the kernel step before it
-        own = np.where(refused, -1, own)
         if steps is not None:
-            base = self._recording.count
-            steps[:] = np.where(refused, latest, own) + base  # a refused reading before any: base - 1
-        texts = [readings.text[e] for e in np.flatnonzero(refused).tolist()]
-        if nk == 0:  # only refused readings: nothing to run, nothing changes
+            steps[:] = own + self._recording.count  # a row before any step: the count - 1
+        if refused.all():  # nothing to take, nothing changes
             for col, value in ((r, before.R), (w, before.W), (tt, before.T), (p, before.P), (mu, before.mu)):
                 col[:] = value
             logev[:] = math.nan
-            status[offset:offset + n] = texts
+            status[offset:offset + n] = [readings.text[e] for e in range(n)]
             return
+        # the events with a step of their own (the others' rows show the latest step before them)
+        stepped = (readings.chan == PREDICT) | ((readings.chan >= 0) & (note != NOTE_DEFERRED))
         logev_before = self._filter.log_evidence
         kernel = (k_t[:nk], k_s[:nk], k_c[:nk], k_v[:nk], soft, k_row[:nk])
         want = np.zeros(nk, np.bool_)  # the rows' steps (not those of the frames that fell due)
         want[own[own >= 0]] = True
-        want[latest[latest >= 0]] = True
-        out, k_logev, codes = self._filter.run(*kernel, want=want)
-        if self._recording is not None:
-            self._recording.add(kernel)
+        if nk:
+            out, k_logev, codes = self._filter.run(*kernel, want=want)
+            if self._recording is not None:
+                self._recording.add(kernel)
+        else:
+            out, k_logev, codes = np.empty((0, compiled.n_out)), np.full(1, logev_before), np.zeros(1, np.int8)
         k_cam = self.model.slice.variables[self.model.channel("camera").node].card
         self._dyn = _Dynamic(float(state[0]), float(state[1]), float(state[2]), float(state[3]),
                              [(float(q_due[j]), None if q_row[j] >= 0 else int(q_obs[j]),
@@ -916,18 +924,17 @@ class RoadFilter:
         self._history.clear()  # nothing later can reach back past these events (see _fast_prefix)
         # a rejected step leaves the filter's log-evidence as the step before it left it
         ok = codes == 0
-        last_ok = np.maximum.accumulate(np.where(ok, np.arange(nk), -1))
+        last_ok = np.maximum.accumulate(np.where(ok, np.arange(len(codes)), -1))
         k_logev = np.where(last_ok >= 0, k_logev[np.maximum(last_ok, 0)], logev_before)
         sl = compiled.out_slices
-        rows = np.where(refused, latest, own)
-        from_kernel = rows >= 0
+        from_kernel = own >= 0
         for col, var in ((r, "R"), (w, "W"), (tt, "T"), (p, "P"), (mu, "mu_max")):
-            col[from_kernel] = out[rows[from_kernel], sl[var]]
+            col[from_kernel] = out[own[from_kernel], sl[var]]
         for col, value in ((r, before.R), (w, before.W), (tt, before.T), (p, before.P), (mu, before.mu)):
             col[~from_kernel] = value
-        logev[:] = np.where(refused, math.nan, k_logev[np.maximum(own, 0)])
+        logev[:] = np.where(refused, math.nan, np.where(from_kernel, k_logev[np.maximum(own, 0)], logev_before))
         # the statuses: "ok" but where a step was refused, a reading refused, or a camera frame noted
-        code = np.where(refused, 0, codes[np.maximum(own, 0)])
+        code = np.where(stepped, codes[np.maximum(own, 0)], 0)
         text = ["ok"] * n
         for e in np.flatnonzero(note == NOTE_DEFERRED).tolist():
             text[e] = f"deferred by the look-ahead to odometer {due_of[e]:.2f} m"
@@ -935,8 +942,8 @@ class RoadFilter:
             text[e] = "applied at once: no speed known for the look-ahead"
         for e in np.flatnonzero(code != 0).tolist():
             text[e] = self._status(int(code[e]), None)
-        for e, x in zip(np.flatnonzero(refused).tolist(), texts):
-            text[e] = x
+        for e in np.flatnonzero(refused).tolist():
+            text[e] = readings.text[e]
         status[offset:offset + n] = text
         # the counts of update (a refused reading changes nothing, its count neither)
         st = self.status

@@ -81,10 +81,9 @@ def test_camera_look_ahead_timing():
     f.update(0.0, "speed", 10.0)
     p = f.update(1.0, "camera", "CW")
     assert p.status == "deferred by the look-ahead to odometer 16.30 m"
-    # by hand: the dbn filter with the frame applied at 1.63 s and 16.3 m
+    # by hand: the dbn filter with the frame applied at 1.63 s and 16.3 m; the speed sample and the
+    # deferred frame carry no evidence at their time and take no step, so the first step is the prediction's
     ref = dbn.road_model().filter()
-    ref.step(0.0, 0.0)
-    ref.step(1.0, 10.0)
     ref.step(1.62, 16.2)
     early = f.predict(1.62)
     np.testing.assert_allclose(early.W, ref.marginals()["W"], rtol=0, atol=1e-12)  # not yet applied
@@ -326,3 +325,56 @@ def test_parse_many_equals_parse_one_by_one():
         np.testing.assert_array_equal(bulk.soft[bulk.row[soft]], one.soft[one.row[soft]])
         assert bulk.text == one.text and len(bulk.text) > 50
     assert f.status.applied == 0  # parsing changes nothing
+
+
+def _log_events(log):
+    scores = log.column("scores").to_pylist() if "scores" in log.column_names else [None] * log.num_rows
+    return list(zip(log.column("t").to_pylist(), log.column("sensor").to_pylist(),
+                    log.column("value").to_pylist(), scores))
+
+
+def test_events_without_evidence_take_no_slice():
+    """A speed sample or a deferred frame takes no slice: against the model with a slice at every event
+    (a prediction to each such event's time), the beliefs after the readings stay within 0.01 (the same
+    prediction span in one step or in pieces), and a held row's R, W, T, P within 0.01 of the prediction
+    to its own time (the drive's rates of change over the gap to the next reading)."""
+    from streams.scenarios import simulate_scenario
+
+    log, _ = simulate_scenario("test-track", seed=61)  # a seed no figure is tuned on
+    events = _log_events(log.slice(0, 5000))
+    held_f, sliced = RoadFilter(), RoadFilter()
+    worst = {"reading": 0.0, "held": 0.0}
+    held = 0
+    for t, sensor, value, scores in events:
+        a = held_f.update(t, sensor, value, scores)
+        b = sliced.update(t, sensor, value, scores)
+        kind = "reading"
+        if sensor == "speed" or b.status.startswith("deferred"):
+            b, kind = sliced.predict(t), "held"
+            held += 1
+            assert a.status == b.status or a.status.startswith("deferred")
+        names = ("R", "W", "T", "P", "mu") if kind == "reading" else ("R", "W", "T", "P")
+        worst[kind] = max(worst[kind], max(np.abs(getattr(a, v) - getattr(b, v)).max() for v in names))
+    assert held > len(events) / 2  # most events of the mix carry no evidence
+    assert 0.0 < worst["reading"] < 0.01 and worst["held"] < 0.01, worst
+
+
+def test_belief_does_not_depend_on_the_speed_sampling_rate():
+    """Twice the speed samples (each held speed repeated halfway to the next event) change no belief
+    after a reading beyond rounding: the odometer and the predictions are the same."""
+    from streams.scenarios import simulate_scenario
+
+    log, _ = simulate_scenario("test-track", seed=62)
+    events = _log_events(log.slice(0, 3000))
+    dense = []  # (event, whether it is one of the log's)
+    for (t, sensor, value, scores), nxt in zip(events, events[1:] + [None]):
+        dense.append(((t, sensor, value, scores), True))
+        if sensor == "speed" and nxt is not None and nxt[0] > t:
+            dense.append(((0.5 * (t + nxt[0]), "speed", value, None), False))
+    a, b = RoadFilter(), RoadFilter()
+    pa = [a.update(*e) for e in events]
+    pb = [p for p, own in ((b.update(*e), own) for e, own in dense) if own]
+    for e, p, q in zip(events, pa, pb):
+        if e[1] != "speed":
+            for v in ("R", "W", "T", "P", "mu"):
+                np.testing.assert_allclose(getattr(p, v), getattr(q, v), rtol=0, atol=1e-9, err_msg=f"{e} {v}")
