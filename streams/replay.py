@@ -637,10 +637,12 @@ def _value_dtypes(schema: pa.Schema) -> list:
 
 # -- writing -------------------------------------------------------------------
 def parquet_options(schema: pa.Schema) -> dict:
-    """How estimate tables are written to Parquet: the numbers split into byte streams (probabilities near 0
-    and 1 share their high bytes) and zstd; the text columns dictionary-encoded."""
-    numbers = [f.name for f in schema if pa.types.is_floating(f.type)]
-    return dict(compression="zstd", use_byte_stream_split=numbers,
+    """How estimate tables are written to Parquet: zstd, the text columns dictionary-encoded, the time split
+    into byte streams (its high bytes change slowly: a third of the plain size), the other numbers plain
+    (split, they took twice the space: the rows of events without evidence repeat the belief before
+    them, and zstd finds those repeats only in the plain bytes)."""
+    numbers = {f.name for f in schema if pa.types.is_floating(f.type)}
+    return dict(compression="zstd", use_byte_stream_split=[n for n in ("t",) if n in numbers],
                 use_dictionary=[f.name for f in schema if f.name not in numbers])
 
 
