@@ -453,6 +453,7 @@ class RoadFilter:
                 self.readers[name] = reader
         self._filter = self.model.filter()
         self._slices = tuple(self.model.compiled.out_slices[v] for v in ("R", "W", "T", "P", "mu_max"))
+        self._out_columns = np.concatenate([np.arange(sl.start, sl.stop) for sl in self._slices])
         self._dyn = _Dynamic()
         self._history: deque = deque()  # (event, filter state before it, dynamic state before it)
         self._spare: list = []  # arrays of dropped saved states, for the next ones
@@ -659,9 +660,7 @@ class RoadFilter:
         """
         times, sensors, values, scores = _event_columns(times, sensors, values, scores)
         n = times.shape[0]
-        out = _columns(times)  # each row at its event's own time
-        r, w, tt, p, mu, logev = out[1:7]
-        status = out[7]
+        t_out, num, status = _columns(times)  # each row at its event's own time
         with self._undone_on_error():
             for lo in range(0, n, BATCH_SPAN):
                 hi = min(lo + BATCH_SPAN, n)
@@ -672,14 +671,14 @@ class RoadFilter:
                     fast = self._fast_prefix(times[i:hi], valid[i - lo:])
                     if fast:
                         self._run_batch(times[i:i + fast], readings.take(slice(i - lo, i - lo + fast)),
-                                        tuple(c[i:i + fast] for c in (r, w, tt, p, mu, logev)), status, i)
+                                        num[i:i + fast], status, i)
                         i += fast
                         continue
                     post = apply_event(self, times[i], sensors[i], values[i], scores[i])
-                    r[i], w[i], tt[i], p[i], mu[i] = post.R, post.W, post.T, post.P, post.mu
-                    logev[i], status[i], out[0][i] = post.log_evidence, post.status, post.t
+                    num[i] = _row(post)
+                    status[i], t_out[i] = post.status, post.t
                     i += 1
-        return Posteriors(*out)
+        return _posteriors(t_out, num, status)
 
     def run_final(self, times: Sequence[float] | np.ndarray, readings: Readings | list) -> Posteriors:
         """Parsed events (:meth:`parse_many`, or a list of :meth:`parse`'s results) that are final: the valid
@@ -697,15 +696,15 @@ class RoadFilter:
         vt = times[readings.valid]
         if vt.size and not (np.all(np.isfinite(vt)) and vt[0] >= self._dyn.last_t and np.all(np.diff(vt) >= 0)):
             raise ValueError("run_final needs the valid events in time order, none before the latest event")
-        out = _columns(times)
+        t_out, num, status = _columns(times)
         steps = np.full(n, -1, dtype=np.int64) if self._recording is not None else None
         with self._undone_on_error():
             for lo in range(0, n, BATCH_SPAN):
                 hi = min(lo + BATCH_SPAN, n)
-                self._run_batch(times[lo:hi], readings.take(slice(lo, hi)), tuple(c[lo:hi] for c in out[1:7]),
-                                out[7], lo, None if steps is None else steps[lo:hi])
+                self._run_batch(times[lo:hi], readings.take(slice(lo, hi)), num[lo:hi], status, lo,
+                                None if steps is None else steps[lo:hi])
             self._history.clear()
-        return Posteriors(*out, step=steps)
+        return _posteriors(t_out, num, status, steps)
 
     def record(self) -> None:
         """From now on keep every step that :meth:`run_final` takes (about 40 bytes each, plus 64 per
@@ -863,10 +862,11 @@ class RoadFilter:
         late_enough = np.flatnonzero(valid[:end] & (times[:end] >= horizon - self.reorder_window))
         return int(late_enough[0]) if late_enough.size else end
 
-    def _run_batch(self, times, readings: Readings, columns, status, offset, steps=None):
+    def _run_batch(self, times, readings: Readings, num, status, offset, steps=None):
         """In-order events through the compiled kernel: the steps ``_apply`` would take one by one,
         scheduled in one compiled pass (:mod:`streams._schedule`) and run in one call. Nothing changes
-        until the kernel has run. ``steps`` (when recording) gets each row's recorded step."""
+        until the kernel has run. The rows go to ``num`` (:func:`_columns`' block) and
+        ``status[offset:]``; ``steps`` (when recording) gets each row's recorded step."""
         from ._schedule import schedule
 
         compiled = self.model.compiled
@@ -893,15 +893,13 @@ class RoadFilter:
         nk, head, tail = schedule(np.asarray(times, np.float64), readings.chan, readings.obs, readings.value, row,
                                   compiled.channel_index.get("camera", -9), float(self.look_ahead), state,
                                   q_due, q_obs, q_row, len(frames), k_t, k_s, k_c, k_v, k_row, own, note, due_of)
-        before = self.current()
-        r, w, tt, p, mu, logev = columns
+        before = _row(self.current())
         refused = readings.chan == REFUSED
         if steps is not None:
             steps[:] = own + self._recording.count  # a row before any step: the count - 1
         if refused.all():  # nothing to take, nothing changes
-            for col, value in ((r, before.R), (w, before.W), (tt, before.T), (p, before.P), (mu, before.mu)):
-                col[:] = value
-            logev[:] = math.nan
+            num[:, :20] = before[:20]
+            num[:, 20] = math.nan
             status[offset:offset + n] = [readings.text[e] for e in range(n)]
             return
         # the events with a step of their own (the others' rows show the latest step before them)
@@ -926,13 +924,12 @@ class RoadFilter:
         ok = codes == 0
         last_ok = np.maximum.accumulate(np.where(ok, np.arange(len(codes)), -1))
         k_logev = np.where(last_ok >= 0, k_logev[np.maximum(last_ok, 0)], logev_before)
-        sl = compiled.out_slices
         from_kernel = own >= 0
-        for col, var in ((r, "R"), (w, "W"), (tt, "T"), (p, "P"), (mu, "mu_max")):
-            col[from_kernel] = out[own[from_kernel], sl[var]]
-        for col, value in ((r, before.R), (w, before.W), (tt, before.T), (p, before.P), (mu, before.mu)):
-            col[~from_kernel] = value
-        logev[:] = np.where(refused, math.nan, np.where(from_kernel, k_logev[np.maximum(own, 0)], logev_before))
+        if nk:
+            num[:, :20] = out[np.maximum(own, 0)[:, None], self._out_columns]
+        if not from_kernel.all():  # the rows before the batch's first step
+            num[~from_kernel, :20] = before[:20]
+        num[:, 20] = np.where(refused, math.nan, np.where(from_kernel, k_logev[np.maximum(own, 0)], logev_before))
         # the statuses: "ok" but where a step was refused, a reading refused, or a camera frame noted
         code = np.where(stepped, codes[np.maximum(own, 0)], 0)
         text = ["ok"] * n
@@ -1076,9 +1073,21 @@ def valid_mask(readings: list) -> np.ndarray:
 
 
 def _columns(times: np.ndarray) -> tuple:
-    """The fields of :class:`Posteriors` for ``len(times)`` rows at ``times`` (a copy), to fill in."""
+    """Rows to fill in for ``len(times)`` events at ``times`` (a copy): the times, one block of the 20
+    probabilities (R, W, T, P, mu_max) and the log-evidence, and the statuses."""
     n = times.shape[0]
-    return (times.copy(), *(np.empty((n, k)) for k in (3, 3, 4, 2, 8)), np.empty(n), [""] * n)
+    return times.copy(), np.empty((n, 21)), [""] * n
+
+
+def _row(post: Posterior) -> np.ndarray:
+    """A posterior as a row of the block of :func:`_columns`."""
+    return np.concatenate([post.R, post.W, post.T, post.P, post.mu, [post.log_evidence]])
+
+
+def _posteriors(t: np.ndarray, num: np.ndarray, status: list, steps: np.ndarray | None = None) -> Posteriors:
+    """:class:`Posteriors` of the rows of :func:`_columns`, each field a view of the block."""
+    return Posteriors(t, num[:, 0:3], num[:, 3:6], num[:, 6:10], num[:, 10:12], num[:, 12:20], num[:, 20], status,
+                      step=steps)
 
 
 def _check_belief(belief: np.ndarray, what: str):

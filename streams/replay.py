@@ -609,12 +609,13 @@ def estimate_batch(drive: str, t: Sequence[float] | np.ndarray, sensors: list, s
     n = len(sensors)
     codes, detail = _split_statuses(np.asarray(status, object))
     names = schema.names[5:]
-    values = dict(zip(PROB_COLUMNS, num[:, :20].T))
+    by_column = np.ascontiguousarray(num.T)  # one transposing copy: each column then contiguous
+    values = dict(zip(PROB_COLUMNS, by_column[:20]))
     if any(c in names for c in MU_COLUMNS):
         mu = num[:, 12:20]
         values["mu_mean"] = mu_means(mu)
         values["mu_lo90"], values["mu_hi90"] = mu_intervals(mu, 0.9)
-    values["log_evidence"] = num[:, 20]
+    values["log_evidence"] = by_column[20]
     cols = [pa.repeat(pa.scalar(drive, pa.string()), n), pa.array(np.asarray(t, dtype=np.float64)),
             pa.array(np.asarray(sensors, object), pa.string()),
             pa.DictionaryArray.from_arrays(codes, _STATUS_DICTIONARY), detail]
