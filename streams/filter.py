@@ -118,7 +118,8 @@ def event_time(t: float) -> float:
 
 @dataclass(frozen=True)
 class Posterior:
-    """The filtered belief at time ``t`` given all evidence due by ``t``."""
+    """The filtered belief at time ``t`` given all evidence due by ``t``. From ``update``, its arrays are
+    read-only: the events that take no slice share the latest slice's marginals."""
 
     t: float
     R: np.ndarray
@@ -457,6 +458,9 @@ class RoadFilter:
         self._dyn = _Dynamic()
         self._history: deque = deque()  # (event, filter state before it, dynamic state before it)
         self._spare: list = []  # arrays of dropped saved states, for the next ones
+        # while the filter's state has not changed: the array saved of it last, and its marginals
+        self._saved: np.ndarray | None = None
+        self._marginals: np.ndarray | None = None
         self._guarded = 0       # calls under way that put everything back if they fail
         self.status = FilterStatus()
         self.observer = None  # the friction observer of the configured car, made by the first update_bus
@@ -517,12 +521,24 @@ class RoadFilter:
         codes = []
         note, stepped = self._schedule(self._dyn, ev.t, reading,
                                        lambda *step: codes.append(self._filter.step(*step)))
+        if codes:
+            self._changed()
         return self._status(codes[-1] if stepped else 0, note)
 
+    def _changed(self) -> None:
+        """The filter's state may have changed: no saved array or marginals stand for it any more."""
+        self._saved = self._marginals = None
+
     def _posterior(self, t: float, status: str) -> Posterior:
-        m = self._filter.marginal_row()
+        m = self._marginals
+        if m is None:  # the events that take no step share the latest step's marginals (read-only)
+            m = self._marginals = self._filter.marginal_row()
+            m.flags.writeable = False
         r, w, tt, p, mu = self._slices
-        return Posterior(t, m[r], m[w], m[tt], m[p], m[mu], self._filter.log_evidence, status)
+        post = object.__new__(Posterior)  # the frozen dataclass's __init__ costs a microsecond; update's path
+        post.__dict__.update(t=t, R=m[r], W=m[w], T=m[tt], P=m[p], mu=m[mu], log_evidence=self._filter.log_evidence,
+                             status=status)
+        return post
 
     def _count(self, status: str):
         st = self.status
@@ -614,6 +630,7 @@ class RoadFilter:
                 for _ in range(len(self._history) - i):
                     self._history.pop()
                 self._filter.state[:] = state
+                self._changed()
                 self._dyn = dyn.copy()
                 self._remember(ev)
                 status = "reordered: " + self._apply(ev, reading)
@@ -638,6 +655,7 @@ class RoadFilter:
             yield
         except BaseException:
             self._filter.state[:] = saved[0]
+            self._changed()
             self._dyn, self._history, self.status = saved[1:]
             if recorded:
                 self._recording.undo(recorded)
@@ -910,6 +928,7 @@ class RoadFilter:
         want[own[own >= 0]] = True
         if nk:
             out, k_logev, codes = self._filter.run(*kernel, want=want)
+            self._changed()
             if self._recording is not None:
                 self._recording.add(kernel)
         else:
@@ -964,8 +983,11 @@ class RoadFilter:
         return self._posterior(self._dyn.last_t, status)
 
     def _remember(self, ev: _Event):
-        state = self._spare.pop() if self._spare else np.empty_like(self._filter.state)
-        np.copyto(state, self._filter.state)
+        state = self._saved
+        if state is None:  # else the state has not changed since it was saved: the entries share the array
+            state = self._spare.pop() if self._spare else np.empty_like(self._filter.state)
+            np.copyto(state, self._filter.state)
+            self._saved = state
         self._history.append((ev, state, self._dyn.copy()))
 
     def _forget(self):
@@ -974,7 +996,8 @@ class RoadFilter:
         horizon = self._dyn.last_t - self.reorder_window
         while len(self._history) > 1 and self._history[1][0].t < horizon:
             state = self._history.popleft()[1]
-            if not self._guarded and len(self._spare) < SPARE_STATES:
+            if (not self._guarded and len(self._spare) < SPARE_STATES and state is not self._history[0][1]
+                    and state is not self._saved):  # an array no other entry shares
                 self._spare.append(state)
 
     # -- snapshots ------------------------------------------------------------
