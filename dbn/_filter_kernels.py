@@ -497,6 +497,24 @@ def predict(mi, mf, p, t0, t1, ds, work, kmat):
 
 
 @jit
+def scaled_into(vec, out):
+    """``vec / max(vec)`` into ``out`` (zeros after it) if ``vec`` is finite, non-negative and not all zero
+    (``ForwardFilter.step``'s check of a likelihood vector); False, leaving ``out`` as it was, if not."""
+    top = 0.0
+    for v in vec:
+        if not (v >= 0.0 and v < np.inf):
+            return False
+        top = max(top, v)
+    if top == 0.0:
+        return False
+    for j in range(vec.shape[0]):
+        out[j] = vec[j] / top
+    for j in range(vec.shape[0], out.shape[0]):
+        out[j] = 0.0
+    return True
+
+
+@jit
 def channel_likelihood(mi, mf, state, c, obs, soft, t, lik):
     """The channel's likelihood over its table rows, with outlier and tempering, into ``lik``."""
     r = mi[I_CH] + c * CH_W

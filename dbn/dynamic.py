@@ -609,7 +609,8 @@ class ForwardFilter:
         self._work, self._kmat, self._scratch = self.compiled.buffers()
         self._hard = {name: (c, model.slice.variables[model.channels[name].node].card)
                       for name, c in self.compiled.channel_index.items()}
-        self._soft = np.zeros(self.compiled.kmax_obs)
+        self._soft = np.zeros(self.compiled.kmax_obs)     # the unused likelihood of a hard reading
+        self._soft_in = np.zeros(self.compiled.kmax_obs)  # a likelihood vector, scaled to at most 1
 
     @property
     def started(self) -> bool:
@@ -639,6 +640,9 @@ class ForwardFilter:
             c, obs, soft = hard[0], value, self._soft
         elif channel is None:
             c, obs, soft = -1, 0, self._soft
+        elif hard is not None and type(scores) is np.ndarray and scores.shape == (hard[1],) \
+                and scores.dtype == np.float64 and K.scaled_into(scores, self._soft_in):
+            c, obs, soft = hard[0], -1, self._soft_in  # a valid likelihood, scaled in one compiled call
         else:
             c = self.compiled.channel_index.get(channel)
             if c is None:
