@@ -236,12 +236,14 @@ def render_readme(doc: dict) -> str:
             lines += [f"Where replay's time goes ({sp['events']:,} events in this process, best of runs): "
                       f"{sp['us_per_event']:.2f} µs per event, of which the compiled batch kernel "
                       f"{sp['kernel_us_per_event']:.2f} µs ({sp['kernel_steps'] / sp['events']:.2f} kernel steps "
-                      f"per event: deferred camera frames fall due as steps of their own; "
+                      f"per event: only readings take a step, and a deferred camera frame's falls due later; "
                       f"{sp['kernel_us_per_step']:.2f} µs a step) and everything else "
-                      f"{sp['rest_us_per_event']:.2f} µs: reading the log, converting the readings in bulk, "
-                      "the compiled schedule, the statuses and writing the compressed Parquet output (target: "
-                      f"at most 0.5 µs besides the kernel, {bound:,.0f} events per second at this kernel's "
-                      "speed).", ""]
+                      f"{sp['rest_us_per_event']:.2f} µs"
+                      + (f", of which writing the zstd-compressed Parquet output {sp['write_us_per_event']:.2f} µs "
+                         "(24 float64 columns a row)" if "write_us_per_event" in sp else "")
+                      + ": besides, reading the log, converting the readings in bulk, the compiled schedule and "
+                      f"the statuses (target: at most 0.5 µs besides the kernel, {bound:,.0f} events per second "
+                      "at this kernel's speed).", ""]
     if "load" in doc["suites"]:
         lines += load.render(doc["suites"]["load"])
     if "fleet" in doc["suites"]:

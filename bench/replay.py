@@ -10,7 +10,7 @@ estimate is that of a fresh ``python`` process making a ``RoadFilter`` and
 taking one event, with the numba cache warm and with an empty one. Where
 replay's time goes is measured in this process on the 10^6-event log: the
 compiled batch kernel's calls (``dbn.ForwardFilter.run``, timed around
-each) against the whole replay.
+each) and the Parquet writer's against the whole replay.
 """
 from __future__ import annotations
 
@@ -101,13 +101,23 @@ def first_estimate(env, cold: bool) -> dict:
 
 
 def split(log: Path, tmp: Path, repeats: int = 3) -> dict:
-    """Replay in this process: the whole replay's seconds and those of the batch kernel's calls in it
-    (the run with the least time besides the kernel)."""
+    """Replay in this process: the whole replay's seconds, those of the batch kernel's calls in it and
+    those of writing the Parquet output (the run with the least time besides the kernel)."""
     import dbn
+    from streams import replay as module
     from streams.replay import replay
 
     kernel = [0.0, 0]
+    written = [0.0]
     plain = dbn.ForwardFilter.run
+    flush = module._Writer.flush
+
+    def timed_flush(self):
+        t0 = time.perf_counter()
+        try:
+            return flush(self)
+        finally:
+            written[0] += time.perf_counter() - t0
 
     def timed(self, times, *args, **kwargs):
         t0 = time.perf_counter()
@@ -120,21 +130,23 @@ def split(log: Path, tmp: Path, repeats: int = 3) -> dict:
     out = tmp / "split.parquet"
     replay(log, out, progress=False)  # compiled and warm
     runs = []
-    dbn.ForwardFilter.run = timed
+    dbn.ForwardFilter.run, module._Writer.flush = timed, timed_flush
     try:
         for _ in range(repeats):
             kernel[:] = [0.0, 0]
+            written[0] = 0.0
             t0 = time.perf_counter()
             events = replay(log, out, progress=False)
             runs.append({"events": events, "seconds": time.perf_counter() - t0, "kernel_s": kernel[0],
-                         "kernel_steps": kernel[1]})
+                         "kernel_steps": kernel[1], "write_s": written[0]})
     finally:
-        dbn.ForwardFilter.run = plain
+        dbn.ForwardFilter.run, module._Writer.flush = plain, flush
     best = min(runs, key=lambda r: r["seconds"] - r["kernel_s"])
     n = best["events"]
     return {**best, "us_per_event": best["seconds"] / n * 1e6, "kernel_us_per_event": best["kernel_s"] / n * 1e6,
             "kernel_us_per_step": best["kernel_s"] / best["kernel_steps"] * 1e6,
-            "rest_us_per_event": (best["seconds"] - best["kernel_s"]) / n * 1e6}
+            "rest_us_per_event": (best["seconds"] - best["kernel_s"]) / n * 1e6,
+            "write_us_per_event": best["write_s"] / n * 1e6}
 
 
 def run(quick: bool) -> dict:
