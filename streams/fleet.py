@@ -273,6 +273,20 @@ def _init_worker(settings: dict) -> None:
     _WORKER["settings"], _WORKER["digest"] = settings, _digest(settings)
 
 
+def _ready() -> None:
+    """A task that is done once a worker has started (its initializer has run)."""
+
+
+def _start_pool(jobs: int, settings: dict) -> ProcessPoolExecutor:
+    """``jobs`` worker processes, started now (each with its Replayer), so that they start while the
+    inputs are planned."""
+    pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker,
+                               initargs=(settings,))
+    for _ in range(jobs):  # one task per worker: with none idle yet, each submit starts one
+        pool.submit(_ready)
+    return pool
+
+
 def run_unit(unit: Unit, bus_pieces: list, out: str) -> list:
     """Replay a unit's drives and write each (in a worker: its Replayer from :func:`_init_worker`); returns
     (drive, rows, events) per drive."""
@@ -312,7 +326,6 @@ def replay_dataset(inputs: Sequence[str | Path], out: str | Path, jobs: int | No
     workers); ``settings`` as :class:`~streams.replay.Replayer`'s. Returns counts: drives, skipped, rows,
     events."""
     from .config import ConfigError, load_config
-    from .files import OutputPathError
 
     if engine not in ("local", "ray"):
         raise LogError(f"--engine must be local or ray, got {engine!r}")
@@ -336,6 +349,25 @@ def replay_dataset(inputs: Sequence[str | Path], out: str | Path, jobs: int | No
         if folder.is_dir() and out.is_relative_to(folder):
             raise LogError(f"{out}: the output folder is inside the input folder {folder} (the next run would read "
                            "the estimates as events); give an output folder outside the inputs")
+    inputs = expand(inputs)  # a missing input is named before any worker starts
+    wanted = jobs or os.cpu_count() or 1
+    pool = _start_pool(wanted, settings) if engine == "local" and wanted > 1 else None
+    try:
+        counts = _replay_planned(inputs, out, wanted, resume, bus, progress, engine, address, settings, schema, pool)
+    except BaseException:  # a bad input is reported at once, not after the workers have started
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    if pool is not None:
+        pool.shutdown()
+    return counts
+
+
+def _replay_planned(inputs, out: Path, wanted: int, resume: bool, bus, progress: bool, engine: str, address,
+                    settings: dict, schema: pa.Schema, pool: ProcessPoolExecutor | None) -> dict:
+    """:func:`replay_dataset` once the settings are checked (and the local workers, ``pool``, starting)."""
+    from .files import OutputPathError
+
     found = pieces(inputs)
     for piece, _ in found:
         if Path(piece.path).is_relative_to(out):
@@ -355,7 +387,7 @@ def replay_dataset(inputs: Sequence[str | Path], out: str | Path, jobs: int | No
         left = [d for d in u.drives if d not in done]
         if left:
             todo.append(Unit(left, u.pieces))
-    jobs = max(1, min(jobs or os.cpu_count() or 1, len(todo) or 1))
+    jobs = max(1, min(wanted, len(todo) or 1))
     counts = {"drives": 0, "skipped": sum(len(u.drives) for u in units) - sum(len(u.drives) for u in todo),
               "rows": 0, "events": 0}
     n_drives = sum(len(u.drives) for u in todo)
@@ -376,21 +408,19 @@ def replay_dataset(inputs: Sequence[str | Path], out: str | Path, jobs: int | No
     with bar:
         if engine == "ray":
             _on_ray(todo, bus_for, str(out), settings, jobs, address, tally)
-        elif jobs == 1:
+        elif pool is None:
             _init_worker(settings)
             for u in todo:
                 tally(run_unit(u, bus_for(u), str(out)))
         else:
-            ctx = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker, initargs=(settings,)) as pool:
-                futures = [pool.submit(run_unit, u, bus_for(u), str(out)) for u in todo]
-                try:
-                    for f in as_completed(futures):
-                        tally(f.result())
-                except BaseException:
-                    for f in futures:
-                        f.cancel()
-                    raise
+            futures = [pool.submit(run_unit, u, bus_for(u), str(out)) for u in todo]
+            try:
+                for f in as_completed(futures):
+                    tally(f.result())
+            except BaseException:
+                for f in futures:
+                    f.cancel()
+                raise
     if not counts["drives"] and not counts["skipped"]:
         log.warning("the inputs hold no events: no drive was written")
     log.info("%s drives replayed into %s, %s already there", f"{counts['drives']:,}", out, f"{counts['skipped']:,}")
