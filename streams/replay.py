@@ -432,11 +432,12 @@ class _DriveReplay:
         """The readings of events (the filter's ``parse_many``)."""
         return self.f.parse_many(times, sensors, values, scores)
 
-    def push(self, times: np.ndarray, sensors: list, readings, rows: list | None = None
+    def push(self, times: np.ndarray, sensors: list, readings, rows: list | None = None, last: bool = False
              ) -> list[pa.RecordBatch]:
         """Events in arrival order with their readings (:meth:`parse`); ``rows`` per event, None for an
         ordinary row, False for none (a step without evidence that writes nothing), or the text that
-        replaces the row's status."""
+        replaces the row's status. ``last``: the drive has no more events, so they all wait for
+        :meth:`finish` (one run through the filter for a short drive, not two)."""
         valid = readings.valid
         vt = np.where(valid, times, -math.inf)
         prev = np.maximum.accumulate(np.concatenate([[self.latest], vt]))
@@ -470,6 +471,8 @@ class _DriveReplay:
             self.o_num = np.concatenate([self.o_num, np.empty((n, 21))])
             self.o_step = np.concatenate([self.o_step, np.full(n, -1, np.int64)])
             self.o_done = np.concatenate([self.o_done, np.zeros(n, bool)])
+        if last:
+            return []
         cut = self.latest - self.window
         if len(self.h_place) > HOLDBACK_ROWS:
             cut = max(cut, float(np.nextafter(self.h_place.max(), math.inf)))
@@ -879,8 +882,9 @@ def _estimates(log, bus, cfg, schema, make_filter, every, max_gap, time_unit, bu
                 rows = bus_rows(d)
             t, s = times[lo:hi], sensors[lo:hi]
             readings = drive.parse(t, s, values[lo:hi], None if scores is None else scores[lo:hi])
+            # a drive's rows are together: one that another follows in the batch has ended
             yield from drive.push(*(rows.merge(t, s, readings, drive.f) if rows is not None
-                                    else (t, s, readings)))
+                                    else (t, s, readings)), last=hi < len(times))
         done += len(times)
         raise_if_interrupted()
         if shown is not None:
