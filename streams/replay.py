@@ -619,12 +619,22 @@ def estimate_batch(drive: str, t: Sequence[float] | np.ndarray, sensors: list, s
         values["mu_mean"] = mu_means(mu)
         values["mu_lo90"], values["mu_hi90"] = mu_intervals(mu, 0.9)
     values["log_evidence"] = by_column[20]
-    cols = [pa.repeat(pa.scalar(drive, pa.string()), n), pa.array(np.asarray(t, dtype=np.float64)),
+    cols = [pa.repeat(pa.scalar(drive, pa.string()), n), _numbers(t, np.float64),
             pa.array(np.asarray(sensors, object), pa.string()),
             pa.DictionaryArray.from_arrays(codes, _STATUS_DICTIONARY), detail]
     for name, dtype in _value_dtypes(schema):
-        cols.append(pa.array(np.ascontiguousarray(values[name], dtype=dtype)))
+        cols.append(_numbers(values[name], dtype))
     return pa.record_batch(cols, schema=schema)
+
+
+_ARROW_FLOATS = {np.dtype(np.float64): pa.float64(), np.dtype(np.float32): pa.float32()}
+
+
+def _numbers(x, dtype) -> pa.Array:
+    """A float column as an Arrow array over the numpy buffer itself (``pa.array`` takes 7 times as long
+    on a short batch's column, and imports pandas)."""
+    x = np.ascontiguousarray(x, dtype=dtype)
+    return pa.Array.from_buffers(_ARROW_FLOATS[x.dtype], len(x), [None, pa.py_buffer(x)])
 
 
 _DTYPES: dict = {}  # id of a schema -> (the schema, its posterior columns' numpy types)
