@@ -70,8 +70,13 @@ def render_readme(doc: dict) -> str:
             lines.append(f"| {name} | {r['median_us']:.2f} | {r['p99_us']:.2f} | {r['ratio_to_roadbn']:.0f} | "
                          f"{r['max_abs_diff_to_roadbn']:.1e} |")
         k = d["results"]["roadbn batch kernel"]["median_us"]
-        lines += ["", f"Target: {d['target_us']:.0f} µs per event; measured {k:.2f} µs "
-                  f"({k / d['target_us']:.1f}x the target). The kernel's time is the median over chunks "
+        ro = d["results"]["roadbn batch kernel"].get("readings_only")
+        lines += ["", f"Target: {d['target_us']:.0f} µs per event; measured {k:.2f} µs with a step at every "
+                  f"event ({k / d['target_us']:.1f}x the target)"
+                  + (f", and {ro['median_us']:.2f} µs per event ({ro['median_us'] / d['target_us']:.1f}x the "
+                     f"target) as `RoadFilter` takes the stream, where a speed sample takes no step "
+                     f"({ro['steps_per_event']:.2f} steps per event)" if ro else "")
+                  + ". The kernel's time is the median over chunks "
                   f"of events after {d['results']['roadbn batch kernel']['events_before_timing']:,} "
                   "events of the same stream; the dense filter's is per event.",
                   "",

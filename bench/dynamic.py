@@ -191,7 +191,7 @@ def run(quick: bool) -> dict:
         f.run(t + offset * span_t, s + offset * span_s, c, v)
         offset += 1
     chunk = 20_000 if quick else 100_000
-    samples = []
+    samples, readings_only = [], []
     for _ in range(5 if quick else 15):
         lo = int(np.random.default_rng(offset).integers(0, max(1, len(t) - chunk)))
         sl = slice(lo, lo + chunk)
@@ -200,8 +200,15 @@ def run(quick: bool) -> dict:
         f.run(tt, ss, c[sl], v[sl])
         samples.append((time.perf_counter_ns() - t0) / (sl.stop - sl.start))
         offset += 1
+        # the same events as RoadFilter takes them: a speed sample (channel -1 here) takes no step
+        tt, ss, has = t[sl] + offset * span_t, s[sl] + offset * span_s, c[sl] >= 0
+        t0 = time.perf_counter_ns()
+        f.run(tt[has], ss[has], c[sl][has], v[sl][has])
+        readings_only.append((time.perf_counter_ns() - t0) / (sl.stop - sl.start))
+        offset += 1
     kernel = summarise(samples)
     kernel["events_before_timing"] = int(warm_repeats * len(t))
+    kernel["readings_only"] = {**summarise(readings_only), "steps_per_event": float(np.mean(c >= 0))}
 
     # the dense numpy filter, on the first events of the same stream
     n_dense = 8 if quick else 30

@@ -13,8 +13,9 @@ import math
 
 from dbn._numba import jit
 
-#: Readings' channel codes besides the model's channel indices (>= 0).
-REFUSED, SPEED, PREDICT = -3, -2, -1
+#: Readings' channel codes besides the model's channel indices (>= 0): a refused reading, a speed sample,
+#: a prediction, and an event that carries nothing for the road (a bus sample without an estimate).
+HOLD, REFUSED, SPEED, PREDICT = -4, -3, -2, -1
 #: Notes of an event: none, a camera frame applied at once (no speed yet), deferred by the look-ahead.
 NOTE_NONE, NOTE_AT_ONCE, NOTE_DEFERRED = 0, 1, 2
 
@@ -28,7 +29,7 @@ def schedule(times, chan, obs, value, row, camera, look_ahead, dyn, q_due, q_obs
     updated; the deferred frames (due odometer, state, soft row) wait in ``q_*[head:tail]``, from
     ``q_tail`` frames on entry (the queue must hold ``q_tail`` plus the batch's camera frames).
     ``own[e]`` is the step whose belief event e's row shows: its own step, or for an event that takes none
-    (a refused reading, a speed sample, a deferred frame) the latest step before it (-1: none yet);
+    (a refused reading, a speed sample, a hold, a deferred frame) the latest step before it (-1: none yet);
     ``note[e]`` its ``NOTE_*`` and ``due_of[e]`` a deferred frame's due odometer."""
     last_t, odo_t, odo_s, speed = dyn[0], dyn[1], dyn[2], dyn[3]
     head, tail, nk = 0, q_tail, 0
@@ -50,8 +51,9 @@ def schedule(times, chan, obs, value, row, camera, look_ahead, dyn, q_due, q_obs
             k_row[nk] = q_row[head]
             nk += 1
             head += 1
-        if c == SPEED:  # no evidence: no step of its own (the next step's prediction spans its time)
-            odo_s, odo_t, speed = s, t, value[e]
+        if c == SPEED or c == HOLD:  # no evidence: no step of its own (the next step's prediction spans it)
+            if c == SPEED:
+                odo_s, odo_t, speed = s, t, value[e]
             own[e] = nk - 1
         elif c == camera and look_ahead > 0.0 and not math.isnan(speed):
             due = s + look_ahead  # the odometer only grows: the queue stays in due order

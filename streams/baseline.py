@@ -111,7 +111,7 @@ class _PerSample:
         for t, reading in zip(np.asarray(times, dtype=np.float64).tolist(), readings):
             if isinstance(reading, str):
                 posts.append(rejected(self.current(), t, reading))
-            elif reading[0] == "predict":
+            elif reading[0] in ("predict", "hold"):
                 posts.append(self.predict(t))
             else:
                 self.sync.take(t, reading)

@@ -132,9 +132,9 @@ def _reasons(bus: DriveBus, limits, max_time: float) -> list:
 def observe(bus: DriveBus, observer: FrictionObserver, max_time: float) -> tuple[np.ndarray, list, list]:
     """The observer over one drive's samples, in sample order: (times, sensors, readings), one per
     sample. A reading is the estimate (a float) of a ``friction_observer`` event, ``SILENT`` for a
-    sample without an estimate (the road filter advances to its time and writes no row),
-    ``OBSERVER_RESET`` for an observer that started afresh (the filter advances, with a row of
-    that status), or the status text of a rejected sample (its row carries the latest belief)."""
+    sample without an estimate (the road filter takes no slice for it and writes no row),
+    ``OBSERVER_RESET`` for an observer that started afresh (no slice either, with a row of that
+    status), or the status text of a rejected sample (its row carries the latest belief)."""
     reasons = _reasons(bus, observer.limits, max_time)
     times, sensors, readings = [], [], []
     last = -math.inf

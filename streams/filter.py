@@ -50,7 +50,7 @@ import dbn
 from dbn.dynamic import STATUS_TEXT
 from sensors import AcousticSensor, AirTemperature, Camera, Speed, readings
 
-from ._schedule import NOTE_AT_ONCE, NOTE_DEFERRED, PREDICT, REFUSED, SPEED
+from ._schedule import HOLD, NOTE_AT_ONCE, NOTE_DEFERRED, PREDICT, REFUSED, SPEED
 from .config import MAX_LOOK_AHEAD, MAX_REORDER_WINDOW, Config, load_config
 
 if TYPE_CHECKING:
@@ -242,9 +242,11 @@ class Posteriors:
 
 
 def _not_predict(sensor: str):
-    """'predict' names the filter's own advance-only events; a user's event must name a sensor."""
+    """'predict' and 'hold' name the filter's own events without evidence; a user's event must name a sensor."""
     if sensor == "predict":
         raise ValueError("unknown sensor 'predict'; use RoadFilter.predict(t)")
+    if sensor == "hold":
+        raise ValueError(f"unknown sensor 'hold'; sensors are {list(SENSORS)}")
 
 
 def _value(value, scores):
@@ -273,7 +275,8 @@ class Readings:
     """Parsed events as columns (:meth:`RoadFilter.parse_many`), for :meth:`RoadFilter.run_final`.
 
     Per event: ``chan``, the model's channel index (``compiled.channel_index``) or one of
-    ``REFUSED``, ``SPEED``, ``PREDICT``; ``obs``, the state index, or -1 with ``row`` the
+    ``REFUSED``, ``SPEED``, ``PREDICT``, ``HOLD`` (no evidence, no step: a bus sample without an
+    estimate); ``obs``, the state index, or -1 with ``row`` the
     likelihood's row of ``soft``; ``value``, a speed (m/s); ``text``, a refused reading's
     rejection by event. ``take`` and ``join`` select and concatenate (as a list's indexing
     and ``+``), ``refuse`` turns an event into a rejection.
@@ -474,9 +477,10 @@ class RoadFilter:
 
     # -- readings ------------------------------------------------------------
     def _reading(self, sensor: str, value, scores):
-        """Validate a reading: (channel, state, likelihood), ('speed', v, None) or ('predict', ...)."""
-        if sensor == "predict":
-            return "predict", None, None
+        """Validate a reading: (channel, state, likelihood), ('speed', v, None), ('predict', ...) or
+        ('hold', ...)."""
+        if sensor == "predict" or sensor == "hold":
+            return sensor, None, None
         return read(self.readers, sensor, value, scores)
 
     # -- the core: apply one event in order -------------------------------------
@@ -498,6 +502,8 @@ class RoadFilter:
             stepped = True
         elif channel == "speed":
             dyn.odo_s, dyn.odo_t, dyn.speed = s, t, state
+        elif channel == "hold":
+            pass
         elif channel == "camera" and self.look_ahead > 0:
             if math.isnan(dyn.speed):
                 emit(t, s, channel, state, lik)
@@ -574,6 +580,9 @@ class RoadFilter:
         The friction observer of the configured car runs inside on these
         samples, each with the time step since the previous one; while it
         emits, its estimate enters as a ``friction_observer`` event at ``t``.
+        A sample without an estimate carries no evidence and, like a speed
+        sample, takes no slice: its belief is the one after the latest reading
+        (its time still counts as the latest event's, for the reorder window).
         The observer is itself a filter, so bus samples must come in order: a
         late one is rejected. A signal that is missing, not a number or outside
         its plausible range (``sensors.observer.BusLimits``) raises
@@ -602,8 +611,10 @@ class RoadFilter:
         self._bus_t = t
         if self.observer.resets != resets:
             self.status.observer_resets += 1
-            return dataclasses.replace(self.predict(t), status=OBSERVER_RESET)
-        return self.predict(t) if estimate is None else self.update(t, "friction_observer", estimate.mu)
+            return dataclasses.replace(self._take(_Event(t, "hold", None, None)), status=OBSERVER_RESET)
+        if estimate is None:
+            return self._take(_Event(t, "hold", None, None))
+        return self.update(t, "friction_observer", estimate.mu)
 
     def predict(self, t: float) -> Posterior:
         """The belief at ``t`` without new evidence (deferred frames due by then are applied)."""
@@ -848,6 +859,8 @@ class RoadFilter:
             out.row[i] = -1
             if channel == "predict":
                 out.chan[i] = PREDICT
+            elif channel == "hold":
+                out.chan[i] = HOLD
             elif channel == "speed":
                 out.chan[i], out.value[i] = SPEED, state
             else:

@@ -753,7 +753,7 @@ class _BusRows:
                 bus_readings.append(f.parse(t, "friction_observer", r))
                 bus_rows.append(None)
             elif r is OBSERVER_RESET or r is SILENT:
-                bus_readings.append(PREDICT)
+                bus_readings.append(HOLD)
                 bus_rows.append(OBSERVER_RESET if r is OBSERVER_RESET else False)
             else:                        # the text of a rejected sample
                 bus_readings.append(r)
@@ -763,7 +763,7 @@ class _BusRows:
                 readings.join(f.as_readings(bus_readings)).take(order), [merged[1][i] for i in order])
 
 
-PREDICT = ("predict", None, None)
+HOLD = ("hold", None, None)  # a bus sample without an estimate: no evidence, no step
 
 
 def read_bus(path: str | Path | pa.Table | _Table, config: Config, time_unit: str | None = None) -> dict:

@@ -71,6 +71,25 @@ def test_replay_with_a_bus_table_equals_update_bus(drive, tmp_path, gnss):
     assert k == len(events)
 
 
+def test_a_bus_sample_without_an_estimate_takes_no_slice(drive):
+    """Before the braking the observer is silent: its samples change neither the filter's state nor its
+    belief, but their time counts as the latest event's (a later event older than the window is refused)."""
+    _, bus = drive
+    f = RoadFilter()
+    samples = bus.slice(0, 50).to_pylist()
+    f.update(samples[0]["t"] - 0.02, "speed", 10.0)
+    first = f.update(samples[0]["t"] - 0.01, "rcs_left", 30000)
+    for b in samples:
+        before = f._filter.state.copy()
+        p = f.update_bus(b["t"], b["steering"], [b[f"torque_{w}"] for w in WHEELS],
+                         [b[f"omega_{w}"] for w in WHEELS], b["yaw_rate"], b["ax"], b["ay"])
+        assert p.status == "ok" and f.latest == b["t"]
+        np.testing.assert_array_equal(f._filter.state, before)
+        np.testing.assert_array_equal(p.W, first.W)
+    late = f.update(f.latest - f.reorder_window - 0.01, "rcs_left", 1000)
+    assert late.status.startswith("rejected: older than the reorder window")
+
+
 def test_steering_wheel_angle_through_the_steering_ratio(drive, tmp_path):
     log, bus = drive
     ratio = 15.5
