@@ -4,10 +4,10 @@
 the reference, taken one event at a time by ``update``): every deferred camera
 frame falls due at its own moment, before the event that passes it, and an
 event's own step comes last. Only events with evidence take a step of their
-own (and predictions, which ask for the belief at their time): a speed sample
-or a deferred frame takes none. The events arrive as columns of
-:class:`streams.filter.Readings`; the steps leave as the batch kernel's
-columns (``dbn.ForwardFilter.run``).
+own (and predictions, which ask for the belief at their time): a speed
+sample, a hold (a bus sample without an estimate) or a deferred frame takes
+none. The events arrive as columns of :class:`streams.filter.Readings`; the
+steps leave as the batch kernel's columns (``dbn.ForwardFilter.run``).
 """
 import math
 
