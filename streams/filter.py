@@ -458,6 +458,8 @@ class RoadFilter:
         self._filter = self.model.filter()
         self._slices = tuple(self.model.compiled.out_slices[v] for v in ("R", "W", "T", "P", "mu_max"))
         self._out_columns = np.concatenate([np.arange(sl.start, sl.stop) for sl in self._slices])
+        camera = self.model.channels.get("camera")  # a deferred frame's likelihood has the camera node's states
+        self._k_cam = self.model.slice.variables[camera.node].card if camera is not None else 0
         self._dyn = _Dynamic()
         self._history: deque = deque()  # (event, filter state before it, dynamic state before it)
         self._spare: list = []  # arrays of dropped saved states, for the next ones
@@ -946,10 +948,9 @@ class RoadFilter:
                 self._recording.add(kernel)
         else:
             out, k_logev, codes = np.empty((0, compiled.n_out)), np.full(1, logev_before), np.zeros(1, np.int8)
-        k_cam = self.model.slice.variables[self.model.channel("camera").node].card
         self._dyn = _Dynamic(float(state[0]), float(state[1]), float(state[2]), float(state[3]),
                              [(float(q_due[j]), None if q_row[j] >= 0 else int(q_obs[j]),
-                               soft[q_row[j], :k_cam].copy() if q_row[j] >= 0 else None)
+                               soft[q_row[j], :self._k_cam].copy() if q_row[j] >= 0 else None)
                               for j in range(head, tail)], 0, tail - head)
         self._history.clear()  # nothing later can reach back past these events (see _fast_prefix)
         # a rejected step leaves the filter's log-evidence as the step before it left it
