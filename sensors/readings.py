@@ -50,6 +50,8 @@ class Evidence:
 
 
 def _finite(sensor: str, value, what: str = "reading") -> float:
+    if type(value) is float and math.isfinite(value):  # the common case, without the abstract type checks
+        return value
     if isinstance(value, bool) or not isinstance(value, (Real, np.floating, np.integer)):
         raise ValueError(f"{sensor}: the {what} {value!r} is not a number")
     x = float(value)
