@@ -611,11 +611,12 @@ class RoadFilter:
         estimate = self.observer.step_checked(values, None if self._bus_t == -math.inf else t - self._bus_t,
                                               speed)
         self._bus_t = t
-        if self.observer.resets != resets:
+        reset = self.observer.resets != resets
+        if reset:
             self.status.observer_resets += 1
-            return dataclasses.replace(self._take(_Event(t, "hold", None, None)), status=OBSERVER_RESET)
-        if estimate is None:
-            return self._take(_Event(t, "hold", None, None))
+        if reset or estimate is None:
+            held = self._take(_Event(t, "hold", None, None))
+            return dataclasses.replace(held, status=OBSERVER_RESET) if reset else held
         return self.update(t, "friction_observer", estimate.mu)
 
     def predict(self, t: float) -> Posterior:
@@ -946,7 +947,7 @@ class RoadFilter:
             self._changed()
             if self._recording is not None:
                 self._recording.add(kernel)
-        else:
+        else:  # no step: every row is before any; one placeholder entry for the indexing below
             out, k_logev, codes = np.empty((0, compiled.n_out)), np.full(1, logev_before), np.zeros(1, np.int8)
         self._dyn = _Dynamic(float(state[0]), float(state[1]), float(state[2]), float(state[3]),
                              [(float(q_due[j]), None if q_row[j] >= 0 else int(q_obs[j]),
