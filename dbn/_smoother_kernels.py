@@ -8,14 +8,19 @@ reading's factor is applied to the message by the filter's own ``update``
 on a copy of the state as the filter had it before that reading, so that the
 tempering, the outlier floor, the transients' slice likelihoods, the
 normalisation and the flushing are exactly the filter's.
+
+The same transposed kernels give the message of readings that are taken
+before the slices they describe (a camera's frames of the road ahead):
+:func:`ahead` computes it on the sub-model that carries it
+(``dbn.dynamic.Ahead``) and weighs the filter's belief with it.
 """
 import math
 
 import numpy as np
 
-from ._filter_kernels import (CH_W, FLOOR, I_BELIEF, I_CH, I_LCUR, I_N, I_NOPS, I_OPS, OK, OP_RELAX, OP_W, REJECT_ZERO,
-                              S_LOGEV, S_S, S_STARTED, S_T, apply_matrix, chain_kernels, copy_into, marginals, op_hazard,
-                              op_time, step, update)
+from ._filter_kernels import (CH_W, FLOOR, I_BELIEF, I_CH, I_LCUR, I_N, I_NCH, I_NOPS, I_OPS, OK, OP_RELAX, OP_W,
+                              REJECT_ZERO, S_CH, S_LOGEV, S_S, S_STARTED, S_T, apply_matrix, chain_kernels, copy_into,
+                              marginals, op_hazard, op_time, step, update)
 from ._numba import jit
 
 
@@ -189,3 +194,121 @@ def smooth_span(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, 
                 beta[j] = g[j]
         if dt > 0.0 or ds > 0.0:
             predict_t(mi, mf, beta, t0, times[e], ds, work, kmat)
+
+
+@jit
+def ahead_beta(mi, state, ami, amf, astate, c, due, obs, rows, soft, lo, hi, t0, s0, speed, awork, akmat):
+    """``astate``'s belief <- the message of readings lo..hi-1 of channel ``c`` that fall due at later
+    slices, back to the slice of ``state`` (a state of the model of ``mi``), on the ahead model.
+
+    Reading j's slice is at odometer ``due[j]`` (in order, none before the state's) and at the time the
+    odometer gets there at ``speed`` from (``t0``, ``s0``), or the state's time where that is later
+    (and at a standstill); ``obs``, ``rows`` and ``soft`` give its state or likelihood as ``run``
+    takes them. The ahead model (``ami``, ``amf``; ``astate`` a state array of it to work in,
+    ``awork``, ``akmat`` its buffers) takes the last reading first: its factor as the filter's
+    ``update`` applies it (tempered against the reading before it, the first against the channel's
+    latest in ``state``), then the transition back to the slice before, transposed.
+    """
+    na = ami[I_N]
+    ba = ami[I_BELIEF]
+    beta = astate[ba:ba + na]
+    for j in range(na):
+        beta[j] = 1.0
+    nch = ami[I_NCH]
+    now_t = state[S_T]
+    now_s = state[S_S]
+    for e in range(hi - 1, lo - 1, -1):
+        te = max(t0 + (due[e] - s0) / speed, now_t) if speed > 0.0 else now_t
+        astate[S_T] = te
+        astate[S_S] = due[e]
+        astate[S_STARTED] = 1.0
+        if e > lo:
+            tp = max(t0 + (due[e - 1] - s0) / speed, now_t) if speed > 0.0 else now_t
+            sp = due[e - 1]
+            astate[S_CH] = tp
+            astate[S_CH + nch] = sp
+        else:
+            tp = now_t
+            sp = now_s
+            astate[S_CH] = state[S_CH + c]
+            astate[S_CH + nch] = state[S_CH + mi[I_NCH] + c]
+        for j in range(ami[I_LCUR], ba):
+            astate[j] = 1.0
+        row = rows[e]
+        if update(ami, amf, astate, 0, obs[e], soft[row] if row >= 0 else soft[0], te, awork) == -np.inf:
+            for j in range(na):  # readings impossible under every state: they say nothing
+                beta[j] = 1.0
+        if te > tp or due[e] > sp:
+            predict_t(ami, amf, beta, tp, te, due[e] - sp, awork, akmat)
+
+
+@jit
+def ahead(mi, mf, state, ami, amf, astate, code, c, due, obs, rows, soft, lo, hi, t0, s0, speed, out, temp, work,
+          kmat, awork, akmat):
+    """``out`` <- the marginals of the belief in ``state`` given also readings lo..hi-1 of channel ``c``
+    that fall due at later slices (their message from :func:`ahead_beta`; ``code[j]``: the ahead
+    model's state of the full state's entry j; ``temp``: a full state array to work in)."""
+    ahead_beta(mi, state, ami, amf, astate, c, due, obs, rows, soft, lo, hi, t0, s0, speed, awork, akmat)
+    ba = ami[I_BELIEF]
+    beta = astate[ba:ba + ami[I_N]]
+    n = mi[I_N]
+    b0 = mi[I_BELIEF]
+    copy_into(temp[:b0], state[:b0])
+    g = temp[b0:b0 + n]
+    z = 0.0
+    for j in range(n):
+        v = state[b0 + j] * beta[code[j]]
+        g[j] = v
+        z += v
+    if not z > 0.0:  # a message that the belief cannot meet (flushed to zero): the filter's own belief
+        for j in range(n):
+            g[j] = state[b0 + j]
+        z = 1.0
+    inv = 1.0 / z
+    for j in range(n):
+        v = g[j] * inv
+        g[j] = v if v >= FLOOR else 0.0
+    marginals(mi, mf, temp, out, work)
+
+
+@jit
+def run_ahead(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, work, kmat, scratch, out, logev, status,
+              want, ami, amf, astate, code, c, due, q_obs, q_rows, lo, hi, t0, s0, speed, temp, awork, akmat):
+    """The batch kernel (``run``), where after event e the readings lo[e]..hi[e]-1 of channel ``c``
+    wait for later slices: its marginals are those given them too (:func:`ahead`, with event e's
+    clock ``t0[e]``, ``s0[e]``, ``speed[e]``)."""
+    for e in range(times.shape[0]):
+        row = soft_rows[e]
+        vec = soft[row] if row >= 0 else soft[0]
+        st = step(mi, mf, state, times[e], odometer[e], channels[e], obs[e], vec, work, kmat, scratch)
+        status[e] = st
+        logev[e] = state[S_LOGEV] if st == OK else (-np.inf if st == REJECT_ZERO else np.nan)
+        if want[e]:
+            if hi[e] > lo[e]:
+                ahead(mi, mf, state, ami, amf, astate, code, c, due, q_obs, q_rows, soft, lo[e], hi[e], t0[e], s0[e],
+                      speed[e], out[e], temp, work, kmat, awork, akmat)
+            else:
+                marginals(mi, mf, state, out[e], work)
+
+
+@jit
+def ahead_problem(due, values, rows, soft, card, lo, hi):
+    """0 if readings lo..hi-1 ahead are fit for :func:`ahead` (odometers finite and in order, states below
+    ``card``, or -1 with a row of ``soft`` whose first ``card`` entries are finite, non-negative and at
+    most 1, not all zero); else 1 + the first unfit one's index."""
+    for e in range(lo, hi):
+        if not math.isfinite(due[e]) or (e > lo and due[e] < due[e - 1]) or values[e] >= card:
+            return e + 1
+        if values[e] < 0:
+            r = rows[e]
+            if r < 0 or r >= soft.shape[0] or soft.shape[1] < card:
+                return e + 1
+            top = 0.0
+            for j in range(card):
+                v = soft[r, j]
+                if not (v >= 0.0 and v <= 1.0):
+                    return e + 1
+                top = max(top, v)
+            if top == 0.0:
+                return e + 1
+    return 0

@@ -156,7 +156,7 @@ class DynamicNetwork:
 
     def __getstate__(self):
         """Pickled without its compiled arrays, which the unpickling process builds for its own kernels."""
-        return {**self.__dict__, "_compiled": None}
+        return {**self.__dict__, "_compiled": None, "_ahead": {}}
 
     # -- structure --------------------------------------------------------
     def __repr__(self):
@@ -369,6 +369,51 @@ class DynamicNetwork:
     def filter(self) -> "ForwardFilter":
         """A new exact forward filter on this model, at its prior."""
         return ForwardFilter(self)
+
+    def ahead(self, channel: str) -> "Ahead":
+        """The part of the model that carries the readings of ``channel`` taken ahead of their slices
+        (:class:`Ahead`), made once."""
+        made = self.__dict__.setdefault("_ahead", {})
+        if channel not in made:
+            made[channel] = Ahead(self, channel)
+        return made[channel]
+
+
+class Ahead:
+    """Readings of one channel taken before the slices they describe (a camera's frames of the road
+    ahead), as a backward message on the smallest part of the model that carries it.
+
+    A reading depends on the state only through its node's parents; their
+    transitions depend on their own parents, and so on. That closure,
+    ``variables``, is a Markov chain of its own (no variable outside it enters
+    its transitions), so the probability of readings due at later slices,
+    given the state now, is a function of these variables alone: computed
+    exactly on ``model``, the sub-network of them and the channel's node, with
+    the filter's own kernels transposed (``dbn._smoother_kernels.ahead``).
+    ``code[j]``: the sub-model's state index of the full state's entry ``j``.
+    """
+
+    def __init__(self, full: DynamicNetwork, channel: str):
+        ch = full.channel(channel)
+        if full._via(ch) is not None:
+            raise ValueError(f"channel {channel}: readings ahead need a node on state variables, "
+                             f"not on the transient {full._via(ch)}")
+        need = list(full._obs_table(ch)[1])
+        for v in need:  # grows while it is read: the closure under the transitions' parents
+            need.extend(p.name for p in full.slice.cpts[v].parents if p.name not in need)
+        cpts = [full.slice.cpts[v] for v in need]
+        if ch.node not in need:
+            cpts.append(full.slice.cpts[ch.node])
+        self.variables = tuple(need)
+        self.model = DynamicNetwork(BayesNet(cpts), {v: full.transitions[v] for v in need}, [ch])
+        self.channel = ch
+        grids = np.indices(full.shape).reshape(len(full.shape), full.size)
+        self.code = np.ravel_multi_index(grids[[full.axis[v] for v in self.model.persistent]],
+                                         self.model.shape).astype(np.int64)
+        self.full_channel = full.compiled.channel_index[channel]
+
+    def __repr__(self):
+        return f"Ahead({self.channel.name}: {self.model!r})"
 
 
 class Compiled:
@@ -590,6 +635,18 @@ STATUS_TEXT = {K.OK: "ok", K.REJECT_TIME: "time goes backwards",
                K.REJECT_OVERFLOW: "time or odometer is not finite"}
 
 
+def _scaled(soft: np.ndarray, used: np.ndarray) -> np.ndarray:
+    """``soft`` with its rows ``used`` checked and scaled to at most 1, as ``step`` scales a likelihood."""
+    used = np.unique(used)
+    if not used.size:
+        return soft
+    if not (np.all(np.isfinite(soft[used])) and np.all(soft[used] >= 0) and np.all(soft[used].max(axis=1) > 0)):
+        raise ValueError("a soft likelihood row is not finite and non-negative, or all zero")
+    soft = soft.copy()
+    soft[used] /= soft[used].max(axis=1, keepdims=True)
+    return soft
+
+
 class ForwardFilter:
     """The exact forward filter of a :class:`DynamicNetwork`, one event at a time.
 
@@ -655,8 +712,34 @@ class ForwardFilter:
         return K.step(self.compiled.mi, self.compiled.mf, self.state, float(t), float(s), c, obs, soft,
                       self._work, self._kmat, self._scratch)
 
-    def _batch(self, times, odometer, channels, values, soft, soft_rows):
-        """The batch arguments as contiguous arrays, checked; soft rows scaled to at most 1 as ``step`` does."""
+    def _ahead_args(self, ahead, n, soft) -> tuple:
+        """``run``'s readings ahead as contiguous arrays, checked: (due, values, soft rows, lo, hi, t0, s0,
+        speed)."""
+        channel, due, values, rows, lo, hi, t0, s0, speed = ahead
+        self._ahead_buffers(channel)
+        due = np.ascontiguousarray(due, dtype=np.float64)
+        values, rows, lo, hi = (np.ascontiguousarray(a, dtype=np.int64) for a in (values, rows, lo, hi))
+        t0, s0, speed = (np.ascontiguousarray(np.atleast_1d(a), dtype=np.float64) for a in (t0, s0, speed))
+        m = due.shape[0]
+        if not (values.shape == rows.shape == (m,) and lo.shape == hi.shape == t0.shape == s0.shape
+                == speed.shape == (n,)):
+            raise ValueError("ahead: due, values and soft_rows need one entry per reading, lo, hi, t0, s0 and "
+                             "speed one per event")
+        if np.any(lo < 0) or np.any(hi < lo) or np.any(hi > m):
+            raise ValueError(f"ahead: every event needs 0 <= lo <= hi <= {m} (the readings ahead)")
+        if not np.all(np.isfinite(due)) or np.any(np.diff(due) < 0):
+            raise ValueError("ahead: the readings' odometers must be finite and in order")
+        card = self.model.slice.variables[self.model.channels[channel].node].card
+        if soft is not None and (np.ndim(soft) != 2 or np.shape(soft)[1] < card):
+            raise ValueError(f"ahead: soft must be (rows, >= {card})")
+        rows_max = 1 if soft is None else np.shape(soft)[0]
+        if np.any(values >= card) or np.any((values < 0) & ((rows < 0) | (rows >= rows_max))):
+            raise ValueError(f"ahead: a reading's state must be below {card}, or -1 with a soft row in range")
+        return due, values, rows, lo, hi, t0, s0, speed
+
+    def _batch(self, times, odometer, channels, values, soft, soft_rows, ahead_rows=None):
+        """The batch arguments as contiguous arrays, checked; soft rows scaled to at most 1 as ``step`` does
+        (and ``ahead_rows``, those of readings ahead)."""
         times = np.ascontiguousarray(times, dtype=np.float64)
         n = times.shape[0]
         odometer = np.ascontiguousarray(odometer, dtype=np.float64)
@@ -681,19 +764,14 @@ class ForwardFilter:
             raise ValueError("a state index is out of range for its channel's node")
         if np.any(soft_rows >= soft.shape[0]):
             raise ValueError(f"a soft row index is out of range (soft has {soft.shape[0]} rows)")
-        used = np.unique(soft_rows[(values < 0) & (channels >= 0)])
-        if used.size and not (np.all(np.isfinite(soft[used])) and np.all(soft[used] >= 0)
-                              and np.all(soft[used].max(axis=1) > 0)):
-            raise ValueError("a soft likelihood row is not finite and non-negative, or all zero")
-        if used.size:  # the same scale as step's: at most 1
-            soft = soft.copy()
-            soft[used] /= soft[used].max(axis=1, keepdims=True)
+        used = soft_rows[(values < 0) & (channels >= 0)]
+        soft = _scaled(soft, used if ahead_rows is None else np.concatenate([used, ahead_rows]))
         return times, odometer, channels, values, soft, soft_rows
 
     def run(self, times: Sequence[float] | np.ndarray, odometer: Sequence[float] | np.ndarray,
             channels: Sequence[int] | np.ndarray, values: Sequence[int] | np.ndarray, soft: np.ndarray | None = None,
-            soft_rows: Sequence[int] | np.ndarray | None = None, want: Sequence[bool] | np.ndarray | None = None
-            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            soft_rows: Sequence[int] | np.ndarray | None = None, want: Sequence[bool] | np.ndarray | None = None,
+            ahead: tuple | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The batch kernel: every event in one compiled loop.
 
         ``channels`` are channel indices (``compiled.channel_index``; -1 to
@@ -702,9 +780,14 @@ class ForwardFilter:
         event with the columns of ``compiled.out_slices``; log-evidence;
         status codes). ``want`` (default: every event) says after which
         events the marginals are needed: the others' rows are NaN, and cost
-        no pass over the state.
+        no pass over the state. ``ahead`` = (channel, due, values, soft_rows,
+        lo, hi, t0, s0, speed): after event e, readings lo[e]..hi[e]-1 of the
+        channel wait for later slices (:meth:`marginal_row_ahead`, with event
+        e's clock), and its marginals are those given them too.
         """
-        args = self._batch(times, odometer, channels, values, soft, soft_rows)
+        extra = None if ahead is None else self._ahead_args(ahead, len(times), soft)
+        args = self._batch(times, odometer, channels, values, soft, soft_rows,
+                           None if extra is None else extra[2][extra[1] < 0])
         n = args[0].shape[0]
         wanted = np.ones(n, np.bool_) if want is None else np.ascontiguousarray(want, dtype=np.bool_)
         if wanted.shape != (n,):
@@ -712,8 +795,15 @@ class ForwardFilter:
         out = np.empty((n, self.compiled.n_out))
         logev = np.empty(n)
         status = np.empty(n, dtype=np.int8)
-        K.run(self.compiled.mi, self.compiled.mf, self.state, *args[:4], args[5], args[4], self._work, self._kmat,
-              self._scratch, out, logev, status, wanted)
+        if ahead is None:
+            K.run(self.compiled.mi, self.compiled.mf, self.state, *args[:4], args[5], args[4], self._work,
+                  self._kmat, self._scratch, out, logev, status, wanted)
+        else:
+            model, astate, awork, akmat, temp = self._ahead_buffers(ahead[0])
+            sub = model.model.compiled
+            S.run_ahead(self.compiled.mi, self.compiled.mf, self.state, *args[:4], args[5], args[4], self._work,
+                        self._kmat, self._scratch, out, logev, status, wanted, sub.mi, sub.mf, astate, model.code,
+                        model.full_channel, *extra, temp, awork, akmat)
         if want is not None:
             out[~wanted] = np.nan
         return out, logev, status
@@ -721,7 +811,8 @@ class ForwardFilter:
     def smooth(self, times: Sequence[float] | np.ndarray, odometer: Sequence[float] | np.ndarray,
                channels: Sequence[int] | np.ndarray, values: Sequence[int] | np.ndarray,
                soft: np.ndarray | None = None, soft_rows: Sequence[int] | np.ndarray | None = None,
-               lag: float | None = None, block: int = 1024, rows: bool = False) -> tuple[np.ndarray, ...]:
+               lag: float | None = None, block: int = 1024, rows: bool = False,
+               beta_end: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
         """The smoother: ``run``'s arguments and results, each row conditioned on later readings too.
 
         With ``lag=None`` every row is the marginal given every event of the
@@ -739,12 +830,19 @@ class ForwardFilter:
 
         ``rows=True`` adds a fourth result for fitting (``dbn.fit``): per event, the posterior of the
         rows of its channel's table (its node's parents' configurations, for a node whose parents
-        are persistent) given every event, for accepted readings; zeros elsewhere.
+        are persistent) given every event, for accepted readings; zeros elsewhere. ``beta_end`` (N):
+        the message of what comes after the batch (readings still to fall due,
+        :meth:`message_ahead`), which the windows that reach the batch's end start from.
         """
         if lag is not None and not (math.isfinite(lag) and lag > 0):
             raise ValueError(f"lag must be a positive number of seconds or None (the whole batch), got {lag!r}")
         if block < 1:
             raise ValueError(f"block must be at least 1 event, got {block!r}")
+        if beta_end is not None:
+            beta_end = np.asarray(beta_end, dtype=np.float64)
+            if beta_end.shape != (self.model.size,) or not (np.all(np.isfinite(beta_end)) and np.all(beta_end >= 0)
+                                                            and beta_end.max() > 0):
+                raise ValueError(f"beta_end must be {self.model.size} finite non-negative numbers, not all zero")
         args = self._batch(times, odometer, channels, values, soft, soft_rows)
         times = args[0]
         n = times.shape[0]
@@ -782,7 +880,7 @@ class ForwardFilter:
         beta = np.ones(self.model.size)
         first_beta = None
         for lo, mid, hi in spans:
-            beta[:] = 1.0
+            beta[:] = 1.0 if beta_end is None or hi < n else beta_end
             self.state = self._span(self.state, lo, mid, hi, size, beta, args, bufs, out, logev, status, moved,
                                     rowpost)
             if first_beta is None:
@@ -841,6 +939,61 @@ class ForwardFilter:
         out = np.empty(self.compiled.n_out)
         K.marginals(self.compiled.mi, self.compiled.mf, self.state, out, self._work)
         return out
+
+    def _ahead_buffers(self, channel: str) -> tuple:
+        """The ahead model of ``channel``, a state array and buffers of it, and a full state array."""
+        bufs = self.__dict__.setdefault("_ahead_bufs", {})
+        if channel not in bufs:
+            ahead = self.model.ahead(channel)
+            sub = ahead.model.compiled
+            bufs[channel] = (ahead, sub.initial_state(), *sub.buffers()[:2], np.empty(self.compiled.state_size))
+        return bufs[channel]
+
+    def marginal_row_ahead(self, channel: str, due: np.ndarray, values: np.ndarray, soft: np.ndarray,
+                           soft_rows: np.ndarray, clock: tuple[float, float, float]) -> np.ndarray:
+        """:meth:`marginal_row` given also readings of ``channel`` that fall due at later slices.
+
+        Reading j's slice is at odometer ``due[j]`` (float64, nondecreasing, none before the filter's)
+        and at the time the odometer reaches it at ``speed`` from ``clock = (t0, s0, speed)`` (the
+        filter's time where that is earlier, and at a standstill); ``values[j]`` (int64) is its state
+        index, or -1 for the likelihood ``soft[soft_rows[j]]`` (float64 rows, entries in [0, 1], not
+        all zero). Exact: their message is computed on :meth:`DynamicNetwork.ahead`'s sub-model with
+        the transposed kernels, and no state of the filter changes.
+        """
+        if due.shape[0] == 0:
+            return self.marginal_row()
+        ahead, astate, awork, akmat, temp = self._ahead_checked(channel, due, values, soft, soft_rows)
+        out = np.empty(self.compiled.n_out)
+        sub = ahead.model.compiled
+        S.ahead(self.compiled.mi, self.compiled.mf, self.state, sub.mi, sub.mf, astate, ahead.code,
+                ahead.full_channel, due, values, soft_rows, soft, 0, due.shape[0], float(clock[0]), float(clock[1]),
+                float(clock[2]), out, temp, self._work, self._kmat, awork, akmat)
+        return out
+
+    def message_ahead(self, channel: str, due: np.ndarray, values: np.ndarray, soft: np.ndarray,
+                      soft_rows: np.ndarray, clock: tuple[float, float, float]) -> np.ndarray:
+        """The likelihood of the readings of :meth:`marginal_row_ahead` given each entry of the state (N,
+        scaled to at most 1): the backward message that they send to the filter's slice."""
+        if due.shape[0] == 0:
+            return np.ones(self.model.size)
+        ahead, astate, awork, akmat, _ = self._ahead_checked(channel, due, values, soft, soft_rows)
+        sub = ahead.model.compiled
+        S.ahead_beta(self.compiled.mi, self.state, sub.mi, sub.mf, astate, ahead.full_channel, due, values,
+                     soft_rows, soft, 0, due.shape[0], float(clock[0]), float(clock[1]), float(clock[2]), awork,
+                     akmat)
+        beta = astate[sub.belief]
+        return beta[ahead.code] / beta.max()
+
+    def _ahead_checked(self, channel, due, values, soft, soft_rows) -> tuple:
+        """:meth:`_ahead_buffers` of readings ahead found fit (else ``ValueError``, naming the first unfit)."""
+        bufs = self._ahead_buffers(channel)
+        ahead, k = bufs[0], due.shape[0]
+        bad = S.ahead_problem(due, values, soft_rows, soft, ahead.model.slice.variables[ahead.channel.node].card, 0, k)
+        if bad or values.shape != (k,) or soft_rows.shape != (k,):
+            raise ValueError(f"ahead: reading {bad - 1 if bad else 0} is not fit: odometers finite and in order, "
+                             "a state of the channel's node or -1 with a soft row in range (entries in [0, 1], "
+                             "not all zero); one value and soft row per odometer")
+        return bufs
 
     def copy(self) -> "ForwardFilter":
         return ForwardFilter(self.model, self.state)

@@ -19,7 +19,7 @@ A TOML file (every table and key optional; a missing key keeps its default):
 * ``[tables.NODE]``: replacements of the paper's tables, one key per row (the
   row's parent states joined by "/", e.g. ``"yes/T1"``) holding the row's
   probabilities; nodes R, P, S_T, T, W, mu_max, S_FO, S_RCS1, S_RCS2;
-* ``[filter]``: ``reorder_window`` (s) and ``look_ahead`` (m).
+* ``[filter]``: ``reorder_window`` (s), ``look_ahead`` (m) and ``frames_ahead``.
 
 An unknown table or key, a value of the wrong type or outside its range, or a
 matrix row that does not sum to 1 (within 1e-6) raises :class:`ConfigError`
@@ -57,6 +57,8 @@ if TYPE_CHECKING:
 #: a longer look-ahead is no camera's.
 MAX_REORDER_WINDOW = 60.0
 MAX_LOOK_AHEAD = 1000.0
+#: The most camera frames of the road ahead that a row's belief may condition on (``frames_ahead``).
+MAX_FRAMES_AHEAD = 1024
 #: Largest deviation of a configured matrix or table row from a sum of 1.
 CONFIG_ROW_TOL = 1e-6
 #: The road model's switches and their defaults (``dbn.road_model``'s).
@@ -86,6 +88,7 @@ class Config:
     tables: dict = field(default_factory=dict)   # node -> CPT array, only the replaced ones
     reorder_window: float = 0.5
     look_ahead: float = 6.3
+    frames_ahead: int = 32
     source: str = "defaults"
 
     def as_dict(self) -> dict:
@@ -100,7 +103,8 @@ class Config:
                       "decorrelation": dict(self.decorrelation),
                       "decorrelation_length": dict(self.decorrelation_length)},
             "tables": {name: _table_rows(name, table) for name, table in self.tables.items()},
-            "filter": {"reorder_window": self.reorder_window, "look_ahead": self.look_ahead},
+            "filter": {"reorder_window": self.reorder_window, "look_ahead": self.look_ahead,
+                       "frames_ahead": self.frames_ahead},
         }
 
     def digest(self) -> str:
@@ -220,12 +224,17 @@ def _from_tables(doc: dict, where: str, folder: Path | None) -> Config:
             kw["air_noise"] = _number(air["noise"], "air_temperature.noise", 0.01, 20.0, "degC")
         kw.update(_model_section(doc.get("model", {})))
         kw["tables"] = _tables_section(doc.get("tables", {}))
-        filt = _keys(doc.get("filter", {}), "filter", ("reorder_window", "look_ahead"))
+        filt = _keys(doc.get("filter", {}), "filter", ("reorder_window", "look_ahead", "frames_ahead"))
         if "reorder_window" in filt:
             kw["reorder_window"] = _number(filt["reorder_window"], "filter.reorder_window", 0.0,
                                            MAX_REORDER_WINDOW, "s")
         if "look_ahead" in filt:
             kw["look_ahead"] = _number(filt["look_ahead"], "filter.look_ahead", 0.0, MAX_LOOK_AHEAD, "m")
+        if "frames_ahead" in filt:
+            n = filt["frames_ahead"]
+            if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n <= MAX_FRAMES_AHEAD:
+                raise ValueError(f"filter.frames_ahead = {n!r} must be a whole number of frames, 0..{MAX_FRAMES_AHEAD}")
+            kw["frames_ahead"] = n
     except ValueError as err:
         fail(str(err))
     return Config(**kw, source=where)
@@ -421,7 +430,10 @@ def to_toml(config: Config | None = None, header: str | None = None) -> str:
                                         "it (8 times the state); off: mu_max drawn afresh at every slice"))},
                       **{k: f"[{v['unit']}] {v['why']}" for k, v in ROAD_DOC["parameters"].items()}},
             "filter": {"reorder_window": "how late an event may arrive and still be put in its place [s]; 0..60",
-                       "look_ahead": "distance ahead of the vehicle that the camera's frame shows [m]; 0..1000"}}
+                       "look_ahead": "distance ahead of the vehicle that the camera's frame shows [m]; 0..1000",
+                       "frames_ahead": "deferred camera frames (the road ahead, not yet reached) that each row's "
+                                       "belief also conditions on, the nearest first; 0: only the evidence "
+                                       "applied so far; 0..1024"}}
     lines = _comment(header or "roadbn configuration: one car and its sensors. Every table and key is "
                      "optional; a missing one keeps the default shown here.")
     for section in SECTIONS:

@@ -363,7 +363,9 @@ class _Dynamic:
     copy's ``tail`` never change (a push appends in place only at the list's
     end, and otherwise starts a new list), so saving this state before every
     event costs the same however many frames wait (at a standstill, all of
-    them).
+    them). ``frames[head:step_tail]`` waited after the latest step, when the
+    odometer's clock was ``step_clock`` (time and odometer of the latest speed
+    sample, that speed): the frames ahead that the latest belief conditions on.
     """
 
     last_t: float = -math.inf     # time of the latest event applied
@@ -373,6 +375,8 @@ class _Dynamic:
     frames: list = field(default_factory=list)
     head: int = 0
     tail: int = 0
+    step_tail: int = 0
+    step_clock: tuple = (math.nan, 0.0, math.nan)
 
     def odometer(self, t: float) -> float:
         if math.isnan(self.speed):
@@ -395,10 +399,16 @@ class _Dynamic:
     def pop(self) -> None:
         self.head += 1
 
+    def stepped(self) -> None:
+        """A step is taken now: the frames waiting and the clock are those its belief conditions on."""
+        self.step_tail = self.tail
+        self.step_clock = (self.odo_t, self.odo_s, self.speed)
+
     def push(self, frame: tuple) -> None:
         if self.tail != len(self.frames) or (self.head > 1024 and 2 * self.head > self.tail):
             self.frames = self.frames[self.head:self.tail]  # a new list: other copies keep theirs
             self.tail -= self.head
+            self.step_tail -= self.head
             self.head = 0
         self.frames.append(frame)
         self.tail += 1
@@ -460,6 +470,8 @@ class RoadFilter:
         self._out_columns = np.concatenate([np.arange(sl.start, sl.stop) for sl in self._slices])
         camera = self.model.channels.get("camera")  # a deferred frame's likelihood has the camera node's states
         self._k_cam = self.model.slice.variables[camera.node].card if camera is not None else 0
+        #: the most deferred frames (the road ahead) that a belief conditions on (filter.frames_ahead)
+        self.frames_ahead = cfg.frames_ahead if camera is not None and self.look_ahead > 0 else 0
         self._dyn = _Dynamic()
         self._history: deque = deque()  # (event, filter state before it, dynamic state before it)
         self._spare: list = []  # arrays of dropped saved states, for the next ones
@@ -495,11 +507,13 @@ class RoadFilter:
         channel, state, lik = reading
         while dyn.pending and dyn.first()[0] <= dyn.odometer(t):
             due, st, lk = dyn.first()
-            emit(min(max(dyn.time_at(due), dyn.last_t), t), due, "camera", st, lk)
             dyn.pop()
+            dyn.stepped()
+            emit(min(max(dyn.time_at(due), dyn.last_t), t), due, "camera", st, lk)
         s = dyn.odometer(t)
         note, stepped = None, False
         if channel == "predict":
+            dyn.stepped()
             emit(t, s)
             stepped = True
         elif channel == "speed":
@@ -508,6 +522,7 @@ class RoadFilter:
             pass
         elif channel == "camera" and self.look_ahead > 0:
             if math.isnan(dyn.speed):
+                dyn.stepped()
                 emit(t, s, channel, state, lik)
                 stepped = True
                 note = "applied at once: no speed known for the look-ahead"
@@ -516,6 +531,7 @@ class RoadFilter:
                 dyn.push((due, state, lik))
                 note = f"deferred by the look-ahead to odometer {due:.2f} m"
         else:
+            dyn.stepped()
             emit(t, s, channel, state, lik)
             stepped = True
         dyn.last_t = max(dyn.last_t, t)
@@ -540,13 +556,38 @@ class RoadFilter:
     def _posterior(self, t: float, status: str) -> Posterior:
         m = self._marginals
         if m is None:  # the events that take no step share the latest step's marginals (read-only)
-            m = self._marginals = self._filter.marginal_row()
+            m = self._marginals = self._belief_row()
             m.flags.writeable = False
         r, w, tt, p, mu = self._slices
         post = object.__new__(Posterior)  # the frozen dataclass's __init__ costs a microsecond; update's path
         post.__dict__.update(t=t, R=m[r], W=m[w], T=m[tt], P=m[p], mu=m[mu], log_evidence=self._filter.log_evidence,
                              status=status)
         return post
+
+    def _belief_row(self) -> np.ndarray:
+        """The marginals after the latest step, given also the nearest ``frames_ahead`` camera frames that
+        waited then (the road ahead, which the filter applies when the odometer reaches it)."""
+        ahead = self._frames_waiting()
+        return self._filter.marginal_row() if ahead is None else self._filter.marginal_row_ahead("camera", *ahead)
+
+    def _frames_waiting(self) -> tuple | None:
+        """The nearest ``frames_ahead`` frames that waited at the latest step, as ``marginal_row_ahead``'s
+        arguments (None: none)."""
+        dyn = self._dyn
+        k = min(dyn.step_tail - dyn.head, self.frames_ahead)
+        if k <= 0:
+            return None
+        frames = dyn.frames[dyn.head:dyn.head + k]
+        due = np.array([f[0] for f in frames])
+        soft = np.zeros((k, self.model.compiled.kmax_obs))
+        values = np.empty(k, np.int64)
+        for j, (_, st, lik) in enumerate(frames):
+            if lik is None:
+                values[j] = st
+            else:
+                values[j] = -1
+                soft[j, :len(lik)] = lik / np.max(lik)  # at most 1, as the filter's step scales it
+        return due, values, soft, np.where(values < 0, np.arange(k), -1), dyn.step_clock
 
     def _count(self, status: str):
         st = self.status
@@ -758,13 +799,16 @@ class RoadFilter:
         return t, s, c, v, soft, rows
 
     def smoothed(self, lag: float | None = None) -> np.ndarray:
-        """The belief after every recorded step, given the readings after it too: one row per step with
+        """The belief after every recorded step, given the readings after it too (and the camera frames
+        still waiting at the end, as the filter's latest belief is): one row per step with
         the 20 probabilities of R, W, T, P and mu_max (the order of :class:`Posteriors`' columns).
         ``lag=None``: given every recorded reading (forward-backward over the whole drive);
         ``lag`` (seconds): given at least ``lag`` and under ``2 lag`` seconds of later readings
         (``dbn.ForwardFilter.smooth``). The filter itself does not change."""
         f = dbn.ForwardFilter(self.model, self._recording.state if self._recording else None)
-        out, _, _ = f.smooth(*self.recorded_steps(), lag=lag)
+        ahead = self._frames_waiting()  # the frames still waiting at the end: the road not yet reached
+        out, _, _ = f.smooth(*self.recorded_steps(), lag=lag,
+                             beta_end=None if ahead is None else self._filter.message_ahead("camera", *ahead))
         sl = self.model.compiled.out_slices
         return np.concatenate([out[:, sl[v]] for v in ("R", "W", "T", "P", "mu_max")], axis=1)
 
@@ -922,11 +966,13 @@ class RoadFilter:
         row = np.where(readings.row >= 0, readings.row + 1, -1)
         state = np.array([dyn.last_t, dyn.odo_t, dyn.odo_s, dyn.speed])
         k_t, k_s = np.empty(cap + n), np.empty(cap + n)
-        k_c, k_v, k_row = (np.empty(cap + n, np.int64) for _ in range(3))
+        k_c, k_v, k_row, k_lo, k_hi = (np.empty(cap + n, np.int64) for _ in range(5))
+        k_clock = np.empty((cap + n, 3))
         own, note, due_of = np.empty(n, np.int64), np.empty(n, np.int8), np.empty(n)
         nk, head, tail = schedule(np.asarray(times, np.float64), readings.chan, readings.obs, readings.value, row,
                                   compiled.channel_index.get("camera", -9), float(self.look_ahead), state,
-                                  q_due, q_obs, q_row, len(frames), k_t, k_s, k_c, k_v, k_row, own, note, due_of)
+                                  q_due, q_obs, q_row, len(frames), k_t, k_s, k_c, k_v, k_row, k_lo, k_hi, k_clock,
+                                  own, note, due_of)
         before = _row(self.current())
         refused = readings.chan == REFUSED
         if steps is not None:
@@ -942,17 +988,25 @@ class RoadFilter:
         kernel = (k_t[:nk], k_s[:nk], k_c[:nk], k_v[:nk], soft, k_row[:nk])
         want = np.zeros(nk, np.bool_)  # the rows' steps (not those of the frames that fell due)
         want[own[own >= 0]] = True
+        ahead = None
+        if self.frames_ahead and nk and np.any(k_hi[:nk] > k_lo[:nk]):
+            ahead = ("camera", q_due[:tail], q_obs[:tail], q_row[:tail], k_lo[:nk],
+                     np.minimum(k_hi[:nk], k_lo[:nk] + self.frames_ahead),
+                     *np.ascontiguousarray(k_clock[:nk].T))
         if nk:
-            out, k_logev, codes = self._filter.run(*kernel, want=want)
+            out, k_logev, codes = self._filter.run(*kernel, want=want, ahead=ahead)
             self._changed()
             if self._recording is not None:
                 self._recording.add(kernel)
         else:  # no step: every row is before any; one placeholder entry for the indexing below
             out, k_logev, codes = np.empty((0, compiled.n_out)), np.full(1, logev_before), np.zeros(1, np.int8)
+        # the frames that wait, and those that waited at the latest step (its queue then began at head)
+        step_tail, step_clock = (int(k_hi[nk - 1]) - head, tuple(map(float, k_clock[nk - 1]))) if nk else \
+            (dyn.step_tail - dyn.head, dyn.step_clock)
         self._dyn = _Dynamic(float(state[0]), float(state[1]), float(state[2]), float(state[3]),
                              [(float(q_due[j]), None if q_row[j] >= 0 else int(q_obs[j]),
                                soft[q_row[j], :self._k_cam].copy() if q_row[j] >= 0 else None)
-                              for j in range(head, tail)], 0, tail - head)
+                              for j in range(head, tail)], 0, tail - head, step_tail, step_clock)
         self._history.clear()  # nothing later can reach back past these events (see _fast_prefix)
         # a rejected step leaves the filter's log-evidence as the step before it left it
         ok = codes == 0

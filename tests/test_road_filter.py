@@ -86,7 +86,14 @@ def test_camera_look_ahead_timing():
     ref = dbn.road_model().filter()
     ref.step(1.62, 16.2)
     early = f.predict(1.62)
-    np.testing.assert_allclose(early.W, ref.marginals()["W"], rtol=0, atol=1e-12)  # not yet applied
+    # not yet applied: the belief given the frame of the road 0.1 m ahead, due at 1.63 s at 10 m/s
+    ahead = ref.marginal_row_ahead("camera", np.array([16.3]), np.array([3]), np.zeros((1, 8)), np.array([-1]),
+                                   (0.0, 0.0, 10.0))
+    np.testing.assert_allclose(early.W, ahead[ref.compiled.out_slices["W"]], rtol=0, atol=1e-12)
+    plain = RoadFilter(config={"filter": {"frames_ahead": 0}})  # without: the prediction alone
+    plain.update(0.0, "speed", 10.0)
+    plain.update(1.0, "camera", "CW")
+    np.testing.assert_allclose(plain.predict(1.62).W, ref.marginals()["W"], rtol=0, atol=1e-12)
     ref.step(1.63, 16.3, "camera", 3)
     ref.step(1.64, 16.4)
     late = f.predict(1.64)
@@ -337,12 +344,14 @@ def test_events_without_evidence_take_no_slice():
     """A speed sample or a deferred frame takes no slice: against the model with a slice at every event
     (a prediction to each such event's time), the beliefs after the readings stay within 0.01 (the same
     prediction span in one step or in pieces), and a held row's R, W, T, P within 0.01 of the prediction
-    to its own time (the drive's rates of change over the gap to the next reading)."""
+    to its own time (the drive's rates of change over the gap to the next reading). Without the frames
+    ahead, which a row takes as they waited at its slice (test_the_rows_condition_on_the_frames_ahead)."""
     from streams.scenarios import simulate_scenario
 
     log, _ = simulate_scenario("test-track", seed=61)  # a seed no figure is tuned on
     events = _log_events(log.slice(0, 5000))
-    held_f, sliced = RoadFilter(), RoadFilter()
+    plain = {"filter": {"frames_ahead": 0}}
+    held_f, sliced = RoadFilter(config=plain), RoadFilter(config=plain)
     worst = {"reading": 0.0, "held": 0.0}
     held = 0
     for t, sensor, value, scores in events:
@@ -357,6 +366,37 @@ def test_events_without_evidence_take_no_slice():
         worst[kind] = max(worst[kind], max(np.abs(getattr(a, v) - getattr(b, v)).max() for v in names))
     assert held > len(events) / 2  # most events of the mix carry no evidence
     assert 0.0 < worst["reading"] < 0.01 and worst["held"] < 0.01, worst
+
+
+def test_the_rows_condition_on_the_frames_ahead():
+    """A row's belief is the filter's given also the nearest ``frames_ahead`` frames that waited at its
+    slice (dbn's ``marginal_row_ahead``, tested against the dense model there); the filter's own state,
+    log-evidence and statuses are those without; a frame's evidence arrives in the rows about half a
+    second (the look-ahead at the drive's speed) before it is applied."""
+    from streams.scenarios import simulate_scenario
+
+    log, truth = simulate_scenario("winter", seed=63)  # a seed no figure is tuned on
+    events = _log_events(log.slice(0, 4000))
+    ahead, plain = RoadFilter(), RoadFilter(config={"filter": {"frames_ahead": 0}})
+    assert ahead.frames_ahead == 32 and plain.frames_ahead == 0
+    moved = 0.0
+    for t, sensor, value, scores in events:
+        a, p = ahead.update(t, sensor, value, scores), plain.update(t, sensor, value, scores)
+        assert a.status == p.status and a.log_evidence == p.log_evidence
+        np.testing.assert_array_equal(ahead._filter.state, plain._filter.state)
+        dyn = ahead._dyn
+        k = min(dyn.step_tail - dyn.head, 32)
+        if k == 0:
+            np.testing.assert_array_equal(a.W, p.W)
+        else:
+            frames = dyn.frames[dyn.head:dyn.head + k]
+            want = ahead._filter.marginal_row_ahead(
+                "camera", np.array([f[0] for f in frames]), np.array([f[1] for f in frames]),
+                np.zeros((1, 8)), np.full(k, -1), dyn.step_clock)
+            np.testing.assert_array_equal(a.R, want[ahead.model.compiled.out_slices["R"]])
+            moved = max(moved, float(np.abs(a.W - p.W).max()))
+    assert moved > 0.05  # the frames ahead do move the belief
+    assert RoadFilter(look_ahead=0.0).frames_ahead == 0  # no look-ahead, no frames wait
 
 
 def test_belief_does_not_depend_on_the_speed_sampling_rate():
