@@ -11,8 +11,9 @@ normalisation and the flushing are exactly the filter's.
 
 The same transposed kernels give the message of readings that are taken
 before the slices they describe (a camera's frames of the road ahead):
-:func:`ahead` computes it on the sub-model that carries it
-(``dbn.dynamic.Ahead``) and weighs the filter's belief with it.
+:func:`ahead_tail` and :func:`ahead_head` compute it on the sub-model that
+carries it (``dbn.dynamic.Ahead``) and :func:`weigh` weighs the filter's
+belief with it.
 """
 import math
 
@@ -20,7 +21,7 @@ import numpy as np
 
 from ._filter_kernels import (CH_W, FLOOR, I_BELIEF, I_CH, I_LCUR, I_N, I_NCH, I_NOPS, I_OPS, OK, OP_RELAX, OP_W,
                               REJECT_ZERO, S_CH, S_LOGEV, S_S, S_STARTED, S_T, apply_matrix, chain_kernels, copy_into,
-                              marginals, op_hazard, op_time, step, update)
+                              channel_likelihood, marginals, op_hazard, op_time, step, update)
 from ._numba import jit
 
 
@@ -197,60 +198,108 @@ def smooth_span(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, 
 
 
 @jit
-def ahead_beta(mi, state, ami, amf, astate, c, due, obs, rows, soft, lo, hi, t0, s0, speed, awork, akmat):
-    """``astate``'s belief <- the message of readings lo..hi-1 of channel ``c`` that fall due at later
-    slices, back to the slice of ``state`` (a state of the model of ``mi``), on the ahead model.
+def _factor(ami, amf, astate, obs, soft, t, lik, beta):
+    """The ahead model's reading factor (its one channel, tempered by the slots in ``astate``) multiplied
+    into ``beta`` as the filter's ``update`` multiplies it, without the normalisation: the message's
+    scale is free, and every factor lies in (0, 1] (``ahead_problem``), so that the ``ahead_scale``
+    readings between two rescalings cannot underflow."""
+    channel_likelihood(ami, amf, astate, 0, obs, soft, t, lik)
+    r = ami[I_CH]
+    run = ami[r + 6]
+    rc = ami[r + 7]
+    for q in range(beta.shape[0] // run):
+        f = lik[ami[rc + q]]
+        for i in range(q * run, (q + 1) * run):
+            beta[i] *= f
 
-    Reading j's slice is at odometer ``due[j]`` (in order, none before the state's) and at the time the
-    odometer gets there at ``speed`` from (``t0``, ``s0``), or the state's time where that is later
-    (and at a standstill); ``obs``, ``rows`` and ``soft`` give its state or likelihood as ``run``
-    takes them. The ahead model (``ami``, ``amf``; ``astate`` a state array of it to work in,
-    ``awork``, ``akmat`` its buffers) takes the last reading first: its factor as the filter's
-    ``update`` applies it (tempered against the reading before it, the first against the channel's
-    latest in ``state``), then the transition back to the slice before, transposed.
+
+@jit
+def _rescale(beta):
+    """``beta`` scaled to a largest entry of 1 (all ones if it has none above 0)."""
+    top = 0.0
+    for j in range(beta.shape[0]):
+        top = max(top, beta[j])
+    if not (top > 0.0 and top < np.inf):
+        for j in range(beta.shape[0]):
+            beta[j] = 1.0
+        return
+    inv = 1.0 / top
+    for j in range(beta.shape[0]):
+        beta[j] *= inv
+
+
+#: Readings between two rescalings of a message ahead: with an outlier probability of at least 1e-9 every
+#: factor is at least 1e-10, so that 8 of them stay far above the smallest float64.
+AHEAD_SCALE = 8
+
+
+@jit
+def ahead_tail(mi, state, ami, amf, astate, c, due, tau, obs, rows, soft, lo, hi, store, awork, akmat):
+    """``store[j - lo]`` <- for j in [lo, hi): the message at reading j's slice of readings j+1..hi-1
+    of channel ``c``, which fall due at later slices than ``state``'s (a state of the model of ``mi``).
+
+    Reading j's slice is at odometer ``due[j]`` and time ``max(tau[j], t)``, t the state's time
+    (``due`` and ``tau`` nondecreasing, ``due`` from the state's odometer on); ``obs``, ``rows`` and
+    ``soft`` give its state or likelihood as ``run`` takes them. Computed on the ahead model (``ami``,
+    ``amf``; ``astate`` a state array of it to work in, ``awork``, ``akmat`` its buffers), the last
+    reading first: its factor as the filter's ``update`` applies it (tempered against the reading
+    before it), then the transition back to that reading's slice, transposed. ``store[j - lo]`` does
+    not depend on the state's time where ``tau[j]`` is at least it.
     """
     na = ami[I_N]
     ba = ami[I_BELIEF]
     beta = astate[ba:ba + na]
     for j in range(na):
         beta[j] = 1.0
+    copy_into(store[hi - 1 - lo], beta)
     nch = ami[I_NCH]
     now_t = state[S_T]
-    now_s = state[S_S]
-    for e in range(hi - 1, lo - 1, -1):
-        te = max(t0 + (due[e] - s0) / speed, now_t) if speed > 0.0 else now_t
+    for e in range(hi - 1, lo, -1):
+        te = max(tau[e], now_t)
+        tp = max(tau[e - 1], now_t)
         astate[S_T] = te
         astate[S_S] = due[e]
         astate[S_STARTED] = 1.0
-        if e > lo:
-            tp = max(t0 + (due[e - 1] - s0) / speed, now_t) if speed > 0.0 else now_t
-            sp = due[e - 1]
-            astate[S_CH] = tp
-            astate[S_CH + nch] = sp
-        else:
-            tp = now_t
-            sp = now_s
-            astate[S_CH] = state[S_CH + c]
-            astate[S_CH + nch] = state[S_CH + mi[I_NCH] + c]
-        for j in range(ami[I_LCUR], ba):
-            astate[j] = 1.0
+        astate[S_CH] = tp
+        astate[S_CH + nch] = due[e - 1]
         row = rows[e]
-        if update(ami, amf, astate, 0, obs[e], soft[row] if row >= 0 else soft[0], te, awork) == -np.inf:
-            for j in range(na):  # readings impossible under every state: they say nothing
-                beta[j] = 1.0
-        if te > tp or due[e] > sp:
-            predict_t(ami, amf, beta, tp, te, due[e] - sp, awork, akmat)
+        _factor(ami, amf, astate, obs[e], soft[row] if row >= 0 else soft[0], te, awork, beta)
+        if te > tp or due[e] > due[e - 1]:
+            predict_t(ami, amf, beta, tp, te, due[e] - due[e - 1], awork, akmat)
+        if (hi - e) % AHEAD_SCALE == 0:
+            _rescale(beta)
+        copy_into(store[e - 1 - lo], beta)
 
 
 @jit
-def ahead(mi, mf, state, ami, amf, astate, code, c, due, obs, rows, soft, lo, hi, t0, s0, speed, out, temp, work,
-          kmat, awork, akmat):
-    """``out`` <- the marginals of the belief in ``state`` given also readings lo..hi-1 of channel ``c``
-    that fall due at later slices (their message from :func:`ahead_beta`; ``code[j]``: the ahead
-    model's state of the full state's entry j; ``temp``: a full state array to work in)."""
-    ahead_beta(mi, state, ami, amf, astate, c, due, obs, rows, soft, lo, hi, t0, s0, speed, awork, akmat)
+def ahead_head(mi, state, ami, amf, astate, c, due, tau, obs, rows, soft, lo, tail, awork, akmat):
+    """``astate``'s belief <- the message at ``state``'s slice of readings lo.. (``tail``: their
+    :func:`ahead_tail` message at reading lo's slice): reading lo's factor, tempered against the
+    channel's latest reading in ``state``, then the transition back to the state's slice."""
+    na = ami[I_N]
     ba = ami[I_BELIEF]
-    beta = astate[ba:ba + ami[I_N]]
+    beta = astate[ba:ba + na]
+    copy_into(beta, tail)
+    nch = ami[I_NCH]
+    now_t = state[S_T]
+    now_s = state[S_S]
+    te = max(tau[lo], now_t)
+    astate[S_T] = te
+    astate[S_S] = due[lo]
+    astate[S_STARTED] = 1.0
+    astate[S_CH] = state[S_CH + c]
+    astate[S_CH + nch] = state[S_CH + mi[I_NCH] + c]
+    row = rows[lo]
+    _factor(ami, amf, astate, obs[lo], soft[row] if row >= 0 else soft[0], te, awork, beta)
+    if te > now_t or due[lo] > now_s:
+        predict_t(ami, amf, beta, now_t, te, due[lo] - now_s, awork, akmat)
+    _rescale(beta)
+
+
+@jit
+def weigh(mi, mf, state, beta, code, out, temp, work):
+    """``out`` <- the marginals of the belief in ``state`` weighed by the ahead model's message ``beta``
+    (``code[j]``: the ahead model's state of the full state's entry j; ``temp``: a full state array)."""
     n = mi[I_N]
     b0 = mi[I_BELIEF]
     copy_into(temp[:b0], state[:b0])
@@ -273,31 +322,44 @@ def ahead(mi, mf, state, ami, amf, astate, code, c, due, obs, rows, soft, lo, hi
 
 @jit
 def run_ahead(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, work, kmat, scratch, out, logev, status,
-              want, ami, amf, astate, code, c, due, q_obs, q_rows, lo, hi, t0, s0, speed, temp, awork, akmat):
+              want, ami, amf, astate, code, c, due, tau, q_obs, q_rows, lo, hi, store, temp, awork, akmat):
     """The batch kernel (``run``), where after event e the readings lo[e]..hi[e]-1 of channel ``c``
-    wait for later slices: its marginals are those given them too (:func:`ahead`, with event e's
-    clock ``t0[e]``, ``s0[e]``, ``speed[e]``)."""
+    wait for later slices: its marginals are those given them too (:func:`ahead_tail`,
+    :func:`ahead_head`, :func:`weigh`). The tail messages are kept while the last reading stays the
+    same and the state's time has not passed the first one's (``store``: a row for each reading an
+    event waits for, at most)."""
+    c_lo = 0
+    c_hi = -1  # no tail kept
+    ba = ami[I_BELIEF]
     for e in range(times.shape[0]):
         row = soft_rows[e]
         vec = soft[row] if row >= 0 else soft[0]
         st = step(mi, mf, state, times[e], odometer[e], channels[e], obs[e], vec, work, kmat, scratch)
         status[e] = st
         logev[e] = state[S_LOGEV] if st == OK else (-np.inf if st == REJECT_ZERO else np.nan)
-        if want[e]:
-            if hi[e] > lo[e]:
-                ahead(mi, mf, state, ami, amf, astate, code, c, due, q_obs, q_rows, soft, lo[e], hi[e], t0[e], s0[e],
-                      speed[e], out[e], temp, work, kmat, awork, akmat)
-            else:
-                marginals(mi, mf, state, out[e], work)
+        if not want[e]:
+            continue
+        a, b = lo[e], hi[e]
+        if b <= a:
+            marginals(mi, mf, state, out[e], work)
+            continue
+        # a kept tail serves while its readings do and no time of theirs has yet been overtaken (times
+        # only grow, so it was computed before that too, and is what ahead_tail would compute now)
+        if not (b == c_hi and a >= c_lo and state[S_T] <= tau[a]):
+            ahead_tail(mi, state, ami, amf, astate, c, due, tau, q_obs, q_rows, soft, a, b, store, awork, akmat)
+            c_lo, c_hi = a, b
+        ahead_head(mi, state, ami, amf, astate, c, due, tau, q_obs, q_rows, soft, a, store[a - c_lo], awork, akmat)
+        weigh(mi, mf, state, astate[ba:ba + ami[I_N]], code, out[e], temp, work)
 
 
 @jit
-def ahead_problem(due, values, rows, soft, card, lo, hi):
-    """0 if readings lo..hi-1 ahead are fit for :func:`ahead` (odometers finite and in order, states below
+def ahead_problem(due, tau, values, rows, soft, card, lo, hi):
+    """0 if readings lo..hi-1 ahead are fit (odometers and times finite and in order, states below
     ``card``, or -1 with a row of ``soft`` whose first ``card`` entries are finite, non-negative and at
     most 1, not all zero); else 1 + the first unfit one's index."""
     for e in range(lo, hi):
-        if not math.isfinite(due[e]) or (e > lo and due[e] < due[e - 1]) or values[e] >= card:
+        if not (math.isfinite(due[e]) and math.isfinite(tau[e])) or values[e] >= card \
+                or (e > lo and (due[e] < due[e - 1] or tau[e] < tau[e - 1])):
             return e + 1
         if values[e] < 0:
             r = rows[e]

@@ -713,29 +713,27 @@ class ForwardFilter:
                       self._work, self._kmat, self._scratch)
 
     def _ahead_args(self, ahead, n, soft) -> tuple:
-        """``run``'s readings ahead as contiguous arrays, checked: (due, values, soft rows, lo, hi, t0, s0,
-        speed)."""
-        channel, due, values, rows, lo, hi, t0, s0, speed = ahead
+        """``run``'s readings ahead as contiguous arrays, checked: (due, tau, values, soft rows, lo, hi)."""
+        channel, due, tau, values, rows, lo, hi = ahead
         self._ahead_buffers(channel)
-        due = np.ascontiguousarray(due, dtype=np.float64)
+        due, tau = (np.ascontiguousarray(a, dtype=np.float64) for a in (due, tau))
         values, rows, lo, hi = (np.ascontiguousarray(a, dtype=np.int64) for a in (values, rows, lo, hi))
-        t0, s0, speed = (np.ascontiguousarray(np.atleast_1d(a), dtype=np.float64) for a in (t0, s0, speed))
         m = due.shape[0]
-        if not (values.shape == rows.shape == (m,) and lo.shape == hi.shape == t0.shape == s0.shape
-                == speed.shape == (n,)):
-            raise ValueError("ahead: due, values and soft_rows need one entry per reading, lo, hi, t0, s0 and "
-                             "speed one per event")
+        if not (tau.shape == values.shape == rows.shape == (m,) and lo.shape == hi.shape == (n,)):
+            raise ValueError("ahead: due, tau, values and soft_rows need one entry per reading, lo and hi one "
+                             "per event")
         if np.any(lo < 0) or np.any(hi < lo) or np.any(hi > m):
             raise ValueError(f"ahead: every event needs 0 <= lo <= hi <= {m} (the readings ahead)")
-        if not np.all(np.isfinite(due)) or np.any(np.diff(due) < 0):
-            raise ValueError("ahead: the readings' odometers must be finite and in order")
+        if not (np.all(np.isfinite(due)) and np.all(np.isfinite(tau))) or np.any(np.diff(due) < 0) \
+                or np.any(np.diff(tau) < 0):
+            raise ValueError("ahead: the readings' odometers and times must be finite and in order")
         card = self.model.slice.variables[self.model.channels[channel].node].card
         if soft is not None and (np.ndim(soft) != 2 or np.shape(soft)[1] < card):
             raise ValueError(f"ahead: soft must be (rows, >= {card})")
         rows_max = 1 if soft is None else np.shape(soft)[0]
         if np.any(values >= card) or np.any((values < 0) & ((rows < 0) | (rows >= rows_max))):
             raise ValueError(f"ahead: a reading's state must be below {card}, or -1 with a soft row in range")
-        return due, values, rows, lo, hi, t0, s0, speed
+        return due, tau, values, rows, lo, hi
 
     def _batch(self, times, odometer, channels, values, soft, soft_rows, ahead_rows=None):
         """The batch arguments as contiguous arrays, checked; soft rows scaled to at most 1 as ``step`` does
@@ -780,14 +778,14 @@ class ForwardFilter:
         event with the columns of ``compiled.out_slices``; log-evidence;
         status codes). ``want`` (default: every event) says after which
         events the marginals are needed: the others' rows are NaN, and cost
-        no pass over the state. ``ahead`` = (channel, due, values, soft_rows,
-        lo, hi, t0, s0, speed): after event e, readings lo[e]..hi[e]-1 of the
-        channel wait for later slices (:meth:`marginal_row_ahead`, with event
-        e's clock), and its marginals are those given them too.
+        no pass over the state. ``ahead`` = (channel, due, tau, values,
+        soft_rows, lo, hi): after event e, readings lo[e]..hi[e]-1 of the
+        channel wait for later slices (as in :meth:`marginal_row_ahead`), and
+        its marginals are those given them too.
         """
         extra = None if ahead is None else self._ahead_args(ahead, len(times), soft)
         args = self._batch(times, odometer, channels, values, soft, soft_rows,
-                           None if extra is None else extra[2][extra[1] < 0])
+                           None if extra is None else extra[3][extra[2] < 0])
         n = args[0].shape[0]
         wanted = np.ones(n, np.bool_) if want is None else np.ascontiguousarray(want, dtype=np.bool_)
         if wanted.shape != (n,):
@@ -801,9 +799,10 @@ class ForwardFilter:
         else:
             model, astate, awork, akmat, temp = self._ahead_buffers(ahead[0])
             sub = model.model.compiled
+            store = np.empty((max(int(np.max(extra[5] - extra[4], initial=0)), 1), sub.model.size))
             S.run_ahead(self.compiled.mi, self.compiled.mf, self.state, *args[:4], args[5], args[4], self._work,
                         self._kmat, self._scratch, out, logev, status, wanted, sub.mi, sub.mf, astate, model.code,
-                        model.full_channel, *extra, temp, awork, akmat)
+                        model.full_channel, *extra, store, temp, awork, akmat)
         if want is not None:
             out[~wanted] = np.nan
         return out, logev, status
@@ -949,51 +948,51 @@ class ForwardFilter:
             bufs[channel] = (ahead, sub.initial_state(), *sub.buffers()[:2], np.empty(self.compiled.state_size))
         return bufs[channel]
 
-    def marginal_row_ahead(self, channel: str, due: np.ndarray, values: np.ndarray, soft: np.ndarray,
-                           soft_rows: np.ndarray, clock: tuple[float, float, float]) -> np.ndarray:
+    def marginal_row_ahead(self, channel: str, due: np.ndarray, tau: np.ndarray, values: np.ndarray,
+                           soft: np.ndarray, soft_rows: np.ndarray) -> np.ndarray:
         """:meth:`marginal_row` given also readings of ``channel`` that fall due at later slices.
 
-        Reading j's slice is at odometer ``due[j]`` (float64, nondecreasing, none before the filter's)
-        and at the time the odometer reaches it at ``speed`` from ``clock = (t0, s0, speed)`` (the
-        filter's time where that is earlier, and at a standstill); ``values[j]`` (int64) is its state
-        index, or -1 for the likelihood ``soft[soft_rows[j]]`` (float64 rows, entries in [0, 1], not
-        all zero). Exact: their message is computed on :meth:`DynamicNetwork.ahead`'s sub-model with
-        the transposed kernels, and no state of the filter changes.
+        Reading j's slice is at odometer ``due[j]`` and time ``max(tau[j], t)``, t the filter's time
+        (float64 arrays, nondecreasing; ``due`` from the filter's odometer on); ``values[j]`` (int64)
+        is its state index, or -1 for the likelihood ``soft[soft_rows[j]]`` (float64 rows, entries in
+        [0, 1], not all zero). Exact: their message is computed on :meth:`DynamicNetwork.ahead`'s
+        sub-model with the transposed kernels, and no state of the filter changes.
         """
         if due.shape[0] == 0:
             return self.marginal_row()
-        ahead, astate, awork, akmat, temp = self._ahead_checked(channel, due, values, soft, soft_rows)
+        beta, (ahead, _, _, _, temp) = self._message(channel, due, tau, values, soft, soft_rows)
         out = np.empty(self.compiled.n_out)
-        sub = ahead.model.compiled
-        S.ahead(self.compiled.mi, self.compiled.mf, self.state, sub.mi, sub.mf, astate, ahead.code,
-                ahead.full_channel, due, values, soft_rows, soft, 0, due.shape[0], float(clock[0]), float(clock[1]),
-                float(clock[2]), out, temp, self._work, self._kmat, awork, akmat)
+        S.weigh(self.compiled.mi, self.compiled.mf, self.state, beta, ahead.code, out, temp, self._work)
         return out
 
-    def message_ahead(self, channel: str, due: np.ndarray, values: np.ndarray, soft: np.ndarray,
-                      soft_rows: np.ndarray, clock: tuple[float, float, float]) -> np.ndarray:
+    def message_ahead(self, channel: str, due: np.ndarray, tau: np.ndarray, values: np.ndarray, soft: np.ndarray,
+                      soft_rows: np.ndarray) -> np.ndarray:
         """The likelihood of the readings of :meth:`marginal_row_ahead` given each entry of the state (N,
         scaled to at most 1): the backward message that they send to the filter's slice."""
         if due.shape[0] == 0:
             return np.ones(self.model.size)
-        ahead, astate, awork, akmat, _ = self._ahead_checked(channel, due, values, soft, soft_rows)
-        sub = ahead.model.compiled
-        S.ahead_beta(self.compiled.mi, self.state, sub.mi, sub.mf, astate, ahead.full_channel, due, values,
-                     soft_rows, soft, 0, due.shape[0], float(clock[0]), float(clock[1]), float(clock[2]), awork,
-                     akmat)
-        beta = astate[sub.belief]
+        beta, (ahead, *_) = self._message(channel, due, tau, values, soft, soft_rows)
         return beta[ahead.code] / beta.max()
 
-    def _ahead_checked(self, channel, due, values, soft, soft_rows) -> tuple:
-        """:meth:`_ahead_buffers` of readings ahead found fit (else ``ValueError``, naming the first unfit)."""
+    def _message(self, channel, due, tau, values, soft, soft_rows) -> tuple:
+        """The readings' message on the ahead model (a view of its work state), and the buffers; checked
+        (``ValueError`` naming the first reading unfit)."""
         bufs = self._ahead_buffers(channel)
-        ahead, k = bufs[0], due.shape[0]
-        bad = S.ahead_problem(due, values, soft_rows, soft, ahead.model.slice.variables[ahead.channel.node].card, 0, k)
-        if bad or values.shape != (k,) or soft_rows.shape != (k,):
-            raise ValueError(f"ahead: reading {bad - 1 if bad else 0} is not fit: odometers finite and in order, "
-                             "a state of the channel's node or -1 with a soft row in range (entries in [0, 1], "
-                             "not all zero); one value and soft row per odometer")
-        return bufs
+        ahead, astate, awork, akmat, _ = bufs
+        k = due.shape[0]
+        bad = S.ahead_problem(due, tau, values, soft_rows, soft, ahead.model.slice.variables[ahead.channel.node].card,
+                              0, k) if tau.shape == values.shape == soft_rows.shape == (k,) else 1
+        if bad:
+            raise ValueError(f"ahead: reading {bad - 1} is not fit: odometers and times finite and in order, a "
+                             "state of the channel's node or -1 with a soft row in range (entries in [0, 1], "
+                             "not all zero); one time, value and soft row per odometer")
+        sub = ahead.model.compiled
+        store = np.empty((k, sub.model.size))
+        args = (self.compiled.mi, self.state, sub.mi, sub.mf, astate, ahead.full_channel, due, tau, values, soft_rows,
+                soft)
+        S.ahead_tail(*args, 0, k, store, awork, akmat)
+        S.ahead_head(*args, 0, store[0], awork, akmat)
+        return astate[sub.belief], bufs
 
     def copy(self) -> "ForwardFilter":
         return ForwardFilter(self.model, self.state)

@@ -21,18 +21,19 @@ NOTE_NONE, NOTE_AT_ONCE, NOTE_DEFERRED = 0, 1, 2
 
 
 @jit
-def schedule(times, chan, obs, value, row, camera, look_ahead, dyn, q_due, q_obs, q_row, q_tail,
-             k_t, k_s, k_c, k_v, k_row, k_lo, k_hi, k_clock, own, note, due_of):
+def schedule(times, chan, obs, value, row, camera, look_ahead, dyn, q_due, q_tau, q_obs, q_row, q_tail,
+             k_t, k_s, k_c, k_v, k_row, k_lo, k_hi, own, note, due_of):
     """The kernel steps of the events into ``k_*``; returns their number and the queue's new head and tail.
 
     ``dyn`` holds (latest event time, time and odometer of the latest speed sample, that speed) and is
-    updated; the deferred frames (due odometer, state, soft row) wait in ``q_*[head:tail]``, from
+    updated; the deferred frames (due odometer, expected time, state, soft row) wait in ``q_*[head:tail]``, from
     ``q_tail`` frames on entry (the queue must hold ``q_tail`` plus the batch's camera frames).
     ``own[e]`` is the step whose belief event e's row shows: its own step, or for an event that takes none
     (a refused reading, a speed sample, a hold, a deferred frame) the latest step before it (-1: none yet);
     ``note[e]`` its ``NOTE_*`` and ``due_of[e]`` a deferred frame's due odometer. Every step gets in
-    ``k_lo``, ``k_hi`` the queue's frames that wait when it is taken and in ``k_clock`` the odometer's
-    clock then (time and odometer of the latest speed sample, that speed), as ``_Dynamic.stepped``."""
+    ``k_lo``, ``k_hi`` the queue's frames that wait when it is taken, as ``_Dynamic.stepped``. A frame's
+    expected time is when the vehicle gets to its road at the speed of the moment it is taken (at a
+    standstill: that moment), and never before the frame's ahead of it."""
     last_t, odo_t, odo_s, speed = dyn[0], dyn[1], dyn[2], dyn[3]
     head, tail, nk = 0, q_tail, 0
     for e in range(times.shape[0]):
@@ -54,9 +55,6 @@ def schedule(times, chan, obs, value, row, camera, look_ahead, dyn, q_due, q_obs
             head += 1
             k_lo[nk] = head
             k_hi[nk] = tail
-            k_clock[nk, 0] = odo_t
-            k_clock[nk, 1] = odo_s
-            k_clock[nk, 2] = speed
             nk += 1
         if c == SPEED or c == HOLD:  # no evidence: no step of its own (the next step's prediction spans it)
             if c == SPEED:
@@ -65,6 +63,9 @@ def schedule(times, chan, obs, value, row, camera, look_ahead, dyn, q_due, q_obs
         elif c == camera and look_ahead > 0.0 and not math.isnan(speed):
             due = s + look_ahead  # the odometer only grows: the queue stays in due order
             q_due[tail] = due
+            q_tau[tail] = t + look_ahead / speed if speed > 0.0 else t
+            if tail > head:
+                q_tau[tail] = max(q_tau[tail], q_tau[tail - 1])
             q_obs[tail] = obs[e]
             q_row[tail] = row[e]
             tail += 1
@@ -79,9 +80,6 @@ def schedule(times, chan, obs, value, row, camera, look_ahead, dyn, q_due, q_obs
             k_row[nk] = -1
             k_lo[nk] = head
             k_hi[nk] = tail
-            k_clock[nk, 0] = odo_t
-            k_clock[nk, 1] = odo_s
-            k_clock[nk, 2] = speed
             if c >= 0:
                 if c == camera and look_ahead > 0.0:
                     note[e] = NOTE_AT_ONCE

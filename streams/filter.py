@@ -358,14 +358,15 @@ class _Event:
 class _Dynamic:
     """Everything an event changes besides the network's state: odometer and deferred frames.
 
-    The deferred camera frames, (due odometer, state, likelihood) in due
-    order, are ``frames[head:tail]``. Copies share the list: entries below a
+    The deferred camera frames, (due odometer, expected time, state,
+    likelihood) in due order, are ``frames[head:tail]``. Copies share the list: entries below a
     copy's ``tail`` never change (a push appends in place only at the list's
     end, and otherwise starts a new list), so saving this state before every
     event costs the same however many frames wait (at a standstill, all of
-    them). ``frames[head:step_tail]`` waited after the latest step, when the
-    odometer's clock was ``step_clock`` (time and odometer of the latest speed
-    sample, that speed): the frames ahead that the latest belief conditions on.
+    them). ``frames[head:step_tail]`` waited at the latest step: the frames
+    ahead that the latest belief conditions on. A frame's expected time is
+    when the vehicle gets to its road at the speed of the moment it is taken
+    (at a standstill: that moment), and never before the frame's ahead of it.
     """
 
     last_t: float = -math.inf     # time of the latest event applied
@@ -376,7 +377,6 @@ class _Dynamic:
     head: int = 0
     tail: int = 0
     step_tail: int = 0
-    step_clock: tuple = (math.nan, 0.0, math.nan)
 
     def odometer(self, t: float) -> float:
         if math.isnan(self.speed):
@@ -400,9 +400,8 @@ class _Dynamic:
         self.head += 1
 
     def stepped(self) -> None:
-        """A step is taken now: the frames waiting and the clock are those its belief conditions on."""
+        """A step is taken now: the frames waiting are those its belief conditions on."""
         self.step_tail = self.tail
-        self.step_clock = (self.odo_t, self.odo_s, self.speed)
 
     def push(self, frame: tuple) -> None:
         if self.tail != len(self.frames) or (self.head > 1024 and 2 * self.head > self.tail):
@@ -506,7 +505,7 @@ class RoadFilter:
         it took a step of its own."""
         channel, state, lik = reading
         while dyn.pending and dyn.first()[0] <= dyn.odometer(t):
-            due, st, lk = dyn.first()
+            due, _, st, lk = dyn.first()
             dyn.pop()
             dyn.stepped()
             emit(min(max(dyn.time_at(due), dyn.last_t), t), due, "camera", st, lk)
@@ -528,7 +527,8 @@ class RoadFilter:
                 note = "applied at once: no speed known for the look-ahead"
             else:
                 due = s + self.look_ahead  # the odometer only grows: the pending frames stay in due order
-                dyn.push((due, state, lik))
+                tau = t + self.look_ahead / dyn.speed if dyn.speed > 0.0 else t
+                dyn.push((due, max(tau, dyn.frames[dyn.tail - 1][1]) if dyn.pending else tau, state, lik))
                 note = f"deferred by the look-ahead to odometer {due:.2f} m"
         else:
             dyn.stepped()
@@ -579,15 +579,16 @@ class RoadFilter:
             return None
         frames = dyn.frames[dyn.head:dyn.head + k]
         due = np.array([f[0] for f in frames])
+        tau = np.array([f[1] for f in frames])
         soft = np.zeros((k, self.model.compiled.kmax_obs))
         values = np.empty(k, np.int64)
-        for j, (_, st, lik) in enumerate(frames):
+        for j, (_, _, st, lik) in enumerate(frames):
             if lik is None:
                 values[j] = st
             else:
                 values[j] = -1
                 soft[j, :len(lik)] = lik / np.max(lik)  # at most 1, as the filter's step scales it
-        return due, values, soft, np.where(values < 0, np.arange(k), -1), dyn.step_clock
+        return due, tau, values, soft, np.where(values < 0, np.arange(k), -1)
 
     def _count(self, status: str):
         st = self.status
@@ -952,11 +953,12 @@ class RoadFilter:
         dyn = self._dyn
         frames = dyn.frames[dyn.head:dyn.tail]
         cap = len(frames) + n
-        q_due, q_obs, q_row = np.empty(cap), np.empty(cap, np.int64), np.empty(cap, np.int64)
+        q_due, q_tau, q_obs, q_row = np.empty(cap), np.empty(cap), np.empty(cap, np.int64), np.empty(cap, np.int64)
         # soft rows: a zero row, the readings', then the waiting frames' (their likelihoods as given)
         q_liks = []
-        for j, (due, state, lik) in enumerate(frames):
+        for j, (due, tau, state, lik) in enumerate(frames):
             q_due[j] = due
+            q_tau[j] = tau
             q_obs[j] = state if lik is None else -1
             q_row[j] = -1 if lik is None else 1 + readings.soft.shape[0] + len(q_liks)
             if lik is not None:
@@ -967,11 +969,10 @@ class RoadFilter:
         state = np.array([dyn.last_t, dyn.odo_t, dyn.odo_s, dyn.speed])
         k_t, k_s = np.empty(cap + n), np.empty(cap + n)
         k_c, k_v, k_row, k_lo, k_hi = (np.empty(cap + n, np.int64) for _ in range(5))
-        k_clock = np.empty((cap + n, 3))
         own, note, due_of = np.empty(n, np.int64), np.empty(n, np.int8), np.empty(n)
         nk, head, tail = schedule(np.asarray(times, np.float64), readings.chan, readings.obs, readings.value, row,
                                   compiled.channel_index.get("camera", -9), float(self.look_ahead), state,
-                                  q_due, q_obs, q_row, len(frames), k_t, k_s, k_c, k_v, k_row, k_lo, k_hi, k_clock,
+                                  q_due, q_tau, q_obs, q_row, len(frames), k_t, k_s, k_c, k_v, k_row, k_lo, k_hi,
                                   own, note, due_of)
         before = _row(self.current())
         refused = readings.chan == REFUSED
@@ -990,9 +991,8 @@ class RoadFilter:
         want[own[own >= 0]] = True
         ahead = None
         if self.frames_ahead and nk and np.any(k_hi[:nk] > k_lo[:nk]):
-            ahead = ("camera", q_due[:tail], q_obs[:tail], q_row[:tail], k_lo[:nk],
-                     np.minimum(k_hi[:nk], k_lo[:nk] + self.frames_ahead),
-                     *np.ascontiguousarray(k_clock[:nk].T))
+            ahead = ("camera", q_due[:tail], q_tau[:tail], q_obs[:tail], q_row[:tail], k_lo[:nk],
+                     np.minimum(k_hi[:nk], k_lo[:nk] + self.frames_ahead))
         if nk:
             out, k_logev, codes = self._filter.run(*kernel, want=want, ahead=ahead)
             self._changed()
@@ -1001,12 +1001,11 @@ class RoadFilter:
         else:  # no step: every row is before any; one placeholder entry for the indexing below
             out, k_logev, codes = np.empty((0, compiled.n_out)), np.full(1, logev_before), np.zeros(1, np.int8)
         # the frames that wait, and those that waited at the latest step (its queue then began at head)
-        step_tail, step_clock = (int(k_hi[nk - 1]) - head, tuple(map(float, k_clock[nk - 1]))) if nk else \
-            (dyn.step_tail - dyn.head, dyn.step_clock)
+        step_tail = int(k_hi[nk - 1]) - head if nk else dyn.step_tail - dyn.head
         self._dyn = _Dynamic(float(state[0]), float(state[1]), float(state[2]), float(state[3]),
-                             [(float(q_due[j]), None if q_row[j] >= 0 else int(q_obs[j]),
+                             [(float(q_due[j]), float(q_tau[j]), None if q_row[j] >= 0 else int(q_obs[j]),
                                soft[q_row[j], :self._k_cam].copy() if q_row[j] >= 0 else None)
-                              for j in range(head, tail)], 0, tail - head, step_tail, step_clock)
+                              for j in range(head, tail)], 0, tail - head, step_tail)
         self._history.clear()  # nothing later can reach back past these events (see _fast_prefix)
         # a rejected step leaves the filter's log-evidence as the step before it left it
         ok = codes == 0
@@ -1073,7 +1072,7 @@ class RoadFilter:
     def snapshot(self) -> dict:
         """Everything needed to resume exactly: a dict of plain values and arrays (picklable)."""
         return {
-            "version": 3, "reorder_window": self.reorder_window, "look_ahead": self.look_ahead,
+            "version": 4, "reorder_window": self.reorder_window, "look_ahead": self.look_ahead,
             "config": self.config, "model": self.model, "readers": self.readers, "state": self._filter.state.copy(),
             "dynamic": self._dyn.copy(),
             "history": [(e, s.copy(), d.copy()) for e, s, d in self._history],
@@ -1088,8 +1087,8 @@ class RoadFilter:
         A snapshot with a missing or mistyped entry, or whose belief is not
         finite, non-negative and normalised, raises ``ValueError``.
         """
-        if not isinstance(snapshot, dict) or snapshot.get("version") != 3:
-            raise ValueError("not a RoadFilter snapshot of this roadbn (version 3)")
+        if not isinstance(snapshot, dict) or snapshot.get("version") != 4:
+            raise ValueError("not a RoadFilter snapshot of this roadbn (version 4)")
         missing = sorted(set(_SNAPSHOT_TYPES) - set(snapshot))
         if missing:
             raise ValueError(f"RoadFilter snapshot: missing {', '.join(missing)}")

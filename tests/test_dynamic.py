@@ -289,14 +289,13 @@ def test_filter_equals_brute_force_over_paths(seed, decorrelation, c_transition)
         assert total == pytest.approx(log_z, abs=1e-11)
 
 
-def dense_ahead(model, filt, due, values, scores, clock):
+def dense_ahead(model, filt, due, tau, values, scores):
     """The belief of ``filt`` given also camera readings due at later slices, on the dense views: the
     N x N transitions and the readings' likelihoods over the whole state, last reading first."""
     index = model.compiled.channel_index
     c, nch = index["camera"], len(index)
     t_now, s_now = filt.time, filt.odometer
-    t0, s0, speed = clock
-    times = [max(t0 + (d - s0) / speed, t_now) if speed > 0 else t_now for d in due]
+    times = [max(x, t_now) for x in tau]
     beta = np.ones(model.size)
     for j in range(len(due) - 1, -1, -1):
         pt, ps = (times[j - 1], due[j - 1]) if j else (filt.state[K.S_CH + c], filt.state[K.S_CH + nch + c])
@@ -314,8 +313,9 @@ def dense_ahead(model, filt, due, values, scores, clock):
 def test_readings_ahead_equal_the_dense_model(options, speed):
     """The belief given also camera frames that fall due later (the road ahead), computed on the part of
     the model that carries them, equals the dense model's over the whole state: hard and soft frames,
-    two at one slice, at 12 m/s, at 2 m/s (their times cross ticks of the slow clock) and at a standstill
-    (all at the filter's time); the filter's own state does not change."""
+    two at one slice, one whose time the filter has passed, at 12 m/s, at 2 m/s (their times cross
+    ticks of the slow clock) and at a standstill (all at the filter's time); the filter's own state does
+    not change; so does the smoother's message of them."""
     model = dbn.road_model(**options)
     rng = np.random.default_rng(SEED)
     filt = model.filter()
@@ -323,53 +323,55 @@ def test_readings_ahead_equal_the_dense_model(options, speed):
         filt.step(t, s, ch, value, scores)
     ahead = model.ahead("camera")
     assert set(ahead.variables) <= set(model.persistent) and ahead.model.size < model.size
-    s_now = filt.odometer
+    s_now, t_now = filt.odometer, filt.time
     due = s_now + np.array([0.4, 1.5, 1.5, 3.0, 6.3])
+    tau = t_now - 0.05 + (due - s_now + 0.4) / speed if speed > 0 else np.full(5, t_now - 1.0)
     values = np.array([2, -1, 5, 0, 3])
     scores = [None, rng.random(7) + 0.05, None, None, None]
     soft = np.zeros((2, model.compiled.kmax_obs))
     soft[1, :7] = scores[1] / scores[1].max()
     rows = np.array([-1, 1, -1, -1, -1])
-    clock = (filt.time - 0.05, s_now - 0.4, speed)
     before = filt.state.copy()
-    got = filt.marginal_row_ahead("camera", due, values, soft, rows, clock)
+    got = filt.marginal_row_ahead("camera", due, tau, values, soft, rows)
     np.testing.assert_array_equal(filt.state, before)
-    want = dense_ahead(model, filt, due, values, scores, clock)
+    want = dense_ahead(model, filt, due, tau, values, scores)
     for v, sl in model.compiled.out_slices.items():
         np.testing.assert_allclose(got[sl], model.marginal(v, want), rtol=0, atol=1e-12, err_msg=v)
+    beta = filt.message_ahead("camera", due, tau, values, soft, rows)
+    weighed = filt.belief * beta
+    np.testing.assert_allclose(weighed / weighed.sum(), want, rtol=0, atol=1e-12)
     # what the frames change: the pavement and weather (and the camera mode), not the filter's evidence
-    plain = filt.marginal_row()
-    assert np.abs(got - plain).max() > 1e-3
+    assert np.abs(got - filt.marginal_row()).max() > 1e-3
     with pytest.raises(ValueError, match="reading 1 is not fit"):
-        filt.marginal_row_ahead("camera", due[::-1].copy(), values, soft, rows, clock)
+        filt.marginal_row_ahead("camera", due[::-1].copy(), tau, values, soft, rows)
 
 
 def test_batch_kernel_with_readings_ahead_equals_single_rows():
-    """``run`` with readings waiting after each event: every row as ``marginal_row_ahead`` gives it
-    after that event, and the filter's state as without them."""
+    """``run`` with readings waiting after each event (the tail of their message kept from event to event
+    while it stands): every row as ``marginal_row_ahead`` gives it after that event, and the filter's
+    state as without them."""
     model = dbn.road_model()
     rng = np.random.default_rng(SEED + 5)
-    events = [e for e in random_stream(rng, model, 120, soft_share=0.0) if e[2] != "camera"]
+    events = [e for e in random_stream(rng, model, 160, soft_share=0.0) if e[2] != "camera"]
     index = model.compiled.channel_index
     n = len(events)
-    odo = np.array([e[1] for e in events])
-    queue = np.sort(odo.max() * rng.random(40)) + 1.0
-    q_values = rng.integers(0, 7, 40)
-    q_rows = np.full(40, -1)
+    times, odo = np.array([e[0] for e in events]), np.array([e[1] for e in events])
+    queue = np.sort(odo.max() * rng.random(60)) + 1.0
+    tau = np.sort(times.max() * rng.random(60)) + 0.5
+    q_values = rng.integers(0, 7, 60)
+    q_rows = np.full(60, -1)
     lo = np.searchsorted(queue, odo, side="right")
-    hi = np.minimum(lo + rng.integers(0, 6, n), 40)
-    t0 = np.array([e[0] for e in events]) - 0.1
-    s0, speed = odo - 1.0, rng.choice([0.0, 5.0, 20.0], n)
+    hi = np.minimum(lo + np.repeat(rng.integers(0, 6, n // 4 + 1), 4)[:n], 60)  # the same readings for a while
     single = model.filter()
     rows = []
     for e, (t, s, ch, value, _) in enumerate(events):
         single.step(t, s, ch, value)
-        rows.append(single.marginal_row_ahead("camera", queue[lo[e]:hi[e]], q_values[lo[e]:hi[e]],
-                                              np.zeros((1, 8)), q_rows[lo[e]:hi[e]], (t0[e], s0[e], speed[e])))
+        rows.append(single.marginal_row_ahead("camera", queue[lo[e]:hi[e]], tau[lo[e]:hi[e]],
+                                              q_values[lo[e]:hi[e]], np.zeros((1, 8)), q_rows[lo[e]:hi[e]]))
     batch = model.filter()
-    out, _, status = batch.run([e[0] for e in events], odo, [index[e[2]] if e[2] else -1 for e in events],
+    out, _, status = batch.run(times, odo, [index[e[2]] if e[2] else -1 for e in events],
                                [e[3] if e[3] is not None else -1 for e in events],
-                               ahead=("camera", queue, q_values, q_rows, lo, hi, t0, s0, speed))
+                               ahead=("camera", queue, tau, q_values, q_rows, lo, hi))
     assert np.all(status == K.OK)
     np.testing.assert_array_equal(out, np.array(rows))
     np.testing.assert_array_equal(batch.state, single.state)

@@ -87,8 +87,8 @@ def test_camera_look_ahead_timing():
     ref.step(1.62, 16.2)
     early = f.predict(1.62)
     # not yet applied: the belief given the frame of the road 0.1 m ahead, due at 1.63 s at 10 m/s
-    ahead = ref.marginal_row_ahead("camera", np.array([16.3]), np.array([3]), np.zeros((1, 8)), np.array([-1]),
-                                   (0.0, 0.0, 10.0))
+    ahead = ref.marginal_row_ahead("camera", np.array([16.3]), np.array([1.63]), np.array([3]), np.zeros((1, 8)),
+                                   np.array([-1]))
     np.testing.assert_allclose(early.W, ahead[ref.compiled.out_slices["W"]], rtol=0, atol=1e-12)
     plain = RoadFilter(config={"filter": {"frames_ahead": 0}})  # without: the prediction alone
     plain.update(0.0, "speed", 10.0)
@@ -392,7 +392,7 @@ def test_the_rows_condition_on_the_frames_ahead():
             frames = dyn.frames[dyn.head:dyn.head + k]
             want = ahead._filter.marginal_row_ahead(
                 "camera", np.array([f[0] for f in frames]), np.array([f[1] for f in frames]),
-                np.zeros((1, 8)), np.full(k, -1), dyn.step_clock)
+                np.array([f[2] for f in frames]), np.zeros((1, 8)), np.full(k, -1))
             np.testing.assert_array_equal(a.R, want[ahead.model.compiled.out_slices["R"]])
             moved = max(moved, float(np.abs(a.W - p.W).max()))
     assert moved > 0.05  # the frames ahead do move the belief
