@@ -27,7 +27,29 @@ from ._numba import jit
 
 @jit
 def relax_t(p, outer, k, inner, stay, move, mf, tab, ncfg, full, m):
-    """The transpose of ``relax``: p[o, x, i] <- stay p[o, x, i] + move sum_x' C[cfg(o, i), x'] p[o, x', i]."""
+    """The transpose of ``relax``: p[o, x, i] <- stay p[o, x, i] + move sum_x' C[cfg(o, i), x'] p[o, x', i].
+
+    Two and three states over a long inner run take loops that vectorise (as ``relax`` does); a short
+    run takes a scalar loop over its columns, without a scratch row."""
+    n = outer * k * inner
+    if inner >= 8 and (k == 2 or k == 3):
+        if k == 2:
+            relax2_t(p, outer, inner, stay, move, mf[full:full + n] if ncfg > 1 else mf[tab:tab + 2], ncfg > 1)
+        else:
+            relax3_t(p, outer, inner, stay, move, mf[full:full + n] if ncfg > 1 else mf[tab:tab + 3], ncfg > 1)
+        return
+    if inner < 8:
+        for o in range(outer):
+            for i in range(inner):
+                dot = 0.0
+                for x in range(k):
+                    j = (o * k + x) * inner + i
+                    dot += (mf[full + j] if ncfg > 1 else mf[tab + x]) * p[j]
+                dot *= move
+                for x in range(k):
+                    j = (o * k + x) * inner + i
+                    p[j] = stay * p[j] + dot
+        return
     mv = m[:inner]
     for o in range(outer):
         mv[:] = 0.0
@@ -46,6 +68,68 @@ def relax_t(p, outer, k, inner, stay, move, mf, tab, ncfg, full, m):
             row = p[(o * k + x) * inner:(o * k + x + 1) * inner]
             for i in range(inner):
                 row[i] = stay * row[i] + move * mv[i]
+
+
+@jit
+def relax2_t(p, outer, inner, stay, move, target, per_entry):
+    """``relax_t`` for two states and a long inner run: the target as two numbers, or per entry (laid out
+    like the state)."""
+    c0 = target[0]
+    c1 = target[1]
+    for o in range(outer):
+        j = o * 2 * inner
+        r0 = p[j:j + inner]
+        r1 = p[j + inner:j + 2 * inner]
+        if per_entry:
+            t0 = target[j:j + inner]
+            t1 = target[j + inner:j + 2 * inner]
+            for i in range(inner):
+                a0 = r0[i]
+                a1 = r1[i]
+                dot = move * (t0[i] * a0 + t1[i] * a1)
+                r0[i] = stay * a0 + dot
+                r1[i] = stay * a1 + dot
+        else:
+            for i in range(inner):
+                a0 = r0[i]
+                a1 = r1[i]
+                dot = move * (c0 * a0 + c1 * a1)
+                r0[i] = stay * a0 + dot
+                r1[i] = stay * a1 + dot
+
+
+@jit
+def relax3_t(p, outer, inner, stay, move, target, per_entry):
+    """``relax2_t`` for three states."""
+    c0 = target[0]
+    c1 = target[1]
+    c2 = target[2]
+    for o in range(outer):
+        j = o * 3 * inner
+        r0 = p[j:j + inner]
+        r1 = p[j + inner:j + 2 * inner]
+        r2 = p[j + 2 * inner:j + 3 * inner]
+        if per_entry:
+            t0 = target[j:j + inner]
+            t1 = target[j + inner:j + 2 * inner]
+            t2 = target[j + 2 * inner:j + 3 * inner]
+            for i in range(inner):
+                a0 = r0[i]
+                a1 = r1[i]
+                a2 = r2[i]
+                dot = move * (t0[i] * a0 + t1[i] * a1 + t2[i] * a2)
+                r0[i] = stay * a0 + dot
+                r1[i] = stay * a1 + dot
+                r2[i] = stay * a2 + dot
+        else:
+            for i in range(inner):
+                a0 = r0[i]
+                a1 = r1[i]
+                a2 = r2[i]
+                dot = move * (c0 * a0 + c1 * a1 + c2 * a2)
+                r0[i] = stay * a0 + dot
+                r1[i] = stay * a1 + dot
+                r2[i] = stay * a2 + dot
 
 
 @jit
