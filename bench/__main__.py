@@ -248,7 +248,12 @@ def render_readme(doc: dict) -> str:
                          "(24 float64 columns a row)" if "write_us_per_event" in sp else "")
                       + ": besides, reading the log, converting the readings in bulk, the compiled schedule and "
                       f"the statuses (target: at most 0.5 µs besides the kernel, {bound:,.0f} events per second "
-                      "at this kernel's speed).", ""]
+                      "at this kernel's speed)."
+                      + (f" The kernel's time includes the rows' conditioning on the camera frames ahead; without "
+                         f"them (`filter.frames_ahead = 0`, run alternately with the default in this process) "
+                         f"the kernel takes {sp['without_ahead']['kernel_us_per_event']:.2f} µs per event and "
+                         f"the replay {sp['without_ahead']['us_per_event']:.2f} µs." if "without_ahead" in sp
+                         else ""), ""]
     if "load" in doc["suites"]:
         lines += load.render(doc["suites"]["load"])
     if "fleet" in doc["suites"]:

@@ -102,7 +102,8 @@ def first_estimate(env, cold: bool) -> dict:
 
 def split(log: Path, tmp: Path, repeats: int = 3) -> dict:
     """Replay in this process: the whole replay's seconds, those of the batch kernel's calls in it and
-    those of writing the Parquet output (the run with the least time besides the kernel)."""
+    those of writing the Parquet output (the run with the least time besides the kernel); and the same
+    without the frames ahead (``filter.frames_ahead = 0``), run by run alternately."""
     import dbn
     from streams import replay as module
     from streams.replay import replay
@@ -128,25 +129,30 @@ def split(log: Path, tmp: Path, repeats: int = 3) -> dict:
             kernel[1] += len(times)
 
     out = tmp / "split.parquet"
-    replay(log, out, progress=False)  # compiled and warm
-    runs = []
+    configs = {"default": None, "without_ahead": {"filter": {"frames_ahead": 0}}}
+    for config in configs.values():
+        replay(log, out, config=config, progress=False)  # compiled and warm
+    runs = {name: [] for name in configs}
     dbn.ForwardFilter.run, module._Writer.flush = timed, timed_flush
     try:
         for _ in range(repeats):
-            kernel[:] = [0.0, 0]
-            written[0] = 0.0
-            t0 = time.perf_counter()
-            events = replay(log, out, progress=False)
-            runs.append({"events": events, "seconds": time.perf_counter() - t0, "kernel_s": kernel[0],
-                         "kernel_steps": kernel[1], "write_s": written[0]})
+            for name, config in configs.items():
+                kernel[:] = [0.0, 0]
+                written[0] = 0.0
+                t0 = time.perf_counter()
+                events = replay(log, out, config=config, progress=False)
+                runs[name].append({"events": events, "seconds": time.perf_counter() - t0, "kernel_s": kernel[0],
+                                   "kernel_steps": kernel[1], "write_s": written[0]})
     finally:
         dbn.ForwardFilter.run, module._Writer.flush = plain, flush
-    best = min(runs, key=lambda r: r["seconds"] - r["kernel_s"])
+    best, alone = (min(runs[name], key=lambda r: r["seconds"] - r["kernel_s"]) for name in configs)
     n = best["events"]
     return {**best, "us_per_event": best["seconds"] / n * 1e6, "kernel_us_per_event": best["kernel_s"] / n * 1e6,
             "kernel_us_per_step": best["kernel_s"] / best["kernel_steps"] * 1e6,
             "rest_us_per_event": (best["seconds"] - best["kernel_s"]) / n * 1e6,
-            "write_us_per_event": best["write_s"] / n * 1e6}
+            "write_us_per_event": best["write_s"] / n * 1e6,
+            "without_ahead": {"us_per_event": alone["seconds"] / n * 1e6,
+                              "kernel_us_per_event": alone["kernel_s"] / n * 1e6}}
 
 
 def run(quick: bool) -> dict:

@@ -949,32 +949,36 @@ class ForwardFilter:
         return bufs[channel]
 
     def marginal_row_ahead(self, channel: str, due: np.ndarray, tau: np.ndarray, values: np.ndarray,
-                           soft: np.ndarray, soft_rows: np.ndarray) -> np.ndarray:
+                           soft: np.ndarray, soft_rows: np.ndarray, key: tuple | None = None) -> np.ndarray:
         """:meth:`marginal_row` given also readings of ``channel`` that fall due at later slices.
 
         Reading j's slice is at odometer ``due[j]`` and time ``max(tau[j], t)``, t the filter's time
         (float64 arrays, nondecreasing; ``due`` from the filter's odometer on); ``values[j]`` (int64)
         is its state index, or -1 for the likelihood ``soft[soft_rows[j]]`` (float64 rows, entries in
         [0, 1], not all zero). Exact: their message is computed on :meth:`DynamicNetwork.ahead`'s
-        sub-model with the transposed kernels, and no state of the filter changes.
+        sub-model with the transposed kernels, and no state of the filter changes. ``key`` = (owner,
+        first, end): the readings are entries first..end-1 of something the caller never changes below
+        ``end`` (``owner``, kept alive by the filter); a later call with the same owner and end and a
+        first at least this one's reuses the part of the message that does not depend on the
+        filter's time, as ``run`` does.
         """
         if due.shape[0] == 0:
             return self.marginal_row()
-        beta, (ahead, _, _, _, temp) = self._message(channel, due, tau, values, soft, soft_rows)
+        beta, (ahead, _, _, _, temp) = self._message(channel, due, tau, values, soft, soft_rows, key)
         out = np.empty(self.compiled.n_out)
         S.weigh(self.compiled.mi, self.compiled.mf, self.state, beta, ahead.code, out, temp, self._work)
         return out
 
     def message_ahead(self, channel: str, due: np.ndarray, tau: np.ndarray, values: np.ndarray, soft: np.ndarray,
-                      soft_rows: np.ndarray) -> np.ndarray:
+                      soft_rows: np.ndarray, key: tuple | None = None) -> np.ndarray:
         """The likelihood of the readings of :meth:`marginal_row_ahead` given each entry of the state (N,
         scaled to at most 1): the backward message that they send to the filter's slice."""
         if due.shape[0] == 0:
             return np.ones(self.model.size)
-        beta, (ahead, *_) = self._message(channel, due, tau, values, soft, soft_rows)
+        beta, (ahead, *_) = self._message(channel, due, tau, values, soft, soft_rows, key)
         return beta[ahead.code] / beta.max()
 
-    def _message(self, channel, due, tau, values, soft, soft_rows) -> tuple:
+    def _message(self, channel, due, tau, values, soft, soft_rows, key) -> tuple:
         """The readings' message on the ahead model (a view of its work state), and the buffers; checked
         (``ValueError`` naming the first reading unfit)."""
         bufs = self._ahead_buffers(channel)
@@ -987,10 +991,16 @@ class ForwardFilter:
                              "state of the channel's node or -1 with a soft row in range (entries in [0, 1], "
                              "not all zero); one time, value and soft row per odometer")
         sub = ahead.model.compiled
-        store = np.empty((k, sub.model.size))
         args = (self.compiled.mi, self.state, sub.mi, sub.mf, astate, ahead.full_channel, due, tau, values, soft_rows,
                 soft)
-        S.ahead_tail(*args, 0, k, store, awork, akmat)
+        kept = self.__dict__.get("_kept_tail")  # (channel, owner, first, end, store) of the latest call's tail
+        if (key is not None and kept is not None and kept[0] == channel and kept[1] is key[0] and kept[3] == key[2]
+                and key[1] >= kept[2] and self.state[K.S_T] <= tau[0]):
+            store = kept[4][key[1] - kept[2]:]
+        else:
+            store = np.empty((k, sub.model.size))
+            S.ahead_tail(*args, 0, k, store, awork, akmat)
+            self._kept_tail = None if key is None else (channel, key[0], key[1], key[2], store)
         S.ahead_head(*args, 0, store[0], awork, akmat)
         return astate[sub.belief], bufs
 

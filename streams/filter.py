@@ -472,6 +472,7 @@ class RoadFilter:
         #: the most deferred frames (the road ahead) that a belief conditions on (filter.frames_ahead)
         self.frames_ahead = cfg.frames_ahead if camera is not None and self.look_ahead > 0 else 0
         self._dyn = _Dynamic()
+        self._waiting = None  # the latest frames asked for by _frames_waiting, as arrays, and their key
         self._history: deque = deque()  # (event, filter state before it, dynamic state before it)
         self._spare: list = []  # arrays of dropped saved states, for the next ones
         # while the filter's state has not changed: the array saved of it last, and its marginals
@@ -568,27 +569,28 @@ class RoadFilter:
         """The marginals after the latest step, given also the nearest ``frames_ahead`` camera frames that
         waited then (the road ahead, which the filter applies when the odometer reaches it)."""
         ahead = self._frames_waiting()
-        return self._filter.marginal_row() if ahead is None else self._filter.marginal_row_ahead("camera", *ahead)
+        return self._filter.marginal_row() if ahead is None else self._filter.marginal_row_ahead("camera", *ahead[:5],
+                                                                                                   key=ahead[5])
 
     def _frames_waiting(self) -> tuple | None:
         """The nearest ``frames_ahead`` frames that waited at the latest step, as ``marginal_row_ahead``'s
-        arguments (None: none)."""
+        arguments and key (None: none). The list's entries below a tail never change (``_Dynamic``), so
+        the key names them, and the arrays of the latest frames asked for serve again."""
         dyn = self._dyn
         k = min(dyn.step_tail - dyn.head, self.frames_ahead)
         if k <= 0:
             return None
-        frames = dyn.frames[dyn.head:dyn.head + k]
-        due = np.array([f[0] for f in frames])
-        tau = np.array([f[1] for f in frames])
+        key = (dyn.frames, dyn.head, dyn.head + k)
+        made = self._waiting
+        if made is not None and made[5][0] is key[0] and made[5][1:] == key[1:]:
+            return made
+        due, tau, states, liks = zip(*dyn.frames[dyn.head:dyn.head + k])
+        values = np.array([-1 if lik is not None else st for st, lik in zip(states, liks)], np.int64)
         soft = np.zeros((k, self.model.compiled.kmax_obs))
-        values = np.empty(k, np.int64)
-        for j, (_, _, st, lik) in enumerate(frames):
-            if lik is None:
-                values[j] = st
-            else:
-                values[j] = -1
-                soft[j, :len(lik)] = lik / np.max(lik)  # at most 1, as the filter's step scales it
-        return due, tau, values, soft, np.where(values < 0, np.arange(k), -1)
+        for j in np.flatnonzero(values < 0).tolist():
+            soft[j, :len(liks[j])] = liks[j] / np.max(liks[j])  # at most 1, as the filter's step scales it
+        self._waiting = (np.array(due), np.array(tau), values, soft, np.where(values < 0, np.arange(k), -1), key)
+        return self._waiting
 
     def _count(self, status: str):
         st = self.status
@@ -809,7 +811,7 @@ class RoadFilter:
         f = dbn.ForwardFilter(self.model, self._recording.state if self._recording else None)
         ahead = self._frames_waiting()  # the frames still waiting at the end: the road not yet reached
         out, _, _ = f.smooth(*self.recorded_steps(), lag=lag,
-                             beta_end=None if ahead is None else self._filter.message_ahead("camera", *ahead))
+                             beta_end=None if ahead is None else self._filter.message_ahead("camera", *ahead[:5]))
         sl = self.model.compiled.out_slices
         return np.concatenate([out[:, sl[v]] for v in ("R", "W", "T", "P", "mu_max")], axis=1)
 
