@@ -16,6 +16,9 @@ from dbn._numba import jit
 #: Readings' channel codes besides the model's channel indices (>= 0): a refused reading, a speed sample,
 #: a prediction, and an event that carries nothing for the road (a bus sample without an estimate).
 HOLD, REFUSED, SPEED, PREDICT = -4, -3, -2, -1
+#: The longest a deferred frame's expected wait for its road [s]: at a crawl the road is an hour away or
+#: more, and over an hour the model's time-bound transitions forget all the frame would say about now.
+MAX_WAIT = 3600.0
 #: Notes of an event: none, a camera frame applied at once (no speed yet), deferred by the look-ahead.
 NOTE_NONE, NOTE_AT_ONCE, NOTE_DEFERRED = 0, 1, 2
 
@@ -33,7 +36,7 @@ def schedule(times, chan, obs, value, row, camera, look_ahead, dyn, q_due, q_tau
     ``note[e]`` its ``NOTE_*`` and ``due_of[e]`` a deferred frame's due odometer. Every step gets in
     ``k_lo``, ``k_hi`` the queue's frames that wait when it is taken, as ``_Dynamic.stepped``. A frame's
     expected time is when the vehicle gets to its road at the speed of the moment it is taken (at a
-    standstill: that moment), and never before the frame's ahead of it."""
+    standstill: that moment; at most ``MAX_WAIT`` later), and never before the frame's ahead of it."""
     last_t, odo_t, odo_s, speed = dyn[0], dyn[1], dyn[2], dyn[3]
     head, tail, nk = 0, q_tail, 0
     for e in range(times.shape[0]):
@@ -63,7 +66,7 @@ def schedule(times, chan, obs, value, row, camera, look_ahead, dyn, q_due, q_tau
         elif c == camera and look_ahead > 0.0 and not math.isnan(speed):
             due = s + look_ahead  # the odometer only grows: the queue stays in due order
             q_due[tail] = due
-            q_tau[tail] = t + look_ahead / speed if speed > 0.0 else t
+            q_tau[tail] = t + min(look_ahead / speed, MAX_WAIT) if speed > 0.0 else t
             if tail > head:
                 q_tau[tail] = max(q_tau[tail], q_tau[tail - 1])
             q_obs[tail] = obs[e]

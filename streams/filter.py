@@ -50,7 +50,7 @@ import dbn
 from dbn.dynamic import STATUS_TEXT
 from sensors import AcousticSensor, AirTemperature, Camera, Speed, readings
 
-from ._schedule import HOLD, NOTE_AT_ONCE, NOTE_DEFERRED, PREDICT, REFUSED, SPEED
+from ._schedule import HOLD, MAX_WAIT, NOTE_AT_ONCE, NOTE_DEFERRED, PREDICT, REFUSED, SPEED
 from .config import MAX_LOOK_AHEAD, MAX_REORDER_WINDOW, Config, load_config
 
 if TYPE_CHECKING:
@@ -366,7 +366,8 @@ class _Dynamic:
     them). ``frames[head:step_tail]`` waited at the latest step: the frames
     ahead that the latest belief conditions on. A frame's expected time is
     when the vehicle gets to its road at the speed of the moment it is taken
-    (at a standstill: that moment), and never before the frame's ahead of it.
+    (at a standstill: that moment; at most ``MAX_WAIT`` later), and never
+    before the frame's ahead of it.
     """
 
     last_t: float = -math.inf     # time of the latest event applied
@@ -528,7 +529,7 @@ class RoadFilter:
                 note = "applied at once: no speed known for the look-ahead"
             else:
                 due = s + self.look_ahead  # the odometer only grows: the pending frames stay in due order
-                tau = t + self.look_ahead / dyn.speed if dyn.speed > 0.0 else t
+                tau = t + min(self.look_ahead / dyn.speed, MAX_WAIT) if dyn.speed > 0.0 else t
                 dyn.push((due, max(tau, dyn.frames[dyn.tail - 1][1]) if dyn.pending else tau, state, lik))
                 note = f"deferred by the look-ahead to odometer {due:.2f} m"
         else:

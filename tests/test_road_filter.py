@@ -399,6 +399,21 @@ def test_the_rows_condition_on_the_frames_ahead():
     assert RoadFilter(look_ahead=0.0).frames_ahead == 0  # no look-ahead, no frames wait
 
 
+@pytest.mark.parametrize("speed", [2.2e-309, 1e-300, 1e-6, 0.0])
+def test_frames_ahead_at_a_crawl(speed):
+    """At a crawl a frame's road is far off in time: its expected wait is at most MAX_WAIT (an hour), the
+    belief stays finite and normalised, and replay gives the same rows."""
+    events = [(0.0, "speed", speed, None)] + [(0.1 * k, "camera", k % 7, None) for k in range(1, 6)] \
+        + [(0.55, "rcs_left", 20000.0, None), (0.6, "air_temperature", 3.0, None)]
+    f = RoadFilter()
+    rows = [f.update(*e) for e in events]
+    assert all(np.isclose(p.W.sum(), 1.0) and np.all(np.isfinite(p.W)) for p in rows)
+    assert all(0.0 <= fr[1] - 0.1 * k <= 3600.0 for k, fr in enumerate(f._dyn.frames, 1))
+    g = RoadFilter()
+    got = g.update_many([e[0] for e in events], [e[1] for e in events], [e[2] for e in events])
+    np.testing.assert_array_equal(got.W, np.array([p.W for p in rows]))
+
+
 def test_belief_does_not_depend_on_the_speed_sampling_rate():
     """Twice the speed samples (each held speed repeated halfway to the next event) change no belief
     after a reading beyond rounding: the odometer and the predictions are the same."""
