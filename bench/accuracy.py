@@ -1,8 +1,8 @@
 """Accuracy of filtering and smoothing on simulated drives that no model number was tuned on.
 
 Each scenario is simulated with the held-out seeds, replayed by the filter
-(and by the filter without the frames ahead), by the fixed-lag smoother
-(5 s) and by the whole-drive smoother, and scored
+(and by the filter without the frames ahead, and the camera alone), by the
+fixed-lag smoother (5 s) and by the whole-drive smoother, and scored
 by ``streams.evaluation.evaluate`` against its truth, pooled over the seeds.
 """
 from __future__ import annotations
@@ -12,16 +12,20 @@ import time
 import pyarrow as pa
 
 from streams import replay_table
+from streams.baseline import CameraOnly
 from streams.evaluation import evaluate
 from streams.scenarios import simulate_scenario
 
 #: Seeds that tuning never looked at (tuning used 21 and 22).
 SEEDS = (11, 12)
 SCENARIOS = ("test-track", "winter", "rain", "dropouts")
-#: (smoothing, configuration) of each method; "without frames ahead": rows that condition only on the
-#: evidence applied so far (``filter.frames_ahead = 0``), as before the frames ahead.
-METHODS = {"filter": (None, None), "filter without frames ahead": (None, {"filter": {"frames_ahead": 0}}),
-           "smoother, lag 5 s": (5.0, None), "smoother, whole drive": ("drive", None)}
+#: (smoothing, configuration, the estimator) of each method; "without frames ahead": rows that condition
+#: only on the evidence applied so far (``filter.frames_ahead = 0``), as before the frames ahead; the
+#: camera alone: its label when the vehicle reaches the road it saw, the baseline of the pavement figures.
+METHODS = {"filter": (None, None, None),
+           "filter without frames ahead": (None, {"filter": {"frames_ahead": 0}}, None),
+           "camera alone": (None, None, CameraOnly),
+           "smoother, lag 5 s": (5.0, None, None), "smoother, whole drive": ("drive", None, None)}
 FIGURES = ("acc_R", "acc_W", "ece_W", "confident_wrong_W", "delay_W_median", "delay_R_median", "coverage_mu90",
            "width_mu90")
 
@@ -39,9 +43,9 @@ def run(quick: bool) -> dict:
         log = pa.concat_tables([d[0] for d in drives])
         truth = pa.concat_tables([d[1] for d in drives])
         res = {}
-        for method, (smooth, config) in METHODS.items():
+        for method, (smooth, config, baseline) in METHODS.items():
             t0 = time.perf_counter()
-            est = replay_table(log, config=config, smooth=smooth)
+            est = replay_table(log, config=config, smooth=smooth, make_filter=baseline)
             seconds = time.perf_counter() - t0
             pooled = evaluate(est, truth).rows()[-1][1]
             res[method] = {**{k: pooled.get(k) for k in FIGURES}, "replay_s": seconds}

@@ -375,8 +375,8 @@ def ahead_head(mi, state, ami, amf, astate, c, due, tau, obs, rows, soft, lo, ta
     astate[S_CH + nch] = state[S_CH + mi[I_NCH] + c]
     row = rows[lo]
     _factor(ami, amf, astate, obs[lo], soft[row] if row >= 0 else soft[0], te, awork, beta)
-    if te > now_t or due[lo] > now_s:
-        predict_t(ami, amf, beta, now_t, te, due[lo] - now_s, awork, akmat)
+    if te > now_t or due[lo] > now_s:  # (a reading due before the state's odometer is taken at it)
+        predict_t(ami, amf, beta, now_t, te, max(due[lo] - now_s, 0.0), awork, akmat)
     _rescale(beta)
 
 

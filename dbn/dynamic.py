@@ -389,7 +389,7 @@ class Ahead:
     its transitions), so the probability of readings due at later slices,
     given the state now, is a function of these variables alone: computed
     exactly on ``model``, the sub-network of them and the channel's node, with
-    the filter's own kernels transposed (``dbn._smoother_kernels.ahead``).
+    the filter's own kernels transposed (``dbn._smoother_kernels.ahead_tail`` and ``ahead_head``).
     ``code[j]``: the sub-model's state index of the full state's entry ``j``.
     """
 

@@ -359,11 +359,11 @@ class _Dynamic:
     """Everything an event changes besides the network's state: odometer and deferred frames.
 
     The deferred camera frames, (due odometer, expected time, state,
-    likelihood) in due order, are ``frames[head:tail]``. Copies share the list: entries below a
-    copy's ``tail`` never change (a push appends in place only at the list's
-    end, and otherwise starts a new list), so saving this state before every
-    event costs the same however many frames wait (at a standstill, all of
-    them). ``frames[head:step_tail]`` waited at the latest step: the frames
+    likelihood) in due order, are ``frames[head:tail]``. Copies share the
+    list: entries below a copy's ``tail`` never change (a push appends in
+    place only at the list's end, and otherwise starts a new list), so saving
+    this state before every event costs the same however many frames wait (at
+    a standstill, all of them). ``frames[head:step_tail]`` waited at the latest step: the frames
     ahead that the latest belief conditions on. A frame's expected time is
     when the vehicle gets to its road at the speed of the moment it is taken
     (at a standstill: that moment; at most ``MAX_WAIT`` later), and never
@@ -570,8 +570,9 @@ class RoadFilter:
         """The marginals after the latest step, given also the nearest ``frames_ahead`` camera frames that
         waited then (the road ahead, which the filter applies when the odometer reaches it)."""
         ahead = self._frames_waiting()
-        return self._filter.marginal_row() if ahead is None else self._filter.marginal_row_ahead("camera", *ahead[:5],
-                                                                                                   key=ahead[5])
+        if ahead is None:
+            return self._filter.marginal_row()
+        return self._filter.marginal_row_ahead("camera", *ahead[:5], key=ahead[5])
 
     def _frames_waiting(self) -> tuple | None:
         """The nearest ``frames_ahead`` frames that waited at the latest step, as ``marginal_row_ahead``'s
