@@ -88,7 +88,7 @@ class Config:
     tables: dict = field(default_factory=dict)   # node -> CPT array, only the replaced ones
     reorder_window: float = 0.5
     look_ahead: float = 6.3
-    frames_ahead: int = 32
+    frames_ahead: int = 16
     source: str = "defaults"
 
     def as_dict(self) -> dict:
@@ -433,7 +433,9 @@ def to_toml(config: Config | None = None, header: str | None = None) -> str:
                        "look_ahead": "distance ahead of the vehicle that the camera's frame shows [m]; 0..1000",
                        "frames_ahead": "deferred camera frames (the road ahead, not yet reached) that each row's "
                                        "belief also conditions on, the nearest first; 0: only the evidence "
-                                       "applied so far; 0..1024"}}
+                                       "applied so far; 0..1024. 16 holds the whole look-ahead down to 6 m/s at "
+                                       "15 frames a second; on the tuning seeds (21, 22) 32 gave the same "
+                                       "accuracy and 8 within 0.1 point, and each frame costs a pass"}}
     lines = _comment(header or "roadbn configuration: one car and its sensors. Every table and key is "
                      "optional; a missing one keeps the default shown here.")
     for section in SECTIONS:

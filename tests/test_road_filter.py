@@ -378,14 +378,14 @@ def test_the_rows_condition_on_the_frames_ahead():
     log, truth = simulate_scenario("winter", seed=63)  # a seed no figure is tuned on
     events = _log_events(log.slice(0, 4000))
     ahead, plain = RoadFilter(), RoadFilter(config={"filter": {"frames_ahead": 0}})
-    assert ahead.frames_ahead == 32 and plain.frames_ahead == 0
+    assert ahead.frames_ahead == 16 and plain.frames_ahead == 0
     moved = 0.0
     for t, sensor, value, scores in events:
         a, p = ahead.update(t, sensor, value, scores), plain.update(t, sensor, value, scores)
         assert a.status == p.status and a.log_evidence == p.log_evidence
         np.testing.assert_array_equal(ahead._filter.state, plain._filter.state)
         dyn = ahead._dyn
-        k = min(dyn.step_tail - dyn.head, 32)
+        k = min(dyn.step_tail - dyn.head, 16)
         if k == 0:
             np.testing.assert_array_equal(a.W, p.W)
         else:
