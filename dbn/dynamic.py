@@ -953,16 +953,16 @@ class ForwardFilter:
         """:meth:`marginal_row` given also readings of ``channel`` that fall due at later slices.
 
         Reading j's slice is at odometer ``due[j]`` and time ``max(tau[j], t)``, t the filter's time
-        (float64 arrays, nondecreasing; ``due`` from the filter's odometer on); ``values[j]`` (int64)
-        is its state index, or -1 for the likelihood ``soft[soft_rows[j]]`` (float64 rows, entries in
-        [0, 1], not all zero). Exact: their message is computed on :meth:`DynamicNetwork.ahead`'s
+        (both nondecreasing; ``due`` from the filter's odometer on); ``values[j]`` is its state index,
+        or -1 for the likelihood ``soft[soft_rows[j]]`` (a row of a 2-d array, entries in [0, 1], not
+        all zero). Readings that are not fit raise ``ValueError`` naming the first. Exact: their message is computed on :meth:`DynamicNetwork.ahead`'s
         sub-model with the transposed kernels, and no state of the filter changes. ``key`` = (owner,
         first, end): the readings are entries first..end-1 of something the caller never changes below
         ``end`` (``owner``, kept alive by the filter); a later call with the same owner and end and a
         first at least this one's reuses the part of the message that does not depend on the
         filter's time, as ``run`` does.
         """
-        if due.shape[0] == 0:
+        if len(due) == 0:
             return self.marginal_row()
         beta, (ahead, _, _, _, temp) = self._message(channel, due, tau, values, soft, soft_rows, key)
         out = np.empty(self.compiled.n_out)
@@ -973,7 +973,7 @@ class ForwardFilter:
                       soft_rows: np.ndarray, key: tuple | None = None) -> np.ndarray:
         """The likelihood of the readings of :meth:`marginal_row_ahead` given each entry of the state (N,
         scaled to at most 1): the backward message that they send to the filter's slice."""
-        if due.shape[0] == 0:
+        if len(due) == 0:
             return np.ones(self.model.size)
         beta, (ahead, *_) = self._message(channel, due, tau, values, soft, soft_rows, key)
         return beta[ahead.code] / beta.max()
@@ -983,6 +983,10 @@ class ForwardFilter:
         (``ValueError`` naming the first reading unfit)."""
         bufs = self._ahead_buffers(channel)
         ahead, astate, awork, akmat, _ = bufs
+        due, tau, soft = (np.ascontiguousarray(a, dtype=np.float64) for a in (due, tau, soft))
+        values, soft_rows = (np.ascontiguousarray(a, dtype=np.int64) for a in (values, soft_rows))
+        if soft.ndim != 2:
+            raise ValueError(f"ahead: soft must be a 2-d array of likelihood rows, got shape {soft.shape}")
         k = due.shape[0]
         bad = S.ahead_problem(due, tau, values, soft_rows, soft, ahead.model.slice.variables[ahead.channel.node].card,
                               0, k) if tau.shape == values.shape == soft_rows.shape == (k,) else 1
