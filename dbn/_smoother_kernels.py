@@ -437,10 +437,10 @@ def run_ahead(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, wo
 
 
 @jit
-def ahead_problem(due, tau, values, rows, soft, card, lo, hi):
+def ahead_problem(due, tau, values, rows, soft, card, lo, hi, scaled):
     """0 if readings lo..hi-1 ahead are fit (odometers and times finite and in order, states below
-    ``card``, or -1 with a row of ``soft`` whose first ``card`` entries are finite, non-negative and at
-    most 1, not all zero); else 1 + the first unfit one's index."""
+    ``card``, or -1 with a row of ``soft``, whose first ``card`` entries are, with ``scaled``, finite,
+    non-negative and at most 1, not all zero); else 1 + the first unfit one's index."""
     for e in range(lo, hi):
         if not (math.isfinite(due[e]) and math.isfinite(tau[e])) or values[e] >= card \
                 or (e > lo and (due[e] < due[e - 1] or tau[e] < tau[e - 1])):
@@ -449,6 +449,8 @@ def ahead_problem(due, tau, values, rows, soft, card, lo, hi):
             r = rows[e]
             if r < 0 or r >= soft.shape[0] or soft.shape[1] < card:
                 return e + 1
+            if not scaled:
+                continue
             top = 0.0
             for j in range(card):
                 v = soft[r, j]

@@ -713,26 +713,27 @@ class ForwardFilter:
                       self._work, self._kmat, self._scratch)
 
     def _ahead_args(self, ahead, n, soft) -> tuple:
-        """``run``'s readings ahead as contiguous arrays, checked: (due, tau, values, soft rows, lo, hi)."""
+        """``run``'s readings ahead as contiguous arrays, checked: (due, tau, values, soft rows, lo, hi);
+        their soft rows' entries are checked and scaled with the events' (``_batch``)."""
         channel, due, tau, values, rows, lo, hi = ahead
-        self._ahead_buffers(channel)
+        model = self._ahead_buffers(channel)[0]
         due, tau = (np.ascontiguousarray(a, dtype=np.float64) for a in (due, tau))
         values, rows, lo, hi = (np.ascontiguousarray(a, dtype=np.int64) for a in (values, rows, lo, hi))
         m = due.shape[0]
         if not (tau.shape == values.shape == rows.shape == (m,) and lo.shape == hi.shape == (n,)):
             raise ValueError("ahead: due, tau, values and soft_rows need one entry per reading, lo and hi one "
                              "per event")
-        if np.any(lo < 0) or np.any(hi < lo) or np.any(hi > m):
+        if n and (lo.min() < 0 or np.any(hi < lo) or hi.max() > m):
             raise ValueError(f"ahead: every event needs 0 <= lo <= hi <= {m} (the readings ahead)")
-        if not (np.all(np.isfinite(due)) and np.all(np.isfinite(tau))) or np.any(np.diff(due) < 0) \
-                or np.any(np.diff(tau) < 0):
-            raise ValueError("ahead: the readings' odometers and times must be finite and in order")
-        card = self.model.slice.variables[self.model.channels[channel].node].card
-        if soft is not None and (np.ndim(soft) != 2 or np.shape(soft)[1] < card):
+        card = model.model.slice.variables[model.channel.node].card
+        rows_of = np.zeros((1, card)) if soft is None else np.asarray(soft)
+        if rows_of.ndim != 2:
             raise ValueError(f"ahead: soft must be (rows, >= {card})")
-        rows_max = 1 if soft is None else np.shape(soft)[0]
-        if np.any(values >= card) or np.any((values < 0) & ((rows < 0) | (rows >= rows_max))):
-            raise ValueError(f"ahead: a reading's state must be below {card}, or -1 with a soft row in range")
+        bad = S.ahead_problem(due, tau, values, rows, np.ascontiguousarray(rows_of, dtype=np.float64), card, 0, m,
+                              False)
+        if bad:
+            raise ValueError(f"ahead: reading {bad - 1} is not fit: odometers and times finite and in order, a "
+                             f"state below {card} or -1 with a soft row in range")
         return due, tau, values, rows, lo, hi
 
     def _batch(self, times, odometer, channels, values, soft, soft_rows, ahead_rows=None):
@@ -989,7 +990,7 @@ class ForwardFilter:
             raise ValueError(f"ahead: soft must be a 2-d array of likelihood rows, got shape {soft.shape}")
         k = due.shape[0]
         bad = S.ahead_problem(due, tau, values, soft_rows, soft, ahead.model.slice.variables[ahead.channel.node].card,
-                              0, k) if tau.shape == values.shape == soft_rows.shape == (k,) else 1
+                              0, k, True) if tau.shape == values.shape == soft_rows.shape == (k,) else 1
         if bad:
             raise ValueError(f"ahead: reading {bad - 1} is not fit: odometers and times finite and in order, a "
                              "state of the channel's node or -1 with a soft row in range (entries in [0, 1], "
