@@ -16,7 +16,9 @@ frame is applied at once, and its status says so. Only readings and
 predictions take a slice: a speed sample or a deferred frame, which carry no
 evidence at their time, show the belief after the latest slice, and the next
 slice's prediction spans their time in one step (so the belief does not
-depend on how often the speed is sampled).
+depend on how often the speed is sampled). A belief also conditions on the
+nearest ``frames_ahead`` frames that waited at its slice, the road ahead:
+exactly, without applying them (``dbn.ForwardFilter.marginal_row_ahead``).
 
 Order: events may arrive up to ``reorder_window`` seconds late (0.5 s by
 default). A late event is put back in its place: the filter returns to the
@@ -450,8 +452,9 @@ class RoadFilter:
                  air: AirTemperature | None = None, speed: Speed | None = None, config=None):
         """``config``: a car's configuration (a TOML file's path, a mapping of its tables or a
         ``streams.config.Config``; default: the defaults). It sets the model, the sensors' reading models,
-        the friction observer, ``reorder_window`` (s) and ``look_ahead`` (m); an argument given
-        here wins over it."""
+        the friction observer, ``reorder_window`` (s), ``look_ahead`` (m) and ``frames_ahead`` (the
+        deferred frames a belief conditions on; README, "The road ahead"); an argument given here wins
+        over it."""
         self.config = cfg = load_config(config)
         self.reorder_window = number("reorder_window [s]", cfg.reorder_window if reorder_window is None
                                      else reorder_window, 0.0, MAX_REORDER_WINDOW)
