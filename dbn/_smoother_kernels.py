@@ -285,8 +285,8 @@ def smooth_span(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, 
 def _factor(ami, amf, astate, obs, soft, t, lik, beta):
     """The ahead model's reading factor (its one channel, tempered by the slots in ``astate``) multiplied
     into ``beta`` as the filter's ``update`` multiplies it, without the normalisation: the message's
-    scale is free, and every factor lies in (0, 1] (``ahead_problem``), so that the ``ahead_scale``
-    readings between two rescalings cannot underflow."""
+    scale is free, and every factor is at most 1 (``ahead_problem``) and, with an outlier floor, far
+    from 0, so that the ``AHEAD_SCALE`` readings between two rescalings cannot underflow."""
     channel_likelihood(ami, amf, astate, 0, obs, soft, t, lik)
     r = ami[I_CH]
     run = ami[r + 6]
