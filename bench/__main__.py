@@ -207,7 +207,10 @@ def render_readme(doc: dict) -> str:
         lines += ["## Streaming API (test-track drive, one core)", "",
                   f"`RoadFilter.update` from Python, one event at a time: p50 {u['median_us']:.1f} µs, "
                   f"p99 {u['p99_us']:.1f} µs, p99.9 {u['p999_us']:.1f} µs (targets {tg['update_p50_us']:.0f} "
-                  f"and {tg['update_p99_us']:.0f} µs).", ""]
+                  f"and {tg['update_p99_us']:.0f} µs)."
+                  + (f" Without the frames ahead (`filter.frames_ahead = 0`, run after it): p50 "
+                     f"{st['without_ahead']['median_us']:.1f} µs, p99 {st['without_ahead']['p99_us']:.1f} µs, p99.9 "
+                     f"{st['without_ahead']['p999_us']:.1f} µs." if "without_ahead" in st else ""), ""]
     if "replay" in doc["suites"]:
         rp = doc["suites"]["replay"]
         tg = rp["targets"]
