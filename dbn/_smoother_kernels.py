@@ -318,9 +318,21 @@ AHEAD_SCALE = 8
 
 
 @jit
-def ahead_tail(mi, state, ami, amf, astate, c, due, tau, obs, rows, soft, lo, hi, store, awork, akmat):
-    """``store[j - lo]`` <- for j in [lo, hi): the message at reading j's slice of readings j+1..hi-1
-    of channel ``c``, which fall due at later slices than ``state``'s (a state of the model of ``mi``).
+def _reading_factor(ami, amf, astate, t, odo, t_prev, odo_prev, obs, soft, awork, beta):
+    """A reading ahead's factor multiplied into ``beta`` (:func:`_factor`): its slice at time ``t`` and
+    odometer ``odo``, tempered against the channel's reading before it at ``t_prev``, ``odo_prev``."""
+    astate[S_T] = t
+    astate[S_S] = odo
+    astate[S_STARTED] = 1.0
+    astate[S_CH] = t_prev
+    astate[S_CH + ami[I_NCH]] = odo_prev
+    _factor(ami, amf, astate, obs, soft, t, awork, beta)
+
+
+@jit
+def ahead_tail(state, ami, amf, astate, due, tau, obs, rows, soft, lo, hi, store, awork, akmat):
+    """``store[j - lo]`` <- for j in [lo, hi): the message at reading j's slice of readings j+1..hi-1,
+    which fall due at later slices than ``state``'s.
 
     Reading j's slice is at odometer ``due[j]`` and time ``max(tau[j], t)``, t the state's time
     (``due`` and ``tau`` nondecreasing, ``due`` from the state's odometer on); ``obs``, ``rows`` and
@@ -330,24 +342,17 @@ def ahead_tail(mi, state, ami, amf, astate, c, due, tau, obs, rows, soft, lo, hi
     before it), then the transition back to that reading's slice, transposed. ``store[j - lo]`` does
     not depend on the state's time where ``tau[j]`` is at least it.
     """
-    na = ami[I_N]
     ba = ami[I_BELIEF]
-    beta = astate[ba:ba + na]
-    for j in range(na):
-        beta[j] = 1.0
+    beta = astate[ba:ba + ami[I_N]]
+    beta[:] = 1.0
     copy_into(store[hi - 1 - lo], beta)
-    nch = ami[I_NCH]
     now_t = state[S_T]
     for e in range(hi - 1, lo, -1):
         te = max(tau[e], now_t)
         tp = max(tau[e - 1], now_t)
-        astate[S_T] = te
-        astate[S_S] = due[e]
-        astate[S_STARTED] = 1.0
-        astate[S_CH] = tp
-        astate[S_CH + nch] = due[e - 1]
         row = rows[e]
-        _factor(ami, amf, astate, obs[e], soft[row] if row >= 0 else soft[0], te, awork, beta)
+        _reading_factor(ami, amf, astate, te, due[e], tp, due[e - 1], obs[e], soft[row] if row >= 0 else soft[0],
+                        awork, beta)
         if te > tp or due[e] > due[e - 1]:
             predict_t(ami, amf, beta, tp, te, due[e] - due[e - 1], awork, akmat)
         if (hi - e) % AHEAD_SCALE == 0:
@@ -358,23 +363,18 @@ def ahead_tail(mi, state, ami, amf, astate, c, due, tau, obs, rows, soft, lo, hi
 @jit
 def ahead_head(mi, state, ami, amf, astate, c, due, tau, obs, rows, soft, lo, tail, awork, akmat):
     """``astate``'s belief <- the message at ``state``'s slice of readings lo.. (``tail``: their
-    :func:`ahead_tail` message at reading lo's slice): reading lo's factor, tempered against the
-    channel's latest reading in ``state``, then the transition back to the state's slice."""
-    na = ami[I_N]
+    :func:`ahead_tail` message at reading lo's slice): reading lo's factor, tempered against channel
+    ``c``'s latest reading in ``state`` (of the model of ``mi``), then the transition back to the
+    state's slice."""
     ba = ami[I_BELIEF]
-    beta = astate[ba:ba + na]
+    beta = astate[ba:ba + ami[I_N]]
     copy_into(beta, tail)
-    nch = ami[I_NCH]
     now_t = state[S_T]
     now_s = state[S_S]
     te = max(tau[lo], now_t)
-    astate[S_T] = te
-    astate[S_S] = due[lo]
-    astate[S_STARTED] = 1.0
-    astate[S_CH] = state[S_CH + c]
-    astate[S_CH + nch] = state[S_CH + mi[I_NCH] + c]
     row = rows[lo]
-    _factor(ami, amf, astate, obs[lo], soft[row] if row >= 0 else soft[0], te, awork, beta)
+    _reading_factor(ami, amf, astate, te, due[lo], state[S_CH + c], state[S_CH + mi[I_NCH] + c], obs[lo],
+                    soft[row] if row >= 0 else soft[0], awork, beta)
     if te > now_t or due[lo] > now_s:  # (a reading due before the state's odometer is taken at it)
         predict_t(ami, amf, beta, now_t, te, max(due[lo] - now_s, 0.0), awork, akmat)
     _rescale(beta)
@@ -430,7 +430,7 @@ def run_ahead(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, wo
         # a kept tail serves while its readings do and no time of theirs has yet been overtaken (times
         # only grow, so it was computed before that too, and is what ahead_tail would compute now)
         if not (b == c_hi and a >= c_lo and state[S_T] <= tau[a]):
-            ahead_tail(mi, state, ami, amf, astate, c, due, tau, q_obs, q_rows, soft, a, b, store, awork, akmat)
+            ahead_tail(state, ami, amf, astate, due, tau, q_obs, q_rows, soft, a, b, store, awork, akmat)
             c_lo, c_hi = a, b
         ahead_head(mi, state, ami, amf, astate, c, due, tau, q_obs, q_rows, soft, a, store[a - c_lo], awork, akmat)
         weigh(mi, mf, state, astate[ba:ba + ami[I_N]], code, out[e], temp, work)

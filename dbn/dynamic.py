@@ -134,6 +134,7 @@ class DynamicNetwork:
         self.size = math.prod(self.shape)
         self.axis = {v: i for i, v in enumerate(self.persistent)}
         self._compiled = None
+        self._ahead: dict = {}  # channel -> Ahead, made when first asked for
 
     def _layout_rank(self, var: str):
         """Outer axes first, so that the passes that run most often run over long contiguous
@@ -373,7 +374,7 @@ class DynamicNetwork:
     def ahead(self, channel: str) -> "Ahead":
         """The part of the model that carries the readings of ``channel`` taken ahead of their slices
         (:class:`Ahead`), made once."""
-        made = self.__dict__.setdefault("_ahead", {})
+        made = self._ahead
         if channel not in made:
             made[channel] = Ahead(self, channel)
         return made[channel]
@@ -635,6 +636,12 @@ STATUS_TEXT = {K.OK: "ok", K.REJECT_TIME: "time goes backwards",
                K.REJECT_OVERFLOW: "time or odometer is not finite"}
 
 
+def _unfit(bad: int, card: int, more: str = "") -> ValueError:
+    """The error for the readings ahead that ``ahead_problem`` found unfit (1 + the first one's index)."""
+    return ValueError(f"ahead: reading {bad - 1} is not fit: odometers and times finite and in order, a state "
+                      f"below {card} or -1 with a soft row in range{more}")
+
+
 def _scaled(soft: np.ndarray, used: np.ndarray) -> np.ndarray:
     """``soft`` with its rows ``used`` checked and scaled to at most 1, as ``step`` scales a likelihood."""
     used = np.unique(used)
@@ -668,6 +675,8 @@ class ForwardFilter:
                       for name, c in self.compiled.channel_index.items()}
         self._soft = np.zeros(self.compiled.kmax_obs)     # the unused likelihood of a hard reading
         self._soft_in = np.zeros(self.compiled.kmax_obs)  # a likelihood vector, scaled to at most 1
+        self._ahead_bufs: dict = {}  # channel -> its ahead model and buffers (_ahead_buffers)
+        self._kept_tail = None  # (channel, owner, first, end, store): the latest _message's kept tail
 
     @property
     def started(self) -> bool:
@@ -732,8 +741,7 @@ class ForwardFilter:
         bad = S.ahead_problem(due, tau, values, rows, np.ascontiguousarray(rows_of, dtype=np.float64), card, 0, m,
                               False)
         if bad:
-            raise ValueError(f"ahead: reading {bad - 1} is not fit: odometers and times finite and in order, a "
-                             f"state below {card} or -1 with a soft row in range")
+            raise _unfit(bad, card)
         return due, tau, values, rows, lo, hi
 
     def _batch(self, times, odometer, channels, values, soft, soft_rows, ahead_rows=None):
@@ -942,7 +950,7 @@ class ForwardFilter:
 
     def _ahead_buffers(self, channel: str) -> tuple:
         """The ahead model of ``channel``, a state array and buffers of it, and a full state array."""
-        bufs = self.__dict__.setdefault("_ahead_bufs", {})
+        bufs = self._ahead_bufs
         if channel not in bufs:
             ahead = self.model.ahead(channel)
             sub = ahead.model.compiled
@@ -956,8 +964,9 @@ class ForwardFilter:
         Reading j's slice is at odometer ``due[j]`` and time ``max(tau[j], t)``, t the filter's time
         (both nondecreasing; ``due`` from the filter's odometer on); ``values[j]`` is its state index,
         or -1 for the likelihood ``soft[soft_rows[j]]`` (a row of a 2-d array, entries in [0, 1], not
-        all zero). Readings that are not fit raise ``ValueError`` naming the first. Exact: their message is computed on :meth:`DynamicNetwork.ahead`'s
-        sub-model with the transposed kernels, and no state of the filter changes. ``key`` = (owner,
+        all zero). Readings that are not fit raise ``ValueError`` naming the first. Exact: their
+        message is computed on :meth:`DynamicNetwork.ahead`'s sub-model with the transposed kernels,
+        and no state of the filter changes. ``key`` = (owner,
         first, end): the readings are entries first..end-1 of something the caller never changes below
         ``end`` (``owner``, kept alive by the filter); a later call with the same owner and end and a
         first at least this one's reuses the part of the message that does not depend on the
@@ -989,24 +998,23 @@ class ForwardFilter:
         if soft.ndim != 2:
             raise ValueError(f"ahead: soft must be a 2-d array of likelihood rows, got shape {soft.shape}")
         k = due.shape[0]
-        bad = S.ahead_problem(due, tau, values, soft_rows, soft, ahead.model.slice.variables[ahead.channel.node].card,
-                              0, k, True) if tau.shape == values.shape == soft_rows.shape == (k,) else 1
+        card = ahead.model.slice.variables[ahead.channel.node].card
+        bad = S.ahead_problem(due, tau, values, soft_rows, soft, card, 0, k, True) \
+            if tau.shape == values.shape == soft_rows.shape == (k,) else 1
         if bad:
-            raise ValueError(f"ahead: reading {bad - 1} is not fit: odometers and times finite and in order, a "
-                             "state of the channel's node or -1 with a soft row in range (entries in [0, 1], "
-                             "not all zero); one time, value and soft row per odometer")
+            raise _unfit(bad, card, " (entries in [0, 1], not all zero); one time, value and soft row per odometer")
         sub = ahead.model.compiled
-        args = (self.compiled.mi, self.state, sub.mi, sub.mf, astate, ahead.full_channel, due, tau, values, soft_rows,
-                soft)
-        kept = self.__dict__.get("_kept_tail")  # (channel, owner, first, end, store) of the latest call's tail
+        readings = (due, tau, values, soft_rows, soft)
+        kept = self._kept_tail
         if (key is not None and kept is not None and kept[0] == channel and kept[1] is key[0] and kept[3] == key[2]
                 and key[1] >= kept[2] and self.state[K.S_T] <= tau[0]):
             store = kept[4][key[1] - kept[2]:]
         else:
             store = np.empty((k, sub.model.size))
-            S.ahead_tail(*args, 0, k, store, awork, akmat)
+            S.ahead_tail(self.state, sub.mi, sub.mf, astate, *readings, 0, k, store, awork, akmat)
             self._kept_tail = None if key is None else (channel, key[0], key[1], key[2], store)
-        S.ahead_head(*args, 0, store[0], awork, akmat)
+        S.ahead_head(self.compiled.mi, self.state, sub.mi, sub.mf, astate, ahead.full_channel, *readings, 0, store[0],
+                     awork, akmat)
         return astate[sub.belief], bufs
 
     def copy(self) -> "ForwardFilter":
