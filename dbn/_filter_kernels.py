@@ -354,7 +354,7 @@ def relax_short3(p, outer, inner, stay, move, mf, tab, ncfg, mi, pco):
 def apply_matrix(p, outer, k, inner, kmat, tmp):
     """p[o, :, i] <- p[o, :, i] @ K for every (o, i)."""
     if k == 4:
-        apply_matrix4(p, outer, inner, kmat, 0, _NO_CODES, -1)
+        apply_matrix4(p, outer, inner, kmat, 0, _NO_CODES, -1, False)
         return
     buf = tmp[:k * inner]
     for o in range(outer):
@@ -371,16 +371,23 @@ def apply_matrix(p, outer, k, inner, kmat, tmp):
 
 
 @jit
-def apply_matrix4(p, outer, inner, kmat, base, mi, codes):
+def apply_matrix4(p, outer, inner, kmat, base, mi, codes, trans):
     """``apply_matrix`` for four states, each column read and written once, the kernel in registers: the
     one at rows ``base``.. of ``kmat`` (``codes < 0``), or outer index o's at ``base + 4 mi[codes + o]``,
-    loaded once per outer index (no views, so that short inner runs cost no call or slice each)."""
+    loaded once per outer index (no views, so that short inner runs cost no call or slice each); with
+    ``trans`` its transpose, p[o, :, i] <- K p[o, :, i] (the smoother's)."""
     for o in range(outer):
         at = base if codes < 0 else base + mi[codes + o] * 4
-        k00, k01, k02, k03 = kmat[at, 0], kmat[at, 1], kmat[at, 2], kmat[at, 3]
-        k10, k11, k12, k13 = kmat[at + 1, 0], kmat[at + 1, 1], kmat[at + 1, 2], kmat[at + 1, 3]
-        k20, k21, k22, k23 = kmat[at + 2, 0], kmat[at + 2, 1], kmat[at + 2, 2], kmat[at + 2, 3]
-        k30, k31, k32, k33 = kmat[at + 3, 0], kmat[at + 3, 1], kmat[at + 3, 2], kmat[at + 3, 3]
+        if trans:
+            k00, k01, k02, k03 = kmat[at, 0], kmat[at + 1, 0], kmat[at + 2, 0], kmat[at + 3, 0]
+            k10, k11, k12, k13 = kmat[at, 1], kmat[at + 1, 1], kmat[at + 2, 1], kmat[at + 3, 1]
+            k20, k21, k22, k23 = kmat[at, 2], kmat[at + 1, 2], kmat[at + 2, 2], kmat[at + 3, 2]
+            k30, k31, k32, k33 = kmat[at, 3], kmat[at + 1, 3], kmat[at + 2, 3], kmat[at + 3, 3]
+        else:
+            k00, k01, k02, k03 = kmat[at, 0], kmat[at, 1], kmat[at, 2], kmat[at, 3]
+            k10, k11, k12, k13 = kmat[at + 1, 0], kmat[at + 1, 1], kmat[at + 1, 2], kmat[at + 1, 3]
+            k20, k21, k22, k23 = kmat[at + 2, 0], kmat[at + 2, 1], kmat[at + 2, 2], kmat[at + 2, 3]
+            k30, k31, k32, k33 = kmat[at + 3, 0], kmat[at + 3, 1], kmat[at + 3, 2], kmat[at + 3, 3]
         j0 = o * 4 * inner
         for j in range(j0, j0 + inner):
             a0 = p[j]
@@ -427,7 +434,7 @@ def apply_chain(mi, r, p, work, kmat):
         apply_matrix(p, outer, k, inner, kmat[base:base + k, :k], work)
     elif mi[r + 9] == 1:
         if k == 4:
-            apply_matrix4(p, outer, inner, kmat, base, mi, codes)
+            apply_matrix4(p, outer, inner, kmat, base, mi, codes, False)
             return
         for o in range(outer):
             at = base + mi[codes + o] * k

@@ -20,8 +20,8 @@ import math
 import numpy as np
 
 from ._filter_kernels import (CH_W, FLOOR, I_BELIEF, I_CH, I_LCUR, I_N, I_NCH, I_NOPS, I_OPS, OK, OP_RELAX, OP_W,
-                              REJECT_ZERO, S_CH, S_LOGEV, S_S, S_STARTED, S_T, apply_matrix, chain_kernels, copy_into,
-                              channel_likelihood, marginals, op_hazard, op_time, step, update)
+                              REJECT_ZERO, S_CH, S_LOGEV, S_S, S_STARTED, S_T, apply_matrix, apply_matrix4, chain_kernels,
+                              copy_into, channel_likelihood, marginals, op_hazard, op_time, step, sum8, update)
 from ._numba import jit
 
 
@@ -141,7 +141,9 @@ def apply_chain_t(mi, r, p, work, kmat):
     ncfg = mi[r + 4]
     codes = mi[r + 5]
     base = mi[r + 6] + 1
-    if ncfg == 1:
+    if k == 4 and (ncfg == 1 or mi[r + 9] == 1):
+        apply_matrix4(p, outer, inner, kmat, base, mi, codes if ncfg > 1 else -1, True)
+    elif ncfg == 1:
         apply_matrix(p, outer, k, inner, kmat[base:base + k, :k].T, work)
     elif mi[r + 9] == 1:
         for o in range(outer):
@@ -300,9 +302,7 @@ def _factor(ami, amf, astate, obs, soft, t, lik, beta):
 @jit
 def _rescale(beta):
     """``beta`` scaled to a largest entry of 1 (all ones if it has none above 0)."""
-    top = 0.0
-    for j in range(beta.shape[0]):
-        top = max(top, beta[j])
+    top = max8(beta)
     if not (top > 0.0 and top < np.inf):
         for j in range(beta.shape[0]):
             beta[j] = 1.0
@@ -381,18 +381,41 @@ def ahead_head(mi, state, ami, amf, astate, c, due, tau, obs, rows, soft, lo, ta
 
 
 @jit
-def weigh(mi, mf, state, beta, code, out, temp, work):
+def max8(v):
+    """The largest of ``v``'s entries and 0 (as ``max`` compares: a NaN is passed over), in eight chains
+    of comparisons."""
+    m = v.shape[0]
+    m8 = m - m % 8
+    t0 = t1 = t2 = t3 = t4 = t5 = t6 = t7 = 0.0
+    for i in range(0, m8, 8):
+        t0 = max(t0, v[i])
+        t1 = max(t1, v[i + 1])
+        t2 = max(t2, v[i + 2])
+        t3 = max(t3, v[i + 3])
+        t4 = max(t4, v[i + 4])
+        t5 = max(t5, v[i + 5])
+        t6 = max(t6, v[i + 6])
+        t7 = max(t7, v[i + 7])
+    for i in range(m8, m):
+        t0 = max(t0, v[i])
+    return max(max(max(t0, t1), max(t2, t3)), max(max(t4, t5), max(t6, t7)))
+
+
+@jit
+def weigh(mi, mf, state, beta, code, run, out, temp, work):
     """``out`` <- the marginals of the belief in ``state`` weighed by the ahead model's message ``beta``
-    (``code[j]``: the ahead model's state of the full state's entry j; ``temp``: a full state array)."""
+    (``code[j]``: the ahead model's state of the full state's entry j, consecutive over each ``run``
+    entries; ``temp``: a full state array)."""
     n = mi[I_N]
     b0 = mi[I_BELIEF]
     copy_into(temp[:b0], state[:b0])
     g = temp[b0:b0 + n]
-    z = 0.0
-    for j in range(n):
-        v = state[b0 + j] * beta[code[j]]
-        g[j] = v
-        z += v
+    p = state[b0:b0 + n]
+    for q in range(0, n, run):
+        b = beta[code[q]:code[q] + run]
+        for i in range(run):
+            g[q + i] = p[q + i] * b[i]
+    z = sum8(g)
     if not z > 0.0:  # a message that the belief cannot meet (flushed to zero): the filter's own belief
         for j in range(n):
             g[j] = state[b0 + j]
@@ -406,7 +429,7 @@ def weigh(mi, mf, state, beta, code, out, temp, work):
 
 @jit
 def run_ahead(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, work, kmat, scratch, out, logev, status,
-              want, ami, amf, astate, code, c, due, tau, q_obs, q_rows, lo, hi, store, temp, awork, akmat):
+              want, ami, amf, astate, code, run, c, due, tau, q_obs, q_rows, lo, hi, store, temp, awork, akmat):
     """The batch kernel (``run``), where after event e the readings lo[e]..hi[e]-1 of channel ``c``
     wait for later slices: its marginals are those given them too (:func:`ahead_tail`,
     :func:`ahead_head`, :func:`weigh`). The tail messages are kept while the last reading stays the
@@ -433,7 +456,7 @@ def run_ahead(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, wo
             ahead_tail(state, ami, amf, astate, due, tau, q_obs, q_rows, soft, a, b, store, awork, akmat)
             c_lo, c_hi = a, b
         ahead_head(mi, state, ami, amf, astate, c, due, tau, q_obs, q_rows, soft, a, store[a - c_lo], awork, akmat)
-        weigh(mi, mf, state, astate[ba:ba + ami[I_N]], code, out[e], temp, work)
+        weigh(mi, mf, state, astate[ba:ba + ami[I_N]], code, run, out[e], temp, work)
 
 
 @jit

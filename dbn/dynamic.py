@@ -391,7 +391,8 @@ class Ahead:
     given the state now, is a function of these variables alone: computed
     exactly on ``model``, the sub-network of them and the channel's node, with
     the filter's own kernels transposed (``dbn._smoother_kernels.ahead_tail`` and ``ahead_head``).
-    ``code[j]``: the sub-model's state index of the full state's entry ``j``.
+    ``code[j]``: the sub-model's state index of the full state's entry ``j``, consecutive over each
+    ``run`` entries.
     """
 
     def __init__(self, full: DynamicNetwork, channel: str):
@@ -411,6 +412,8 @@ class Ahead:
         grids = np.indices(full.shape).reshape(len(full.shape), full.size)
         self.code = np.ravel_multi_index(grids[[full.axis[v] for v in self.model.persistent]],
                                          self.model.shape).astype(np.int64)
+        # the code runs over consecutive sub-model entries between the axes that are not the sub-model's
+        self.run = int(np.gcd.reduce(np.append(np.flatnonzero(np.diff(self.code) != 1) + 1, full.size)))
         self.full_channel = full.compiled.channel_index[channel]
 
     def __repr__(self):
@@ -811,7 +814,7 @@ class ForwardFilter:
             store = np.empty((max(int(np.max(extra[5] - extra[4], initial=0)), 1), sub.model.size))
             S.run_ahead(self.compiled.mi, self.compiled.mf, self.state, *args[:4], args[5], args[4], self._work,
                         self._kmat, self._scratch, out, logev, status, wanted, sub.mi, sub.mf, astate, model.code,
-                        model.full_channel, *extra, store, temp, awork, akmat)
+                        model.run, model.full_channel, *extra, store, temp, awork, akmat)
         if want is not None:
             out[~wanted] = np.nan
         return out, logev, status
@@ -976,7 +979,8 @@ class ForwardFilter:
             return self.marginal_row()
         beta, (ahead, _, _, _, temp) = self._message(channel, due, tau, values, soft, soft_rows, key)
         out = np.empty(self.compiled.n_out)
-        S.weigh(self.compiled.mi, self.compiled.mf, self.state, beta, ahead.code, out, temp, self._work)
+        S.weigh(self.compiled.mi, self.compiled.mf, self.state, beta, ahead.code, ahead.run, out, temp,
+                self._work)
         return out
 
     def message_ahead(self, channel: str, due: np.ndarray, tau: np.ndarray, values: np.ndarray, soft: np.ndarray,
