@@ -29,10 +29,11 @@ HEADER = 17
 OP_W = 11
 OP_RELAX, OP_CHAIN = 0, 1
 # channel rows: k_obs, n_rows (of its table), code_off (its rows' code at each state entry),
-# tab_off, via (the transient it hangs on, or -1), f_off (outlier, decorrelation time,
-# decorrelation length), run (the factor that a reading multiplies into the belief is constant
-# over contiguous runs of this many entries: the last axes, on which it does not depend), and
-# run_code_off (the factor's code for each run)
+# tab_off (the table, then the logarithms of its entries under the outlier floor), via (the
+# transient it hangs on, or -1), f_off (outlier, decorrelation time, decorrelation length), run
+# (the factor that a reading multiplies into the belief is constant over contiguous runs of this
+# many entries: the last axes, on which it does not depend), and run_code_off (the factor's code
+# for each run)
 CH_W = 8
 # transient rows: k, n_cfg, code_off, c_off, lcur_off (into state), out_off,
 # then how its parents' marginal is found: from the block sums of the leading
@@ -548,6 +549,7 @@ def channel_likelihood(mi, mf, state, c, obs, soft, t, lik):
         for j in range(kobs):
             mean += soft[j]
         mean /= kobs
+    logs = tab + nrows * kobs
     for row in range(nrows):
         if obs >= 0:
             v = mf[tab + row * kobs + obs]
@@ -557,7 +559,10 @@ def channel_likelihood(mi, mf, state, c, obs, soft, t, lik):
                 v += mf[tab + row * kobs + j] * soft[j]
         v = (1.0 - eps) * v + eps * mean
         if alpha != 1.0:
-            v = v ** alpha
+            if obs >= 0 and v > 0.0 and alpha > 0.0:  # v ** alpha, from the stored logarithm
+                v = math.exp(alpha * mf[logs + row * kobs + obs])
+            else:
+                v = v ** alpha
         lik[row] = v
 
 

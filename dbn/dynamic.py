@@ -567,8 +567,10 @@ class Compiled:
             self.channel_index[ch.name] = i
             table, rows = model._obs_table(ch)
             via = model._via(ch)
-            row = [table.shape[1], table.shape[0], 0, put_f(table), -1,
-                   put_f([ch.outlier, ch.decorrelation, ch.decorrelation_length]), 0, 0]
+            row = [table.shape[1], table.shape[0], 0, put_f(table), -1, 0, 0, 0]
+            with np.errstate(divide="ignore"):  # the logarithms of a hard reading's likelihoods, for tempering
+                put_f(np.log((1.0 - ch.outlier) * table + ch.outlier / table.shape[1]))
+            row[5] = put_f([ch.outlier, ch.decorrelation, ch.decorrelation_length])
             if via is None:
                 row[2] = put_i(codes(rows))
                 on = rows
