@@ -29,7 +29,7 @@ class ObserverSettings:
     q_beta: float = param(0.001, "rad per 10 ms", "process noise of the side-slip angle", 1e-6, 1.0)
     q_omega: float = param(0.1, "rad/s per 10 ms", "process noise of the wheel speeds", 1e-6, 10.0)
     q_speed: float = param(0.01, "m/s per 10 ms", "process noise of the speed", 1e-6, 1.0)
-    q_torque: float = param(10.0, "N m per 10 ms", "how far a wheel torque moves in one step (1,000 N m/s)", 1e-3, 1e4)
+    q_torque: float = param(10.0, "N m per 10 ms", "random walk of each wheel torque (100 N m per second)", 1e-3, 1e4)
     r_omega: float = param(0.03, "rad/s", "noise of the wheel-speed signals", 1e-4, 10.0)
     r_yaw: float = param(0.002, "rad/s", "noise of the yaw-rate signal", 1e-5, 1.0)
     r_accel: float = param(0.3, "m/s^2", "noise of a_x and a_y: the sensors' 0.05 plus the model's remaining error "
@@ -84,16 +84,18 @@ class BusLimits:
     3,000 rad/s of wheel speed (ten times a road car's top speed on a 0.3 m
     radius; the simulator's unlimited wheelspin on ice passes 1,000 rad/s),
     3 rad/s of yaw rate (a full spin in two seconds), 30 m/s^2 (3 g) of
-    acceleration.
+    acceleration. A configuration's ``[bus]`` table sets them (a truck's wheel
+    torques, a sensor with another range).
     """
 
-    steering: float = 1.0      # rad, |value|
-    torque: float = 10000.0    # N m, |value|
-    omega: float = 3000.0      # rad/s, |value|
-    yaw_rate: float = 3.0      # rad/s, |value|
-    accel: float = 30.0        # m/s^2, |value| of a_x and a_y
+    steering: float = param(1.0, "rad", "a sample with a larger |steering angle at the wheels| is refused", 0.01, 10.0)
+    torque: float = param(10000.0, "N m", "... with a larger |wheel torque|", 1.0, 1e6)
+    omega: float = param(3000.0, "rad/s", "... with a larger |wheel speed|", 1.0, 1e5)
+    yaw_rate: float = param(3.0, "rad/s", "... with a larger |yaw rate|", 0.01, 100.0)
+    accel: float = param(30.0, "m/s^2", "... with a larger |a_x| or |a_y|", 1.0, 1000.0)
 
     def __post_init__(self):
+        check_fields(self, "bus")
         # the bound of each of a checked sample's 12 values
         object.__setattr__(self, "bounds", np.array([self.steering] + [self.torque] * 4 + [self.omega] * 4
                                                      + [self.yaw_rate] + [self.accel] * 2))

@@ -4,6 +4,8 @@ A TOML file (every table and key optional; a missing key keeps its default):
 
 * ``[vehicle]``: the fields of :class:`sensors.vehicle.VehicleParams` (SI units);
 * ``[observer]``: the fields of :class:`sensors.observer.ObserverSettings`;
+* ``[bus]``: the plausible range of each bus signal (:class:`sensors.observer.BusLimits`);
+  a sample beyond it is refused;
 * ``[camera]``: ``matrix`` and ``degraded_matrix``, the confusion matrices of
   the nominal and the degraded camera mode (rows: true class, columns:
   predicted class, in the order AD AW CD CW CbD CbW S), each given inline as 7
@@ -47,7 +49,7 @@ from dbn.paper import CAMERA_CLASSES, ILLUSTRATIVE_CAMERA, load_confusion_matrix
 from dbn.road import (_DOC as ROAD_DOC, CHANNEL_NODES, DEFAULT_DECORRELATION, DEFAULT_DECORRELATION_LENGTH,
                       DEFAULT_OUTLIER, DEFAULTS, MAY_BE_ZERO, REPLACEABLE_TABLES, degraded_camera_matrix)
 from sensors import AcousticSensor, AirTemperature, Camera, FrictionClass, Speed
-from sensors.settings import ObserverSettings
+from sensors.settings import BusLimits, ObserverSettings
 from sensors.vehicle import VehicleParams
 
 if TYPE_CHECKING:
@@ -63,7 +65,7 @@ MAX_FRAMES_AHEAD = 1024
 CONFIG_ROW_TOL = 1e-6
 #: The road model's switches and their defaults (``dbn.road_model``'s).
 SWITCHES = {"rcs_lag": True, "camera_mode": True, "tempering": True, "persistent_friction": False}
-SECTIONS = ("vehicle", "observer", "camera", "rcs", "air_temperature", "model", "tables", "filter")
+SECTIONS = ("vehicle", "observer", "bus", "camera", "rcs", "air_temperature", "model", "tables", "filter")
 
 
 class ConfigError(ValueError):
@@ -76,6 +78,7 @@ class Config:
 
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     observer: ObserverSettings = field(default_factory=ObserverSettings)
+    bus: BusLimits = field(default_factory=BusLimits)
     camera_matrix: np.ndarray = field(default_factory=lambda: load_confusion_matrix(ILLUSTRATIVE_CAMERA))
     degraded_matrix: np.ndarray = field(default_factory=degraded_camera_matrix)
     rcs_thresholds: tuple = (1500, 8000)
@@ -96,6 +99,7 @@ class Config:
         return {
             "vehicle": dataclasses.asdict(self.vehicle),
             "observer": dataclasses.asdict(self.observer),
+            "bus": dataclasses.asdict(self.bus),
             "camera": {"matrix": self.camera_matrix.tolist(), "degraded_matrix": self.degraded_matrix.tolist()},
             "rcs": {"thresholds": list(self.rcs_thresholds)},
             "air_temperature": {"noise": self.air_noise},
@@ -145,7 +149,7 @@ class Config:
         """A fresh friction observer of this car."""
         from sensors.observer import FrictionObserver
 
-        return FrictionObserver(self.vehicle, self.observer)
+        return FrictionObserver(self.vehicle, self.observer, limits=self.bus)
 
 
 _MODELS: dict = {}
@@ -211,6 +215,7 @@ def _from_tables(doc: dict, where: str, folder: Path | None) -> Config:
     try:
         kw["vehicle"] = _dataclass_section(VehicleParams, doc.get("vehicle", {}), "vehicle")
         kw["observer"] = _dataclass_section(ObserverSettings, doc.get("observer", {}), "observer")
+        kw["bus"] = _dataclass_section(BusLimits, doc.get("bus", {}), "bus")
         camera = _keys(doc.get("camera", {}), "camera", ("matrix", "degraded_matrix"))
         if "matrix" in camera:
             kw["camera_matrix"] = _matrix(camera["matrix"], "camera.matrix", folder)
@@ -413,6 +418,7 @@ def to_toml(config: Config | None = None, header: str | None = None) -> str:
     config = config or Config()
     d = config.as_dict()
     docs = {"vehicle": _field_docs(VehicleParams), "observer": _field_docs(ObserverSettings),
+            "bus": _field_docs(BusLimits),
             "camera": {"matrix": "confusion matrix of the nominal camera: rows true class, columns predicted class, "
                                  f"in the order {' '.join(CAMERA_CLASSES)}; each row holds probabilities summing "
                                  "to 1; or the path of a JSON or CSV matrix file, relative to this file",

@@ -50,6 +50,8 @@ def write(tmp_path, text: str):
     ("[vehicle]\nmass = -5\n", r"vehicle.mass = -5.0 must be a number within 100..100000 kg"),
     ("[observer]\nsubsteps = 2.5\n", r"observer.substeps = 2.5 must be an integer"),
     ("[observer]\nmax_dt = 0.005\n", r"observer.max_dt = 0.005 must be a number within 0.01..10 s"),
+    ("[bus]\ntorque = 0\n", r"bus.torque = 0.0 must be a number within 1..1e\+06 N m"),
+    ("[bus]\ngrade = 0.1\n", r"unknown key bus.grade; the keys of \[bus\] are steering, torque"),
     ("[rcs]\nthresholds = [8000, 1500]\n", r"rcs.thresholds = \[8000, 1500\] must be two integers"),
     ("[camera]\nmatrix = [[1, 0, 0, 0, 0, 0, 0]]\n", r"camera.matrix .* has shape \(1, 7\), needs \(7, 7\)"),
     ("[model]\nsegment_length = 0\n", r"model.segment_length = 0 must be within 0.001..1e\+09 m"),
@@ -111,6 +113,8 @@ camera = 0.05
 [filter]
 reorder_window = 1.5
 look_ahead = 4.0
+[bus]
+torque = 20000
 """)
     cfg = load_config(path)
     np.testing.assert_allclose(cfg.camera_matrix, matrix / matrix.sum(axis=1, keepdims=True), rtol=1e-12)
@@ -131,6 +135,9 @@ look_ahead = 4.0
     np.testing.assert_allclose(np.concatenate([a.R, a.W, a.mu]), np.concatenate([b.R, b.W, b.mu]), atol=1e-12)
     assert np.abs(a.mu - c.mu).max() > 0.01  # the replaced Table 5 and matrices matter
     f.update_bus(3.0, 0.0, [50.0] * 4, [30.0] * 4, 0.0, 0.1, 0.0)
+    f.update_bus(3.01, 0.0, [15000.0] * 4, [30.0] * 4, 0.0, 0.1, 0.0)  # a truck's torques: within its [bus]
+    with pytest.raises(ValueError, match=r"torques \[15000.0, .*\] must be finite and within \+-10000"):
+        default.update_bus(3.0, 0.0, [15000.0] * 4, [30.0] * 4, 0.0, 0.1, 0.0)
     assert f.observer.params.mass == 1800.0 and f.observer.params.cornering_stiffness == 21.9
     # the snapshot keeps the configuration
     assert RoadFilter.restore(f.snapshot()).config.digest() == cfg.digest()
