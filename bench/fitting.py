@@ -13,6 +13,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from dbn.road import fitted_rates
 from streams import replay_table
 from streams.config import Config, load_config
 from streams.evaluation import evaluate
@@ -22,9 +23,11 @@ from streams.scenarios import simulate_drive
 #: (scenario, seed) of the drives fitted on and of the held-out ones (no figure was tuned on them).
 TRAIN = (("test-track", 71), ("rain", 72), ("test-track", 73))
 HELD_OUT = (("test-track", 74), ("rain", 75))
-#: (label, with the reference, the rates fitted: None for the default ones, () for none).
+#: (label, with the reference, the rates fitted: None for the default ones (those of ``fitted_rates``
+#: with a reference, none without), () for none).
 FITS = (("fitted with a reference", True, None), ("fitted without a reference", False, None),
-        ("fitted with a reference, tables only", True, ()))
+        ("fitted with a reference, tables only", True, ()),
+        ("fitted without a reference, with the rates", False, fitted_rates()))
 #: The fits use both cores of the benchmark machine.
 JOBS = 2
 

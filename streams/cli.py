@@ -517,8 +517,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--prior-strength", type=float, default=50.0, metavar="N",
                    help="the prior's weight in readings per table row (default 50)")
     p.add_argument("--rates", metavar="NAME,...", help="the model parameters to fit, comma-separated, or 'none' "
-                                                       "(default: segment_length, precipitation_dwell, weather_tau, "
-                                                       "weather_length, rcs_tau and the camera mode's dwells)")
+                                                       "(default with --truth: segment_length, precipitation_dwell, "
+                                                       "weather_tau, weather_length, rcs_tau and the camera mode's "
+                                                       "dwells; without: none)")
     p.add_argument("--jobs", type=int, metavar="N", help="processes that share the drives (default: every core)")
     _engine_arguments(p)
     p.add_argument("--time-unit", choices=["s", "ms", "us", "ns"], help="the unit of integer times in column t")

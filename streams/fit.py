@@ -15,9 +15,11 @@ camera-mode node), the acoustic sensors' Table 6 (``[tables.S_RCS1]`` and
 Readings given as likelihood vectors (camera scores, the air temperature)
 carry no counts.
 
-The model's rates (by default :func:`dbn.road.fitted_rates`: the segment
-length, the precipitation dwell, the road weather's time constant and
-length, the acoustic latency, the camera mode's dwell times) and the outlier
+The model's rates (by default, with a reference, :func:`dbn.road.fitted_rates`:
+the segment length, the precipitation dwell, the road weather's time
+constant and length, the acoustic latency, the camera mode's dwell times;
+without one none, as the hidden state leaves them weakly determined and
+they drifted far enough from the truth to cost accuracy) and the outlier
 probability of each channel whose readings are all likelihood vectors are
 fitted in the same iterations by conditional maximisation of the
 log-likelihood plus a log-normal prior (:data:`dbn.road.RATE_PRIOR_FACTOR`):
@@ -276,12 +278,13 @@ def _log_likelihood(cfg: Config, supervised: bool, events: tuple) -> float:
     return log_likelihood(_model(cfg, supervised), *events)
 
 
-def _searched(cfg: Config, rates: Sequence[str] | None, steps: dict) -> list:
-    """The scalars that the fit maximises the likelihood over: the rates (default :func:`dbn.road.fitted_rates`),
+def _searched(cfg: Config, rates: Sequence[str] | None, steps: dict, supervised: bool) -> list:
+    """The scalars that the fit maximises the likelihood over: the rates (default :func:`dbn.road.fitted_rates`
+    with a reference, none without),
     and the outlier probability of every channel whose readings all come as likelihood vectors (a channel
     with state readings has its table fitted, and a floor under a fitted table is again a table: its
     probability is not identifiable apart from the table, so it stays)."""
-    names = fitted_rates(**cfg.switches) if rates is None else tuple(rates)
+    names = (fitted_rates(**cfg.switches) if supervised else ()) if rates is None else tuple(rates)
     rates_known = sorted(k for k in cfg.parameters if k not in MAY_BE_ZERO)
     unknown = [r for r in names if r not in rates_known]
     if unknown:
@@ -352,13 +355,14 @@ def fit_recorded(steps: dict, config: Config, supervised: bool, iterations: int 
     """EM on recorded drives: ``steps`` maps a drive to its events ``(times, odometer, channels, values,
     soft, soft_rows)`` as ``ForwardFilter.run`` takes them for the road model of ``config`` (with the label
     channels of ``dbn.fit.with_labels(model, ("R", "W"))`` when ``supervised``). ``rates``: the model
-    parameters to fit (default :func:`dbn.road.fitted_rates`; ``()`` for none). ``jobs``: processes that
+    parameters to fit (default: :func:`dbn.road.fitted_rates` when ``supervised``, else none; ``()`` for
+    none). ``jobs``: processes that
     share the drives; ``engine="ray"``: Ray tasks instead, on the cluster at ``address`` or a local one of
     ``jobs`` workers (the extra ``roadbn[ray]``). ``progress(iteration, log-likelihood)`` is called after
     each E-step. EM stops after ``iterations`` or once an iteration raises the log-posterior by less than
     ``tol`` of its size."""
     _check_settings(iterations, strength, jobs)
-    searched = _searched(config, rates, steps)
+    searched = _searched(config, rates, steps, supervised)
     start = current = config
     centre = _model(start, supervised)
     start_values = {k: _value(start, k) for k in searched}
