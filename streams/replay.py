@@ -717,10 +717,13 @@ def _runs(drives: list):
 class _BusRows:
     """The rows that one drive's bus samples add to its events, merged into them by time: a bus row
     goes before the first event later than it (by the running latest time of the events so far,
-    so that a late event does not pull bus rows after it)."""
+    so that a late event does not pull bus rows after it, and of the accepted samples so far, so
+    that a rejected sample's wild time does not push the samples after it to the drive's end)."""
 
     def __init__(self, times: np.ndarray, sensors: list, readings: list):
         self.t, self.sensors, self.readings = times, sensors, readings
+        rejected = np.array([isinstance(r, str) and r is not OBSERVER_RESET for r in readings], bool)
+        self.order_t = np.where(rejected, -math.inf, times)
         self.k = 0
         self.latest = -math.inf
 
@@ -732,7 +735,7 @@ class _BusRows:
         prefix = np.fmax.accumulate(np.concatenate([[self.latest], valid_t]))[1:]
         self.latest = float(prefix[-1]) if len(prefix) else self.latest
         # before the first event later than the row (bus rows keep their order: by their running latest time)
-        rest = np.fmax.accumulate(np.concatenate([[-math.inf], self.t[self.k:]]))[1:]
+        rest = np.fmax.accumulate(np.concatenate([[-math.inf], self.order_t[self.k:]]))[1:]
         pos = np.searchsorted(prefix, rest, side="right")
         n_bus = int(np.searchsorted(pos, len(times), side="left"))  # rows due within this batch
         return self._merged(times, sensors, readings, pos[:n_bus], f)

@@ -222,6 +222,32 @@ def test_an_event_with_a_bad_time_changes_no_other_row(drive, tmp_path, bad_time
         assert np.abs(a - b).max() < 0.05   # one camera frame fewer, nothing else
 
 
+@pytest.mark.parametrize("bad_time", [math.inf, 1e300])
+def test_a_bus_sample_with_a_bad_time_changes_no_other_row(drive, tmp_path, bad_time):
+    """A rejected sample's time does not place the samples after it: their estimates are those of the
+    table without it (none is pushed to the drive's end and rejected as too late)."""
+    log, bus = drive
+    pq.write_table(log, tmp_path / "log.parquet")
+    t = bus.column("t").to_numpy().copy()
+    t[500:505] = bad_time
+    i = bus.schema.get_field_index("t")
+    pq.write_table(bus.set_column(i, "t", pa.array(t)), tmp_path / "bad.parquet")
+    keep = np.ones(bus.num_rows, bool)
+    keep[500:505] = False
+    pq.write_table(bus.filter(pa.array(keep)), tmp_path / "without.parquet")
+    for name in ("bad", "without"):
+        replay(tmp_path / "log.parquet", tmp_path / f"est-{name}.parquet", bus=tmp_path / f"{name}.parquet",
+               progress=False)
+    bad, without = pq.read_table(tmp_path / "est-bad.parquet"), pq.read_table(tmp_path / "est-without.parquet")
+    rejected = bad.filter(pc.equal(bad.column("status"), "rejected"))
+    assert rejected.column("detail").to_pylist() == [
+        f"bus row {k}: time {bad_time:g} is not finite or beyond +-1e+10 s" for k in range(500, 505)]
+    rest = bad.filter(pc.not_equal(bad.column("status"), "rejected"))
+    assert rest.column("t").to_pylist() == without.column("t").to_pylist()
+    for c in PROBS:
+        np.testing.assert_array_equal(rest.column(c).to_numpy(), without.column(c).to_numpy())
+
+
 def test_a_log_without_drive_ids_needs_a_bus_table_of_one_drive(drive, tmp_path):
     log, bus = drive
     pq.write_table(log.drop_columns(["drive"]), tmp_path / "log.parquet")
