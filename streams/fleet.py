@@ -38,8 +38,9 @@ import pyarrow as pa
 import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
+from .bus import check_bus_schema
 from .files import OutputError, _alive, progress_bar
-from .replay import LogError, Replayer, drive_column, parquet_options
+from .replay import LogError, Replayer, _check_schema, drive_column, parquet_options
 
 log = logging.getLogger(__name__)
 FORMATS = {".parquet": "parquet", ".arrow": "ipc", ".feather": "ipc", ".ipc": "ipc"}
@@ -107,22 +108,26 @@ def _drive_column(table: pa.Table, where: str) -> pa.ChunkedArray:
     return drive_column(table.column("drive"), where)
 
 
-def pieces(inputs: Iterable[str | Path]) -> list[tuple[Piece, list]]:
+def pieces(inputs: Iterable[str | Path], check=None) -> list[tuple[Piece, list]]:
     """Every piece of the inputs with the drives it holds (in order of first appearance). A file without
     a drive column or a ``drive=`` folder is one drive named after the file; two such files of one name
-    are refused (their rows would be taken for one drive)."""
+    are refused (their rows would be taken for one drive). ``check(schema, path)`` checks each file's
+    columns before any is replayed."""
     out, named = [], {}
     for path in expand(inputs):
         fmt = FORMATS[path.suffix.lower()]
         try:
             if fmt == "parquet":
                 pf = pq.ParquetFile(path)
-                names = pf.schema_arrow.names
+                schema = pf.schema_arrow
                 groups = range(pf.num_row_groups)
             else:
                 whole = _read_ipc(path)
-                names = whole.column_names
+                schema = whole.schema
                 groups = [None]
+            names = schema.names
+            if check is not None:
+                check(schema, path)
             for g in groups:
                 if "drive" in names:
                     table = pf.read_row_group(g, columns=["drive"]) if g is not None else whole.select(["drive"])
@@ -197,12 +202,24 @@ def read_piece(piece: Piece) -> pa.Table:
     return table
 
 
-def _by_drive(tables: list) -> dict:
-    """The rows of ``tables`` (in order) by drive, each drive's rows in input order."""
-    tables = [t for t in tables if t.num_rows]
-    if not tables:
+def _by_drive(pieces: list) -> dict:
+    """The rows of ``pieces`` (in order) by drive, each drive's rows in input order; ``LogError`` names
+    two files whose columns cannot be joined."""
+    read = [(p, t) for p in pieces if (t := read_piece(p)).num_rows]
+    if not read:
         return {}
-    table = pa.concat_tables(tables, promote_options="permissive")
+    try:
+        table = pa.concat_tables([t for _, t in read], promote_options="permissive")
+    except (pa.ArrowInvalid, pa.ArrowTypeError) as err:
+        (first, one), *rest = read
+        for piece, other in rest:
+            for f in other.schema:
+                if f.name in one.schema.names and one.schema.field(f.name).type != f.type:
+                    raise LogError(f"{piece.path}: column '{f.name}' has type {f.type}, but {first.path} has "
+                                   f"{one.schema.field(f.name).type}; the files of one drive, or of drives that "
+                                   "share row groups, need the same column types") from None
+        raise LogError(f"{first.path}: its rows cannot be joined with those of the other files of its drives "
+                       f"({str(err).splitlines()[0]})") from None
     ids = table.column("drive").to_numpy(zero_copy_only=False)
     names, codes = np.unique(ids, return_inverse=True)
     order = np.argsort(codes, kind="stable")
@@ -291,8 +308,8 @@ def run_unit(unit: Unit, bus_pieces: list, out: str) -> list:
     """Replay a unit's drives and write each (in a worker: its Replayer from :func:`_init_worker`); returns
     (drive, rows, events) per drive."""
     replayer = _WORKER["replayer"]
-    events = _by_drive([read_piece(p) for p in unit.pieces])
-    buses = _by_drive([read_piece(p) for p in bus_pieces])
+    events = _by_drive(unit.pieces)
+    buses = _by_drive(bus_pieces)
     done = []
     for drive in unit.drives:
         if drive not in events:
@@ -368,7 +385,7 @@ def _replay_planned(inputs, out: Path, wanted: int, resume: bool, bus, progress:
     """:func:`replay_dataset` once the settings are checked (and the local workers, ``pool``, starting)."""
     from .files import OutputPathError
 
-    found = pieces(inputs)
+    found = pieces(inputs, lambda schema, path: _check_schema(schema, path, settings.get("time_unit")))
     for piece, _ in found:
         if Path(piece.path).is_relative_to(out):
             raise LogError(f"{piece.path}: is inside the output folder {out}; give an output folder outside the inputs")
@@ -430,7 +447,8 @@ def _replay_planned(inputs, out: Path, wanted: int, resume: bool, bus, progress:
 def _bus_pieces(bus, units: list) -> list:
     """The bus dataset's pieces with their drives; a bus table without drive ids serves a fleet of one
     drive (as in the replay of one file), and drives with bus samples but no events are named."""
-    found = pieces(bus if isinstance(bus, (list, tuple)) else [bus])
+    found = pieces(bus if isinstance(bus, (list, tuple)) else [bus],
+                   lambda schema, path: check_bus_schema(schema, path, LogError))
     drives = [d for u in units for d in u.drives]
     out = []
     for piece, ds_ in found:

@@ -127,6 +127,23 @@ def test_dataset_errors(fleet, tmp_path, capsys):
     assert "a folder without Parquet or Arrow files" in capsys.readouterr().err
 
 
+def test_a_file_with_bad_columns_stops_the_fleet_before_any_drive(tmp_path, capsys):
+    """Each file's columns are checked as the replay of that file alone checks them, and files of one
+    drive whose column types cannot be joined are named, with exit code 2 and no traceback."""
+    good = {"t": [0.0, 1.0], "sensor": ["speed", "speed"], "value": [1.0, 2.0]}
+    (tmp_path / "in").mkdir()
+    pq.write_table(pa.table({"drive": ["x", "x"], **good}), tmp_path / "in" / "a.parquet")
+    pq.write_table(pa.table({"drive": ["y", "y"], **good, "value": ["1", "2"]}), tmp_path / "in" / "b.parquet")
+    assert main(["replay", str(tmp_path / "in"), "-o", str(tmp_path / "est"), "--jobs", "1", "-q"]) == 2
+    assert capsys.readouterr().err.strip().endswith(
+        f"{tmp_path / 'in' / 'b.parquet'}: column 'value' has type string; it must be float64 (nullable)")
+    assert not (tmp_path / "est").exists()
+    stamps = pa.array([0, 1], pa.timestamp("s"))
+    pq.write_table(pa.table({"drive": ["x", "x"], **good, "t": stamps}), tmp_path / "in" / "b.parquet")
+    assert main(["replay", str(tmp_path / "in"), "-o", str(tmp_path / "est"), "--jobs", "1", "-q"]) == 2
+    assert "b.parquet: column 't' has type timestamp[ms], but " in capsys.readouterr().err  # (Parquet's unit)
+
+
 def test_a_local_ray_cluster_gives_the_same_rows_and_the_same_fit(tmp_path):
     """50 drives on a local Ray cluster of two workers, row for row those of one local process; on the
     same cluster, `roadbn fit`'s EM over six of them gives the fit of one local process."""
