@@ -419,10 +419,16 @@ class _Csv(_Source):
         super().__init__(path)
         import pyarrow.csv as pcsv
 
-        try:
-            self.table = pcsv.read_csv(path, parse_options=pcsv.ParseOptions(delimiter=imap.csv_delimiter))
+        try:  # an empty cell is no sample, in a column of text too
+            self.table = pcsv.read_csv(path, parse_options=pcsv.ParseOptions(delimiter=imap.csv_delimiter),
+                                       convert_options=pcsv.ConvertOptions(strings_can_be_null=True))
         except (pa.ArrowException, OSError) as err:
             raise ImportFileError(f"{path}: not a CSV file pyarrow can read ({str(err).splitlines()[0]})") from None
+        names = self.table.column_names
+        for j, name in enumerate(names):
+            if name in names[:j]:
+                raise ImportFileError(f"{path}: the header names column {name!r} twice (columns "
+                                      f"{names.index(name) + 1} and {j + 1}); give every column its own name")
         if imap.csv_time not in self.table.column_names:
             raise ImportFileError(f"{path}: no time column {imap.csv_time!r} (the map's [csv] time; the columns are "
                                   f"{', '.join(self.table.column_names[:12])})")
@@ -452,6 +458,13 @@ class _Csv(_Source):
             return None
         col = self.table.column(name).combine_chunks()
         has = ~col.is_null().to_numpy(zero_copy_only=False)  # an empty cell: no sample of this channel then
+        if pa.types.is_binary(col.type) or pa.types.is_large_binary(col.type):  # a cell that is not UTF-8
+            for row, cell in enumerate(col.to_pylist()):
+                try:
+                    (cell or b"").decode("utf-8")
+                except UnicodeDecodeError:
+                    raise ImportFileError(f"{self.path}: line {row + 2}: column {name!r} holds {cell!r}, which is "
+                                          "not UTF-8 text; save the file as UTF-8") from None
         if pa.types.is_string(col.type) or pa.types.is_large_string(col.type):
             return self.t[has], np.array(col.to_pylist(), dtype=object)[has]
         if pa.types.is_null(col.type):
@@ -653,7 +666,19 @@ def _camera(entry: Entry, sources, offsets, can, notes) -> tuple:
     if entry.channel is not None and entry.scores is None:  # with scores, the class channel only times the frames
         codes = {str(c) if isinstance(c, str) else float(c): i for i, c in enumerate(entry.classes)}
         text = raw.dtype == object or raw.dtype.kind in "SU"
-        value = np.array([codes.get(str(x).strip() if text else float(x), math.nan) for x in raw.tolist()])
+
+        def code(x) -> float:  # a label, or a number (also as text: one text cell makes a CSV column text)
+            if not text:
+                return codes.get(float(x), math.nan)
+            label = str(x).strip()
+            if label in codes:
+                return codes[label]
+            try:
+                return codes.get(float(label), math.nan)
+            except ValueError:
+                return math.nan
+
+        value = np.array([code(x) for x in raw.tolist()])
         unknown = np.isnan(value)
         if unknown.any():
             seen = sorted({str(x) for x in raw[unknown].tolist()})[:5]

@@ -437,6 +437,29 @@ def test_camera_codes_outside_the_map_are_counted_and_rejected(tmp_path, capsys)
     assert pq.read_table(tmp_path / "ev.parquet").column("value").to_pylist() == [3.0, None]
 
 
+def test_a_text_cell_in_a_csv_camera_column_spoils_no_other_sample(tmp_path, capsys):
+    """One label that is none of the classes makes pyarrow read the column as text: the numeric codes
+    still match, and an empty cell is still no sample."""
+    (tmp_path / "c.csv").write_text("t,Cls\n0.0,X\n0.1,1\n0.2,\n0.3,6\n")
+    assert run_import(tmp_path, '[sensors.camera]\nchannel = "Cls"\n', tmp_path / "c.csv") == 0
+    assert "1 samples with a value that is none of the map's classes (X)" in capsys.readouterr().out
+    events = pq.read_table(tmp_path / "ev.parquet")
+    assert events.column("t").to_pylist() == [0.0, 0.1, 0.3]
+    assert events.column("value").to_pylist() == [None, 1.0, 6.0]
+
+
+@pytest.mark.parametrize("content, message", [
+    (b"t,VehSpd,VehSpd\n0.0,50,51\n", "the header names column 'VehSpd' twice (columns 2 and 3)"),
+    (b"t,VehSpd\n0.0,50\n0.1,\xe9\n", "line 3: column 'VehSpd' holds b'\\xe9', which is not UTF-8 text"),
+])
+def test_csv_files_that_cannot_be_columns_are_one_line_errors(tmp_path, capsys, content, message):
+    (tmp_path / "d.csv").write_bytes(content)
+    assert run_import(tmp_path, '[sensors.speed]\nchannel = "VehSpd"\n', tmp_path / "d.csv") == 2
+    err = capsys.readouterr().err
+    assert err.startswith("roadbn import: error: ") and len(err.splitlines()) == 1 and message in err, err
+    assert not (tmp_path / "ev.parquet").exists()
+
+
 def test_acoustic_level_codes_become_levels_in_their_band(tmp_path):
     pcsv.write_csv(pa.table({"t": [0.0, 0.1, 0.2], "Wet": [2, 0, 1]}), tmp_path / "r.csv")
     imap = load_map({"sensors": {"rcs_left": {"channel": "Wet", "levels": [0, 1, 2]}}})
