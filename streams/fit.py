@@ -180,6 +180,7 @@ def _label_events(truth, path, steps: dict, model: dbn.DynamicNetwork, time_unit
         d_true = np.full(truth.num_rows, next(iter(steps)), dtype=object)
     index = model.compiled.channel_index
     out = {}
+    labelled = 0
     for drive, (t, s, c, v, soft, rows) in steps.items():
         mine = np.flatnonzero(d_true == drive)
         ok = t.size > 0
@@ -188,6 +189,7 @@ def _label_events(truth, path, steps: dict, model: dbn.DynamicNetwork, time_unit
         if not ok or not mine.size:
             out[drive] = (t, s, c, v, soft, rows)
             continue
+        labelled += 1
         mine = mine[np.argsort(t_true[mine], kind="stable")]
         tt = t_true[mine]
         ss = np.interp(tt, t, s)
@@ -202,6 +204,11 @@ def _label_events(truth, path, steps: dict, model: dbn.DynamicNetwork, time_unit
         t2, s2, c2, v2, r2 = (x[order] for x in cat)
         s2 = np.maximum.accumulate(s2)  # the odometer never goes back through a label
         out[drive] = (t2, s2, c2, v2, soft, r2)
+    if not labelled:  # a fit "with a reference" that no label enters would be the unsupervised one
+        ids = sorted({str(d) for d in d_true.tolist()})[:3]
+        raise LogError(f"{path}: no reference row falls within a drive of the logs (the reference's drives: "
+                       f"{', '.join(ids)}; the logs': {', '.join(list(steps)[:3])}); give the reference the logs' "
+                       "drive ids and times")
     return out
 
 

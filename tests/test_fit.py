@@ -352,3 +352,24 @@ def test_roadbn_fit_learns_another_camera_from_labelled_drives(tmp_path, capsys)
     assert fitted[0] > true[0] - 0.005 and fitted[1] > true[1] - 0.005, acc
     # the fitted file is a configuration like any other
     assert main(["config", "--check", str(tmp_path / "fitted.toml")]) == 0
+
+
+def test_a_reference_that_matches_no_drive_is_refused(tmp_path, capsys):
+    """Labels that fall in no drive would make a fit "with a reference" the unsupervised one."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    from streams.cli import main
+    from streams.scenarios import simulate_drive
+
+    sim = simulate_drive("rain", seed=64, observer_events=True)
+    pq.write_table(sim.log.filter(pc.less(sim.log.column("t"), 10.0)), tmp_path / "log.parquet")
+    truth = sim.truth.filter(pc.less(sim.truth.column("t"), 10.0))
+    for name, table in (("other-drive", truth.set_column(0, "drive", pa.array(["x"] * truth.num_rows))),
+                        ("later", truth.set_column(1, "t", pc.add(truth.column("t"), 100.0)))):
+        pq.write_table(table, tmp_path / f"{name}.parquet")
+        assert main(["fit", str(tmp_path / "log.parquet"), "--truth", str(tmp_path / f"{name}.parquet"),
+                     "-o", str(tmp_path / "fitted.toml"), "--jobs", "1", "-q"]) == 2
+        assert "no reference row falls within a drive of the logs" in capsys.readouterr().err
+        assert not (tmp_path / "fitted.toml").exists()
