@@ -4,7 +4,7 @@ A bus table (Parquet or Arrow IPC) has one row per bus sample:
 
 | column | type | meaning |
 |---|---|---|
-| drive | string, optional | which drive of the event log the sample belongs to |
+| drive | string or integer, optional | which drive of the event log the sample belongs to |
 | t | float64 seconds, timestamp, or integers with a time unit | sample time |
 | steering | float | steering angle at the front wheels [rad], positive to the left |
 | steering_wheel | float | instead of ``steering``: the steering-wheel angle [rad], divided by ``vehicle.steering_ratio`` |

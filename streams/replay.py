@@ -256,8 +256,8 @@ def _check_schema(schema: pa.Schema, path: Path, time_unit: str | None):
                                     or pa.types.is_null(sc.value_type))):
         raise LogError(f"{path}: column 'scores' has type {sc}; it must be list<float> (nullable)")
     d = kind("drive")
-    if d is not None and not _is_string(d):
-        raise LogError(f"{path}: column 'drive' has type {d}; it must be string")
+    if d is not None and not (_is_string(d) or pa.types.is_integer(d)):
+        raise LogError(f"{path}: column 'drive' has type {d}; it must be string or integer")
 
 
 def _seconds(col: pa.Array, time_unit: str | None) -> np.ndarray:
@@ -292,10 +292,19 @@ def drive_column(col: pa.ChunkedArray | pa.Array, where: str | Path,
     kind = col.type.value_type if pa.types.is_dictionary(col.type) else col.type
     if not (pa.types.is_string(kind) or pa.types.is_large_string(kind) or pa.types.is_integer(kind)):
         raise error(f"{where}: column 'drive' has type {col.type}; it must be string or integer")
-    if col.null_count:
-        bad = int(np.flatnonzero(col.is_null().to_numpy(zero_copy_only=False))[0])
+    ids = col.cast(pa.string())
+    bad = _empty_id(ids)
+    if bad is not None:
         raise error(f"{where}: row {bad}: column 'drive' is empty; give every row a drive id")
-    return col.cast(pa.string())
+    return ids
+
+
+def _empty_id(ids: pa.ChunkedArray | pa.Array) -> int | None:
+    """The first row of string ids that is null or the empty string, or None."""
+    empty = pc.or_kleene(pc.is_null(ids), pc.equal(ids, ""))
+    if not pc.any(empty).as_py():
+        return None
+    return int(np.flatnonzero(empty.to_numpy(zero_copy_only=False))[0])
 
 
 def _drive_ids(path: Path, batch: pa.RecordBatch, row: int, as_list: bool = True) -> list | pa.Array:
@@ -303,11 +312,11 @@ def _drive_ids(path: Path, batch: pa.RecordBatch, row: int, as_list: bool = True
     col = _column(batch, "drive")
     if col is None:
         return [""] * batch.num_rows
-    if col.null_count:
-        bad = row + int(np.flatnonzero(col.is_null().to_numpy(zero_copy_only=False))[0])
-        raise LogError(f"{path}: row {bad}: column 'drive' is empty; give every row a drive id "
-                       "(or leave the column out for a log of one drive)")
     ids = col.cast(pa.string())
+    bad = _empty_id(ids)
+    if bad is not None:
+        raise LogError(f"{path}: row {row + bad}: column 'drive' is empty; give every row a drive id "
+                       "(or leave the column out for a log of one drive)")
     return ids.to_pylist() if as_list else ids
 
 
@@ -782,8 +791,10 @@ def read_bus(path: str | Path | pa.Table | _Table, config: Config, time_unit: st
         raise LogError(f"{path}: bus column 't' holds integers ({t_kind}); say their unit with --time-unit")
     if not (pa.types.is_floating(t_kind) or pa.types.is_integer(t_kind) or pa.types.is_timestamp(t_kind)):
         raise LogError(f"{path}: bus column 't' has type {t_kind}; it must be float64 seconds or a timestamp")
-    if "drive" in schema.names and not _is_string(schema.field("drive").type):
-        raise LogError(f"{path}: bus column 'drive' has type {schema.field('drive').type}; it must be string")
+    if "drive" in schema.names and not (_is_string(schema.field("drive").type)
+                                        or pa.types.is_integer(schema.field("drive").type)):
+        raise LogError(f"{path}: bus column 'drive' has type {schema.field('drive').type}; it must be string or "
+                       "integer")
     batches = [b for _, b in _batches(path, raw)]
     table = pa.Table.from_batches(batches, schema=schema)
     drives = np.array(_drive_ids(path, table.combine_chunks().to_batches()[0], 0) if table.num_rows

@@ -247,6 +247,11 @@ def test_file_errors(tmp_path, capsys):
     assert pq.read_table(out).column("t").to_pylist() == [1.7e9] * 4
     nulls = write(tmp_path / "nulldrive.parquet", drive=["a", None, "a", "a"], **GOOD)
     assert "row 1: column 'drive' is empty" in one_line_error(["replay", str(nulls), "-o", str(out)], capsys)
+    blank = write(tmp_path / "blankdrive.parquet", drive=["a", "a", "", "a"], **GOOD)
+    assert "row 2: column 'drive' is empty" in one_line_error(["replay", str(blank), "-o", str(out)], capsys)
+    numbered = write(tmp_path / "intdrive.parquet", drive=[7, 7, 7, 7], **GOOD)  # as a fleet takes them
+    assert main(["replay", str(numbered), "-o", str(out), "-q"]) == 0
+    assert pq.read_table(out).column("drive").to_pylist() == ["7"] * 4
     # a damaged data page of the second row group
     damaged = tmp_path / "damaged.parquet"
     pq.write_table(pa.table({"t": np.arange(4000.0), "sensor": ["speed"] * 4000, "value": np.ones(4000)}),
