@@ -54,7 +54,11 @@ def _finite(sensor: str, value, what: str = "reading") -> float:
         return value
     if isinstance(value, bool) or not isinstance(value, (Real, np.floating, np.integer)):
         raise ValueError(f"{sensor}: the {what} {value!r} is not a number")
-    x = float(value)
+    try:
+        x = float(value)
+    except OverflowError:  # an integer beyond every float
+        raise ValueError(f"{sensor}: the {what} (an integer of {len(str(abs(value)))} digits) is not finite as a "
+                         "number") from None
     if not math.isfinite(x):
         raise ValueError(f"{sensor}: the {what} {value!r} is not finite")
     return x

@@ -106,11 +106,15 @@ class BusLimits:
         or ``ValueError`` naming the signal that is missing, not a number, or out of range."""
         if all(type(v) in _NUMBERS for v in (steering, yaw_rate, ax, ay)) and _four(torques) and _four(omegas):
             out = np.empty(12)
-            out[0], out[9], out[10], out[11] = steering, yaw_rate, ax, ay
-            out[1:5] = torques
-            out[5:9] = omegas
-            if bool(np.all(np.abs(out) <= self.bounds)):
-                return out   # the common case; anything else gets the checks below, which name the fault
+            try:
+                out[0], out[9], out[10], out[11] = steering, yaw_rate, ax, ay
+                out[1:5] = torques
+                out[5:9] = omegas
+            except OverflowError:  # an integer beyond every float: named below
+                pass
+            else:
+                if bool(np.all(np.abs(out) <= self.bounds)):
+                    return out   # the common case; anything else gets the checks below, which name the fault
         out = np.empty(12)
         for i, (name, value, limit, count) in enumerate((
                 ("steering", steering, self.steering, 1), ("torques", torques, self.torque, 4),
@@ -118,11 +122,12 @@ class BusLimits:
                 ("ax", ax, self.accel, 1), ("ay", ay, self.accel, 1))):
             lo = (0, 1, 5, 9, 10, 11)[i]
             try:
-                vec = np.asarray(value, dtype=np.float64)
+                raw = np.asarray(value)
             except (TypeError, ValueError):
                 raise ValueError(f"bus sample: {name} {value!r} is not a number") from None
-            if isinstance(value, (bool, np.bool_)) or vec.dtype == object:
+            if raw.dtype.kind not in "fiu":  # text, a bool, None, a ragged list
                 raise ValueError(f"bus sample: {name} {value!r} is not a number")
+            vec = raw.astype(np.float64)
             if vec.shape != ((count,) if count > 1 else ()):
                 raise ValueError(f"bus sample: {name} needs {'one number' if count == 1 else f'{count} numbers (fl, fr, rl, rr)'}, "
                                  f"got {value!r}")

@@ -77,6 +77,8 @@ HOLD = 1.0
 ECE_BINS = 10
 CONFIDENT = 0.9
 #: The figures in the order of the CSV columns; ``None`` where a figure cannot be computed.
+#: Seconds after a drive's last estimate beyond which its truth samples get a note (their estimate is stale).
+STALE = 10.0
 FIGURES = ("samples", "unscored", "pavement_samples",
            "acc_R", "acc_W", "hellinger_R", "hellinger_W",
            "wasserstein_mu", "coverage_mu90", "width_mu90",
@@ -401,6 +403,9 @@ def evaluate(estimates: str | Path | pa.Table, truth: str | Path | pa.Table, tim
               else None)
     d_true, d_est = _drives(ref, truth_path), _drives(est, est_path)
     post_all, missing = _estimate_posteriors(est)
+    if not post_all:
+        raise EvaluationError(f"{est_path}: no posterior columns (p_R_*, p_W_*, p_mu_*): not an estimate table; "
+                              "give the output of roadbn replay")
     belief = np.ones(est.num_rows, bool)
     for key in ("R", "W", "mu"):
         if key in post_all:
@@ -429,6 +434,10 @@ def evaluate(estimates: str | Path | pa.Table, truth: str | Path | pa.Table, tim
         if not ok.all():
             notes.append(f"drive {drive!r}: {int((~ok).sum()):,} truth samples before the first estimate are "
                          "not scored")
+        late = int(np.count_nonzero(t_true[rows] > t_est[er[-1]] + STALE)) if len(er) else 0
+        if late:
+            notes.append(f"drive {drive!r}: {late:,} truth samples more than {STALE:g} s after the last estimate "
+                         "are scored against it")
         pick = er[k[ok]]
         since = None
         if fo_all is not None:

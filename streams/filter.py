@@ -103,7 +103,10 @@ def number(name: str, value: object, lo: float, hi: float) -> float:
     """``value`` as a float in [lo, hi], or ``ValueError`` naming ``name`` and the range."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (Real, np.integer, np.floating)):
         raise ValueError(f"{name} {value!r} is not a number")
-    x = float(value)
+    try:
+        x = float(value)
+    except OverflowError:  # an integer beyond every float
+        raise ValueError(f"{name} (an integer of {len(str(abs(value)))} digits) is outside {lo:g}..{hi:g}") from None
     if not math.isfinite(x):
         raise ValueError(f"{name} {value!r} is not finite")
     if not lo <= x <= hi:
@@ -1108,6 +1111,10 @@ class RoadFilter:
         readers = snapshot["readers"]
         if set(readers) != set(f.readers):
             raise ValueError(f"RoadFilter snapshot: readers must name {sorted(f.readers)}")
+        for name, reader in readers.items():
+            if type(reader) is not type(f.readers[name]):
+                raise ValueError(f"RoadFilter snapshot: readers[{name!r}] is a {type(reader).__name__}, not a "
+                                 f"{type(f.readers[name]).__name__}")
         f.readers = dict(readers)
         try:
             f._filter = dbn.ForwardFilter(f.model, snapshot["state"])
@@ -1129,6 +1136,12 @@ class RoadFilter:
             history.append((entry[0], state, entry[2].copy()))
         f._history = deque(history)
         f.status = snapshot["status"].copy()
+        if snapshot["observer"] is not None:
+            from sensors.observer import FrictionObserver  # loaded already: the snapshot holds one
+
+            if not isinstance(snapshot["observer"], FrictionObserver):
+                raise ValueError(f"RoadFilter snapshot: observer is a {type(snapshot['observer']).__name__}, "
+                                 "not a FrictionObserver or None")
         f.observer = copy.deepcopy(snapshot["observer"])
         f._bus_t = float(snapshot["bus_t"])
         return f

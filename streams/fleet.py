@@ -231,6 +231,23 @@ def drive_folder(out: Path, drive: str) -> Path:
     return out / f"drive={urllib.parse.quote(drive, safe='')}"
 
 
+def _check_names(out: Path, drives: list) -> None:
+    """``LogError`` naming a drive whose folder (and its temporary name) the file system cannot hold."""
+    at = out
+    while not at.exists() and at != at.parent:
+        at = at.parent
+    try:
+        limit = os.pathconf(at, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        limit = 255
+    for d in drives:
+        size = len(f".{drive_folder(out, d).name}.{os.getpid()}.tmp".encode())
+        if size > limit:
+            raise LogError(f"drive {d[:40]!r}{'...' if len(d) > 40 else ''}: its folder's name, percent-encoded, "
+                           f"would be {size} bytes, more than the {limit} a file name may have here; give it a "
+                           "shorter drive id")
+
+
 def done_drives(out: Path) -> set:
     """The drives whose folder is complete in ``out``."""
     if not out.is_dir():
@@ -390,6 +407,7 @@ def _replay_planned(inputs, out: Path, wanted: int, resume: bool, bus, progress:
         if Path(piece.path).is_relative_to(out):
             raise LogError(f"{piece.path}: is inside the output folder {out}; give an output folder outside the inputs")
     units = plan(found)
+    _check_names(out, [d for u in units for d in u.drives])
     bus_found = _bus_pieces(bus, units) if bus is not None else []
     try:
         out.mkdir(parents=True, exist_ok=True)

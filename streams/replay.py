@@ -300,11 +300,11 @@ def drive_column(col: pa.ChunkedArray | pa.Array, where: str | Path,
 
 
 def _empty_id(ids: pa.ChunkedArray | pa.Array) -> int | None:
-    """The first row of string ids that is null or the empty string, or None."""
-    empty = pc.or_kleene(pc.is_null(ids), pc.equal(ids, ""))
-    if not pc.any(empty).as_py():
+    """The first row of ids that is null, or None (the empty string is the id of a log without ids, as
+    the estimate table writes it)."""
+    if not ids.null_count:
         return None
-    return int(np.flatnonzero(empty.to_numpy(zero_copy_only=False))[0])
+    return int(np.flatnonzero(ids.is_null().to_numpy(zero_copy_only=False))[0])
 
 
 def _drive_ids(path: Path, batch: pa.RecordBatch, row: int, as_list: bool = True) -> list | pa.Array:

@@ -136,6 +136,16 @@ def test_missing_truth_and_estimate_columns(small):
     json.loads(ev.to_json())  # None as null, never NaN
 
 
+def test_an_event_log_is_not_an_estimate_table_and_stale_estimates_get_a_note(small):
+    est, truth = small
+    events = est.select(["drive", "t", "sensor"])
+    with pytest.raises(EvaluationError, match="no posterior columns .*: not an estimate table"):
+        evaluate(events, truth)
+    later = truth.set_column(1, "t", pa.array([-1.0, 0.5, 1.0, 1.7, 30.0]))
+    assert "drive 'd': 1 truth samples more than 10 s after the last estimate are scored against it" \
+        in evaluate(est, later).notes
+
+
 def test_truth_without_drive_scores_a_single_drive(small):
     est, truth = small
     assert evaluate(est, truth.drop_columns(["drive"])).pooled == evaluate(est, truth).pooled

@@ -1,6 +1,7 @@
 """Fleet replay: datasets in (files, folders, hive partitions, globs), a dataset partitioned by drive out,
 drives in several processes, resume after a kill; every drive's rows those of replay_table on it alone."""
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -128,8 +129,9 @@ def test_dataset_errors(fleet, tmp_path, capsys):
 
 
 def test_a_file_with_bad_columns_stops_the_fleet_before_any_drive(tmp_path, capsys):
-    """Each file's columns are checked as the replay of that file alone checks them, and files of one
-    drive whose column types cannot be joined are named, with exit code 2 and no traceback."""
+    """Each file's columns are checked as the replay of that file alone checks them, files of one drive
+    whose column types cannot be joined are named, and so is a drive id too long for a folder's name:
+    exit code 2 and no traceback, before any drive is replayed."""
     good = {"t": [0.0, 1.0], "sensor": ["speed", "speed"], "value": [1.0, 2.0]}
     (tmp_path / "in").mkdir()
     pq.write_table(pa.table({"drive": ["x", "x"], **good}), tmp_path / "in" / "a.parquet")
@@ -142,6 +144,12 @@ def test_a_file_with_bad_columns_stops_the_fleet_before_any_drive(tmp_path, caps
     pq.write_table(pa.table({"drive": ["x", "x"], **good, "t": stamps}), tmp_path / "in" / "b.parquet")
     assert main(["replay", str(tmp_path / "in"), "-o", str(tmp_path / "est"), "--jobs", "1", "-q"]) == 2
     assert "b.parquet: column 't' has type timestamp[ms], but " in capsys.readouterr().err  # (Parquet's unit)
+    (tmp_path / "in" / "b.parquet").unlink()
+    pq.write_table(pa.table({"drive": ["é" * 60] * 2, **good}), tmp_path / "in" / "b.parquet")
+    assert main(["replay", str(tmp_path / "in"), "-o", str(tmp_path / "est"), "--jobs", "1", "-q"]) == 2
+    assert re.search(r"its folder's name, percent-encoded, would be 3\d\d bytes, more than the 255",
+                     capsys.readouterr().err)   # 60 x 6 bytes and the temporary name's
+    assert not list((tmp_path / "est").glob("*drive=*"))
 
 
 def test_a_local_ray_cluster_gives_the_same_rows_and_the_same_fit(tmp_path):

@@ -119,6 +119,12 @@ def test_late_event_after_a_batch_ending_in_a_refused_reading():
     (lambda f: f.update_bus(1.0, 0.0, 0.0, [60.0] * 4, 0.0, 0.0, 0.0), "torques needs 4 numbers"),
     (lambda f: f.update_bus(1.0, 0.0, [0.0] * 4, [60.0] * 4, 0.0, 1e300, 0.0), "ax 1e\\+300"),
     (lambda f: f.update_bus(1.0, 0.0, [0.0] * 5, [60.0] * 3, 0.0, 0.0, 0.0), "torques needs 4"),
+    (lambda f: f.update(10 ** 400, "speed", 1.0), "event time \\(an integer of 401 digits\\) is outside"),
+    (lambda f: f.update(1.0, "speed", 10 ** 400), "speed: the speed \\(an integer of 401 digits\\)"),
+    (lambda f: f.update(1.0, "rcs_left", -10 ** 400), "an integer of 401 digits"),
+    (lambda f: f.update_bus(1.0, 10 ** 400, [0.0] * 4, [60.0] * 4, 0.0, 0.0, 0.0), "steering 1000.* is not a num"),
+    (lambda f: f.update_bus(1.0, 0.0, [0.0] * 4, [60.0] * 4, "0", 0.0, 0.0), "yaw_rate '0' is not a number"),
+    (lambda f: f.update_bus(1.0, 0.0, ["1"] * 4, [60.0] * 4, 0.0, 0.0, 0.0), "torques \\['1', .* is not a num"),
 ])
 def test_bad_calls_raise_value_error_and_change_nothing(call, message):
     f = RoadFilter()
@@ -159,6 +165,10 @@ def test_restore_refuses_broken_snapshots():
         RoadFilter.restore(dict(snap, state=[0.0]))
     with pytest.raises(ValueError, match="not a RoadFilter snapshot"):
         RoadFilter.restore({"version": 1})
+    with pytest.raises(ValueError, match="readers\\['camera'\\] is a int, not a Camera"):
+        RoadFilter.restore(dict(snap, readers=dict(snap["readers"], camera=5)))
+    with pytest.raises(ValueError, match="observer is a int, not a FrictionObserver or None"):
+        RoadFilter.restore(dict(snap, observer=5))
     g = RoadFilter.restore(pickle.loads(pickle.dumps(snap)))
     np.testing.assert_array_equal(g._filter.state, f._filter.state)
 
@@ -247,8 +257,6 @@ def test_file_errors(tmp_path, capsys):
     assert pq.read_table(out).column("t").to_pylist() == [1.7e9] * 4
     nulls = write(tmp_path / "nulldrive.parquet", drive=["a", None, "a", "a"], **GOOD)
     assert "row 1: column 'drive' is empty" in one_line_error(["replay", str(nulls), "-o", str(out)], capsys)
-    blank = write(tmp_path / "blankdrive.parquet", drive=["a", "a", "", "a"], **GOOD)
-    assert "row 2: column 'drive' is empty" in one_line_error(["replay", str(blank), "-o", str(out)], capsys)
     numbered = write(tmp_path / "intdrive.parquet", drive=[7, 7, 7, 7], **GOOD)  # as a fleet takes them
     assert main(["replay", str(numbered), "-o", str(out), "-q"]) == 0
     assert pq.read_table(out).column("drive").to_pylist() == ["7"] * 4
