@@ -444,7 +444,10 @@ def build_parser() -> argparse.ArgumentParser:
                                                        "friction-observer events (replay runs the observer)")
     p.add_argument("--recording", metavar="FOLDER", help="also write the drive as a data logger would have recorded "
                                                         "it: an MDF4 file of CAN frames, its DBC and the import map")
-    p.add_argument("--config", metavar="CAR.toml", help="simulate this car and its sensors (see roadbn config)")
+    p.add_argument("--config", metavar="CAR.toml", help="simulate this car and its sensors (see roadbn config); "
+                                                        "the test-track scenario adds its camera faults (wet "
+                                                        "concrete read as snow, wet cobblestone now and then as "
+                                                        "dry) on top of the configured matrices")
     p.add_argument("--list", action="store_true", help="name and describe the scenarios")
     p.set_defaults(func=cmd_simulate)
 
