@@ -57,7 +57,7 @@ def _finite(sensor: str, value, what: str = "reading") -> float:
     try:
         x = float(value)
     except OverflowError:  # an integer beyond every float
-        raise ValueError(f"{sensor}: the {what} (an integer of {len(str(abs(value)))} digits) is not finite as a "
+        raise ValueError(f"{sensor}: the {what} (an integer of {value.bit_length()} bits) is not finite as a "
                          "number") from None
     if not math.isfinite(x):
         raise ValueError(f"{sensor}: the {what} {value!r} is not finite")

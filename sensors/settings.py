@@ -73,6 +73,15 @@ def _four(values) -> bool:
     return isinstance(values, (list, tuple)) and len(values) == 4 and all(type(v) in _NUMBERS for v in values)
 
 
+def _shown(value) -> str:
+    """``value`` for a message: its repr, cut short."""
+    try:
+        text = repr(value)
+    except ValueError:  # an integer of more digits than Python prints
+        return "(an integer too long to print)"
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 @dataclass(frozen=True)
 class BusLimits:
     """The plausible range of each bus signal; a sample outside it is a fault and is refused.
@@ -124,13 +133,13 @@ class BusLimits:
             try:
                 raw = np.asarray(value)
             except (TypeError, ValueError):
-                raise ValueError(f"bus sample: {name} {value!r} is not a number") from None
-            if raw.dtype.kind not in "fiu":  # text, a bool, None, a ragged list
-                raise ValueError(f"bus sample: {name} {value!r} is not a number")
+                raise ValueError(f"bus sample: {name} {_shown(value)} is not a number") from None
+            if raw.dtype.kind not in "fiu":  # text, a bool, None, a ragged list, an integer beyond a float
+                raise ValueError(f"bus sample: {name} {_shown(value)} is not a number a float can hold")
             vec = raw.astype(np.float64)
             if vec.shape != ((count,) if count > 1 else ()):
                 raise ValueError(f"bus sample: {name} needs {'one number' if count == 1 else f'{count} numbers (fl, fr, rl, rr)'}, "
-                                 f"got {value!r}")
+                                 f"got {_shown(value)}")
             if not np.all(np.isfinite(vec)) or np.any(np.abs(vec) > limit):
                 raise ValueError(f"bus sample: {name} {vec.tolist()} must be finite and within +-{limit:g}")
             out[lo:lo + count] = vec.ravel()

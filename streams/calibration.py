@@ -50,7 +50,7 @@ def calibrate(buses: dict[str, DriveBus], config: str | Path | Mapping[str, obje
     weights = total = 0.0
     samples = drives = 0
     for bus in buses.values():
-        observer = FrictionObserver(cfg.vehicle, cfg.observer, calibrate=mu)
+        observer = FrictionObserver(cfg.vehicle, cfg.observer, limits=cfg.bus, calibrate=mu)
         _, _, readings = observe(bus, observer, MAX_TIME)
         if observer.started is None:   # no usable sample, or it ended in a fresh start
             continue

@@ -501,12 +501,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("fit", parents=[common],
-                       help="fit the sensor tables and the rates to your drives, with or without a reference",
+                       help="fit the sensor tables (and with a reference the rates) to your drives",
                        description="Fit the camera's confusion matrices, the acoustic sensors' Table 6, the "
-                                   "friction observer's Table 5 and the model's rates to logged drives by "
-                                   "expectation-maximisation on the dynamic network (the smoother's expected "
-                                   "counts; the starting tables as a Dirichlet prior, the starting rates as a "
-                                   "log-normal one), supervised when a reference gives R and W. Writes a "
+                                   "friction observer's Table 5 and, with a reference, the model's rates to logged "
+                                   "drives by expectation-maximisation on the dynamic network (the smoother's "
+                                   "expected counts; the starting tables as a Dirichlet prior, the starting rates as "
+                                   "a log-normal one), supervised when a reference gives R and W. Writes a "
                                    "configuration that replay --config reads, and a report beside it.")
     p.add_argument("logs", nargs="+", metavar="LOG", help="event logs (.parquet or Arrow IPC), one or more drives each")
     p.add_argument("-o", "--out", required=True, metavar="FITTED.toml", help="the configuration to write")

@@ -76,9 +76,9 @@ HOLD = 1.0
 #: Bins of the expected calibration error, and the probability above which a wrong arg-max is confident.
 ECE_BINS = 10
 CONFIDENT = 0.9
-#: The figures in the order of the CSV columns; ``None`` where a figure cannot be computed.
 #: Seconds after a drive's last estimate beyond which its truth samples get a note (their estimate is stale).
 STALE = 10.0
+#: The figures in the order of the CSV columns; ``None`` where a figure cannot be computed.
 FIGURES = ("samples", "unscored", "pavement_samples",
            "acc_R", "acc_W", "hellinger_R", "hellinger_W",
            "wasserstein_mu", "coverage_mu90", "width_mu90",

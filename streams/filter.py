@@ -106,7 +106,7 @@ def number(name: str, value: object, lo: float, hi: float) -> float:
     try:
         x = float(value)
     except OverflowError:  # an integer beyond every float
-        raise ValueError(f"{name} (an integer of {len(str(abs(value)))} digits) is outside {lo:g}..{hi:g}") from None
+        raise ValueError(f"{name} (an integer of {value.bit_length()} bits) is outside {lo:g}..{hi:g}") from None
     if not math.isfinite(x):
         raise ValueError(f"{name} {value!r} is not finite")
     if not lo <= x <= hi:
@@ -1082,7 +1082,7 @@ class RoadFilter:
     def snapshot(self) -> dict:
         """Everything needed to resume exactly: a dict of plain values and arrays (picklable)."""
         return {
-            "version": 4, "reorder_window": self.reorder_window, "look_ahead": self.look_ahead,
+            "version": 5, "reorder_window": self.reorder_window, "look_ahead": self.look_ahead,
             "config": self.config, "model": self.model, "readers": self.readers, "state": self._filter.state.copy(),
             "dynamic": self._dyn.copy(),
             "history": [(e, s.copy(), d.copy()) for e, s, d in self._history],
@@ -1097,8 +1097,8 @@ class RoadFilter:
         A snapshot with a missing or mistyped entry, or whose belief is not
         finite, non-negative and normalised, raises ``ValueError``.
         """
-        if not isinstance(snapshot, dict) or snapshot.get("version") != 4:
-            raise ValueError("not a RoadFilter snapshot of this roadbn (version 4)")
+        if not isinstance(snapshot, dict) or snapshot.get("version") != 5:
+            raise ValueError("not a RoadFilter snapshot of this roadbn (version 5)")
         missing = sorted(set(_SNAPSHOT_TYPES) - set(snapshot))
         if missing:
             raise ValueError(f"RoadFilter snapshot: missing {', '.join(missing)}")
@@ -1112,7 +1112,7 @@ class RoadFilter:
         if set(readers) != set(f.readers):
             raise ValueError(f"RoadFilter snapshot: readers must name {sorted(f.readers)}")
         for name, reader in readers.items():
-            if type(reader) is not type(f.readers[name]):
+            if not isinstance(reader, type(f.readers[name])):
                 raise ValueError(f"RoadFilter snapshot: readers[{name!r}] is a {type(reader).__name__}, not a "
                                  f"{type(f.readers[name]).__name__}")
         f.readers = dict(readers)

@@ -97,8 +97,9 @@ class FitResult:
 
 
 NOT_FITTED = (
-    "the rates that drives of minutes hardly inform unless --rates names them (the air-temperature class's "
-    "dwell, the pavement temperature's time constant), the outlier probabilities of channels whose tables are "
+    "without a reference, every rate unless --rates names it (the hidden state leaves them weakly determined); "
+    "with one, the rates that drives of minutes hardly inform unless --rates names them (the air-temperature "
+    "class's dwell, the pavement temperature's time constant), the outlier probabilities of channels whose tables are "
     "fitted (a floor under a fitted table is again a table: not identifiable apart from it), the "
     "decorrelation times and lengths (they scale the readings' weight, not a probability of the data)")
 IDENTIFIABILITY = (
@@ -189,7 +190,6 @@ def _label_events(truth, path, steps: dict, model: dbn.DynamicNetwork, time_unit
         if not ok or not mine.size:
             out[drive] = (t, s, c, v, soft, rows)
             continue
-        labelled += 1
         mine = mine[np.argsort(t_true[mine], kind="stable")]
         tt = t_true[mine]
         ss = np.interp(tt, t, s)
@@ -199,6 +199,7 @@ def _label_events(truth, path, steps: dict, model: dbn.DynamicNetwork, time_unit
             have = have[_thinned(tt[have], idx[mine][have])]
             parts.append((tt[have], ss[have], np.full(have.size, index[f"label_{var}"]), idx[mine][have],
                           np.full(have.size, -1)))
+            labelled += have.size
         cat = [np.concatenate(x) for x in zip(*parts)]
         order = np.argsort(cat[0], kind="stable")  # a label after the steps of its instant
         t2, s2, c2, v2, r2 = (x[order] for x in cat)
@@ -206,9 +207,9 @@ def _label_events(truth, path, steps: dict, model: dbn.DynamicNetwork, time_unit
         out[drive] = (t2, s2, c2, v2, soft, r2)
     if not labelled:  # a fit "with a reference" that no label enters would be the unsupervised one
         ids = sorted({str(d) for d in d_true.tolist()})[:3]
-        raise LogError(f"{path}: no reference row falls within a drive of the logs (the reference's drives: "
-                       f"{', '.join(ids)}; the logs': {', '.join(list(steps)[:3])}); give the reference the logs' "
-                       "drive ids and times")
+        raise LogError(f"{path}: no label (R or W) of the reference falls within a drive of the logs (the "
+                       f"reference's drives: {', '.join(ids)}; the logs': {', '.join(list(steps)[:3])}); give the "
+                       "reference the logs' drive ids and times")
     return out
 
 
@@ -331,8 +332,9 @@ def fit(logs: Sequence[str | Path], buses: Sequence[str | Path | None] | None = 
         strength: float = PRIOR_STRENGTH, time_unit: str | None = None, bus_time_unit: str | None = None,
         tol: float = FIT_TOL, progress=None, rates: Sequence[str] | None = None, jobs: int = 1,
         engine: str = "local", address: str | None = None) -> FitResult:
-    """Fit the sensor tables and the rates of ``config`` (the start; default the defaults) to the drives of
-    ``logs`` (with their bus tables ``buses``, one per log or None), supervised when ``truths`` are given.
+    """Fit the sensor tables of ``config`` (the start; default the defaults), and with a reference its rates,
+    to the drives of ``logs`` (with their bus tables ``buses``, one per log or None), supervised when
+    ``truths`` are given.
     The rest as for :func:`fit_recorded`. Raises :class:`LogError`."""
     _check_settings(iterations, strength, jobs)  # before the drives' replay, not after it
     buses = list(buses) if buses else [None] * len(logs)

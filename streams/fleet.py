@@ -231,6 +231,10 @@ def drive_folder(out: Path, drive: str) -> Path:
     return out / f"drive={urllib.parse.quote(drive, safe='')}"
 
 
+#: The most digits of a process id (Linux's largest pid_max, 4,194,304).
+PID_DIGITS = 7
+
+
 def _check_names(out: Path, drives: list) -> None:
     """``LogError`` naming a drive whose folder (and its temporary name) the file system cannot hold."""
     at = out
@@ -241,7 +245,7 @@ def _check_names(out: Path, drives: list) -> None:
     except (OSError, ValueError):
         limit = 255
     for d in drives:
-        size = len(f".{drive_folder(out, d).name}.{os.getpid()}.tmp".encode())
+        size = len(f".{drive_folder(out, d).name}.old.{PID_DIGITS * '9'}.tmp".encode())  # write_drive's longest
         if size > limit:
             raise LogError(f"drive {d[:40]!r}{'...' if len(d) > 40 else ''}: its folder's name, percent-encoded, "
                            f"would be {size} bytes, more than the {limit} a file name may have here; give it a "

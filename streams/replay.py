@@ -256,6 +256,8 @@ def _check_schema(schema: pa.Schema, path: Path, time_unit: str | None):
                                     or pa.types.is_null(sc.value_type))):
         raise LogError(f"{path}: column 'scores' has type {sc}; it must be list<float> (nullable)")
     d = kind("drive")
+    if d is not None and pa.types.is_dictionary(d):
+        d = d.value_type
     if d is not None and not (_is_string(d) or pa.types.is_integer(d)):
         raise LogError(f"{path}: column 'drive' has type {d}; it must be string or integer")
 

@@ -10,6 +10,7 @@ import pytest
 from streams import RoadFilter
 from streams.bus import SIGNALS, WHEELS
 from streams.cli import main
+from streams.config import load_config
 from streams.replay import LogError, replay, split_status
 from streams.scenarios import simulate_drive
 
@@ -199,6 +200,22 @@ def test_calibrate_refuses_a_bad_bus_table(drive, tmp_path, capsys):
     pq.write_table(bus, tmp_path / "good.parquet")
     assert main(["calibrate", "--bus", str(tmp_path / "good.parquet"), "-o", str(out), "--mu", "3"]) == 2
     assert "--mu 3 must be within" in capsys.readouterr().err
+
+
+def test_calibrate_checks_the_bus_with_the_configured_limits(drive):
+    """A vehicle whose wheel torques pass the default limit of 10,000 N m: its [bus] table lets calibrate
+    use the samples, as replay does."""
+    from streams.calibration import calibrate
+    from streams.replay import read_bus
+
+    _, bus = drive
+    cols = {name: bus.column(name) for name in bus.column_names}
+    for w in WHEELS:  # a heavy truck: the same drive with 30 times the torques, up to 17,700 N m
+        cols[f"torque_{w}"] = pc.multiply(bus.column(f"torque_{w}"), 30.0)
+    truck = pa.table(cols)
+    big = {"bus": {"torque": 20000.0}}
+    used, default = calibrate(read_bus(truck, load_config(big)), big), calibrate(read_bus(truck, None))
+    assert used.samples == truck.num_rows and default.samples < 0.9 * truck.num_rows
 
 
 @pytest.mark.parametrize("bad_time", [math.inf, 1e11])

@@ -163,3 +163,7 @@ def test_the_documented_default_file_is_the_printed_one():
 
     page = (Path(__file__).parent.parent / "docs" / "configuration.md").read_text()
     assert "```toml\n" + default_toml() + "```" in page, "regenerate docs/configuration.md from roadbn config"
+    readme = (Path(__file__).parent.parent / "README.md").read_text()
+    start = page.index("| table | what it sets |")
+    tables = page[start:page.index("\n\n", start)]
+    assert tables in readme, "the README's table of configuration tables is the one of docs/configuration.md"

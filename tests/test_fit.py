@@ -355,7 +355,8 @@ def test_roadbn_fit_learns_another_camera_from_labelled_drives(tmp_path, capsys)
 
 
 def test_a_reference_that_matches_no_drive_is_refused(tmp_path, capsys):
-    """Labels that fall in no drive would make a fit "with a reference" the unsupervised one."""
+    """Labels that fall in no drive (or are all null) would make a fit "with a reference" the unsupervised
+    one."""
     import pyarrow as pa
     import pyarrow.compute as pc
     import pyarrow.parquet as pq
@@ -366,10 +367,13 @@ def test_a_reference_that_matches_no_drive_is_refused(tmp_path, capsys):
     sim = simulate_drive("rain", seed=64, observer_events=True)
     pq.write_table(sim.log.filter(pc.less(sim.log.column("t"), 10.0)), tmp_path / "log.parquet")
     truth = sim.truth.filter(pc.less(sim.truth.column("t"), 10.0))
+    nulls = pa.nulls(truth.num_rows, pa.string())
     for name, table in (("other-drive", truth.set_column(0, "drive", pa.array(["x"] * truth.num_rows))),
-                        ("later", truth.set_column(1, "t", pc.add(truth.column("t"), 100.0)))):
+                        ("later", truth.set_column(1, "t", pc.add(truth.column("t"), 100.0))),
+                        ("nulls", truth.set_column(truth.schema.get_field_index("R"), "R", nulls)
+                         .set_column(truth.schema.get_field_index("W"), "W", nulls))):
         pq.write_table(table, tmp_path / f"{name}.parquet")
         assert main(["fit", str(tmp_path / "log.parquet"), "--truth", str(tmp_path / f"{name}.parquet"),
                      "-o", str(tmp_path / "fitted.toml"), "--jobs", "1", "-q"]) == 2
-        assert "no reference row falls within a drive of the logs" in capsys.readouterr().err
+        assert "no label (R or W) of the reference falls within a drive of the logs" in capsys.readouterr().err
         assert not (tmp_path / "fitted.toml").exists()

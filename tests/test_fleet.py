@@ -129,9 +129,9 @@ def test_dataset_errors(fleet, tmp_path, capsys):
 
 
 def test_a_file_with_bad_columns_stops_the_fleet_before_any_drive(tmp_path, capsys):
-    """Each file's columns are checked as the replay of that file alone checks them, files of one drive
-    whose column types cannot be joined are named, and so is a drive id too long for a folder's name:
-    exit code 2 and no traceback, before any drive is replayed."""
+    """Each file's columns are checked as the replay of that file alone checks them, and a drive id too
+    long for a folder's name is named, before any drive is replayed; files of one drive whose column
+    types cannot be joined are named when their drive is read. Exit code 2 and no traceback."""
     good = {"t": [0.0, 1.0], "sensor": ["speed", "speed"], "value": [1.0, 2.0]}
     (tmp_path / "in").mkdir()
     pq.write_table(pa.table({"drive": ["x", "x"], **good}), tmp_path / "in" / "a.parquet")

@@ -119,12 +119,13 @@ def test_late_event_after_a_batch_ending_in_a_refused_reading():
     (lambda f: f.update_bus(1.0, 0.0, 0.0, [60.0] * 4, 0.0, 0.0, 0.0), "torques needs 4 numbers"),
     (lambda f: f.update_bus(1.0, 0.0, [0.0] * 4, [60.0] * 4, 0.0, 1e300, 0.0), "ax 1e\\+300"),
     (lambda f: f.update_bus(1.0, 0.0, [0.0] * 5, [60.0] * 3, 0.0, 0.0, 0.0), "torques needs 4"),
-    (lambda f: f.update(10 ** 400, "speed", 1.0), "event time \\(an integer of 401 digits\\) is outside"),
-    (lambda f: f.update(1.0, "speed", 10 ** 400), "speed: the speed \\(an integer of 401 digits\\)"),
-    (lambda f: f.update(1.0, "rcs_left", -10 ** 400), "an integer of 401 digits"),
-    (lambda f: f.update_bus(1.0, 10 ** 400, [0.0] * 4, [60.0] * 4, 0.0, 0.0, 0.0), "steering 1000.* is not a num"),
+    (lambda f: f.update(10 ** 400, "speed", 1.0), "event time \\(an integer of 1329 bits\\) is outside"),
+    (lambda f: f.update(1.0, "speed", 10 ** 400), "speed: the speed \\(an integer of 1329 bits\\)"),
+    (lambda f: f.update(1.0, "rcs_left", -10 ** 5000), "an integer of 16610 bits"),
+    (lambda f: f.update_bus(1.0, 10 ** 400, [0.0] * 4, [60.0] * 4, 0.0, 0.0, 0.0),
+     "steering 1000.*\\.\\.\\. is not a number a float can hold"),
     (lambda f: f.update_bus(1.0, 0.0, [0.0] * 4, [60.0] * 4, "0", 0.0, 0.0), "yaw_rate '0' is not a number"),
-    (lambda f: f.update_bus(1.0, 0.0, ["1"] * 4, [60.0] * 4, 0.0, 0.0, 0.0), "torques \\['1', .* is not a num"),
+    (lambda f: f.update_bus(1.0, 0.0, ["1"] * 4, [60.0] * 4, 0.0, 0.0, 0.0), "torques \\['1', .* is not a number"),
 ])
 def test_bad_calls_raise_value_error_and_change_nothing(call, message):
     f = RoadFilter()
