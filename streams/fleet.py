@@ -371,6 +371,9 @@ def replay_dataset(inputs: Sequence[str | Path], out: str | Path, jobs: int | No
         raise LogError("--address is the Ray cluster's: give it with --engine ray")
     if jobs is not None and jobs < 1:
         raise LogError(f"--jobs must be at least 1, got {jobs}")
+    for item in map(str, inputs):  # before the output's checks: an input that names nothing is the error
+        if glob.has_magic(item) and not glob.glob(item, recursive=True):
+            raise LogError(f"{item}: no file matches")
     out = Path(out).resolve()
     if out.exists() and not out.is_dir():
         raise LogError(f"{out}: is a file; several inputs or a folder of them replay into a folder")

@@ -119,8 +119,9 @@ def test_dataset_errors(fleet, tmp_path, capsys):
     root, logs, _ = fleet
     assert main(["replay", str(logs), "-o", str(tmp_path / "est.parquet"), "-q"]) == 2
     assert "replay into a folder" in capsys.readouterr().err
-    assert main(["replay", str(tmp_path / "nothing*.parquet"), "-o", str(tmp_path / "est"), "-q"]) == 2
-    assert "no file matches" in capsys.readouterr().err
+    for out in ("est", "est.parquet"):   # named whatever the output
+        assert main(["replay", str(tmp_path / "nothing*.parquet"), "-o", str(tmp_path / out), "-q"]) == 2
+        assert "nothing*.parquet: no file matches" in capsys.readouterr().err
     assert main(["replay", str(logs / "r1.parquet"), "-o", str(tmp_path / "one.parquet"), "--jobs", "2"]) == 2
     assert "--jobs, --resume, --engine and --address are for a dataset folder" in capsys.readouterr().err
     os.makedirs(tmp_path / "empty")
