@@ -9,6 +9,7 @@ user's own matrix can be loaded with :func:`load_confusion_matrix`.
 from __future__ import annotations
 
 import csv
+import io
 import itertools
 import json
 from pathlib import Path
@@ -48,20 +49,25 @@ def load_confusion_matrix(path: str | Path, units: str | None = None) -> np.ndar
     Class names, where given, must be in S_C order (AD, AW, CD, CW, CbD, CbW, S).
     """
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"confusion matrix file {path} is a folder; give a JSON or CSV file")
     if not path.is_file():
         raise ValueError(f"confusion matrix file {path} does not exist")
     classes = None
+    try:
+        text = path.read_text(encoding="utf-8-sig")  # a spreadsheet's export may start with a byte-order mark
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a text file (JSON or CSV, UTF-8)") from None
     if path.suffix.lower() == ".json":
         try:
-            doc = json.loads(path.read_text())
+            doc = json.loads(text)
             matrix = doc["matrix"]
         except (json.JSONDecodeError, KeyError, TypeError) as err:
             raise ValueError(f"{path}: not a confusion-matrix JSON file with a 'matrix' entry ({err})") from None
         classes = doc.get("classes")
         units = units or doc.get("units", "probability")
     else:
-        with path.open(newline="") as fh:
-            rows = [r for r in csv.reader(fh) if any(c.strip() for c in r)]
+        rows = [r for r in csv.reader(io.StringIO(text, newline="")) if any(c.strip() for c in r)]
         if rows and not any(_is_number(c) for c in rows[0]):
             classes, rows = [c.strip() for c in rows[0] if c.strip()], rows[1:]
         if rows and all(r and not _is_number(r[0]) for r in rows):
@@ -92,7 +98,7 @@ def camera_matrix(matrix: ArrayLike, units: str = "probability",
         if np.any(sums <= 0):
             raise ValueError(f"{name}: row {CAMERA_CLASSES[int(np.argmin(sums))]} has no counts")
         arr = arr / sums[:, None]
-    elif units in UNITS:
+    elif isinstance(units, str) and units in UNITS:
         arr = from_percent(arr) if units == "percent" else arr / UNITS[units]
     else:
         raise ValueError(f"{name}: units must be 'probability', 'percent' or 'counts', got {units!r}")

@@ -60,6 +60,17 @@ def write_csv_atomic(path: Path, header: Iterable[str], rows: Iterable[Iterable[
         writer.writerows(rows)
 
 
+def _seed(text: str) -> int:
+    """A ``--seed``: a whole number that numpy's generators take."""
+    try:
+        seed = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if not 0 <= seed < 2 ** 63:
+        raise argparse.ArgumentTypeError(f"{seed} must be within 0..2^63-1")
+    return seed
+
+
 def _check_output(path: str | None, suffix: str) -> Path | None:
     return None if path is None else check_output(path, (suffix,))
 
@@ -257,6 +268,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     out = _check_output(args.out, ".parquet")
     truth = _check_output(args.truth, ".parquet")
     bus = _check_output(args.bus, ".parquet")
+    named = [(flag, p) for flag, p in (("-o", out), ("--truth", truth), ("--bus", bus)) if p is not None]
+    for i, (flag, p) in enumerate(named):
+        for other_flag, other in named[:i]:
+            if p.resolve() == other.resolve():
+                raise UsageError(f"{flag} {p}: is also {other_flag}; give each output its own file")
     recording = Path(args.recording) if args.recording else None
     if recording is not None and recording.exists() and not recording.is_dir():
         raise UsageError(f"--recording {recording}: is a file; give a folder")
@@ -439,7 +455,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", metavar="NAME", help="test-track, winter, rain or dropouts (see --list)")
     p.add_argument("-o", "--out", metavar="LOG.parquet", help="the event log to write")
     p.add_argument("--truth", metavar="TRUTH.parquet", help="also write the truth table")
-    p.add_argument("--seed", type=int, default=0, help="the random seed (default 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="the random seed, 0..2^63-1 (default 0)")
     p.add_argument("--bus", metavar="BUS.parquet", help="also write the bus table; the event log then holds no "
                                                        "friction-observer events (replay runs the observer)")
     p.add_argument("--recording", metavar="FOLDER", help="also write the drive as a data logger would have recorded "
@@ -458,7 +474,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "the paper's Table 7 for all four, and write the tables and a picture of "
                                    "the drive.")
     p.add_argument("--out", default="roadbn-demo", help="the folder to write into (default roadbn-demo)")
-    p.add_argument("--seed", type=int, default=0, help="the random seed (default 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="the random seed, 0..2^63-1 (default 0)")
     p.add_argument("--no-plot", action="store_true", help="skip the picture (no matplotlib needed)")
     p.add_argument("--scenario", default="test-track", help="another scenario (see roadbn simulate --list)")
     p.add_argument("--config", metavar="CAR.toml", help="simulate and replay this car and its sensors")

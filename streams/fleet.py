@@ -349,10 +349,10 @@ def _settings_of(out: Path, schema: pa.Schema) -> None:
             want = schema.remove(schema.get_field_index("drive"))
             meta = have.metadata or {}
             if not have.equals(want) or any(meta.get(k) != schema.metadata[k]
-                                            for k in (b"roadbn.config", b"roadbn.smooth")):
-                raise LogError(f"{out}: its drives were computed with another configuration, other columns or "
-                               f"other smoothing ({folder.name}); resume with the same settings, or replay into another "
-                               "folder")
+                                            for k in (b"roadbn.config", b"roadbn.smooth", b"roadbn.rows")):
+                raise LogError(f"{out}: its drives were computed with another configuration, other columns, "
+                               f"other smoothing or other rows (--every, --max-gap) ({folder.name}); resume with the "
+                               "same settings, or replay into another folder")
             return
 
 
@@ -485,6 +485,9 @@ def _bus_pieces(bus, units: list) -> list:
             ds_ = [drives[0]]
         out.append((piece, ds_))
     orphans = sorted({d for _, ds_ in out for d in ds_} - set(drives))
+    if orphans and not {d for _, ds_ in out for d in ds_} & set(drives):
+        raise LogError(f"{bus}: none of the bus dataset's drives ({', '.join(orphans[:3])}) is a drive of the "
+                       "events; give the bus rows the events' drive ids")
     if orphans:
         log.warning("bus samples of %d drive(s) without events are not replayed: %s", len(orphans),
                     ", ".join(orphans[:5]))

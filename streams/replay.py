@@ -25,6 +25,7 @@ The output appears whole or not at all (:mod:`streams.files`).
 """
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable, Collection, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
@@ -39,6 +40,8 @@ import pyarrow.parquet as pq
 from .bus import OBSERVER_RESET, SILENT
 from .files import OutputError, check_output, commit, progress_bar, raise_if_interrupted, temp_beside
 from .filter import SENSORS, RoadFilter, mu_intervals, mu_means
+
+_log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
     from .baseline import CameraOnly, StaticBaseline
@@ -841,9 +844,9 @@ def _check_args(every, max_gap, time_unit, bus_time_unit, smooth=None) -> None:
                        f"got {max_gap:g} / {every:g}")
 
 
-def _settings(config, float32: bool, columns, smooth=None):
+def _settings(config, float32: bool, columns, smooth=None, every=None, max_gap=MAX_GAP):
     """The resolved configuration and the output schema (with roadbn's version, the configuration's
-    digest and the smoothing in its metadata)."""
+    digest, the smoothing and the rows (one per event, or a grid) in its metadata)."""
     from . import __version__
     from .config import ConfigError, load_config
 
@@ -854,7 +857,8 @@ def _settings(config, float32: bool, columns, smooth=None):
     keep = None if columns is None else parse_columns(columns)
     schema = estimate_schema(float32, keep).with_metadata({
         "roadbn.version": __version__, "roadbn.schema": SCHEMA_VERSION, "roadbn.config": cfg.digest(),
-        "roadbn.smooth": "none" if smooth is None else "drive" if smooth == "drive" else f"lag {smooth:g} s"})
+        "roadbn.smooth": "none" if smooth is None else "drive" if smooth == "drive" else f"lag {smooth:g} s",
+        "roadbn.rows": "events" if every is None else f"every {every:g} s, max gap {max_gap:g} s"})
     return cfg, schema
 
 
@@ -891,6 +895,7 @@ def _estimates(log, bus, cfg, schema, make_filter, every, max_gap, time_unit, bu
 
     drive = rows = None
     done = 0
+    observed = 0   # drives of the log that the bus table has samples of
 
     def finish():
         if rows is not None:
@@ -906,6 +911,7 @@ def _estimates(log, bus, cfg, schema, make_filter, every, max_gap, time_unit, bu
                 if started is not None:
                     started(d, drive.f)
                 rows = bus_rows(d)
+                observed += rows is not None
             t, s = times[lo:hi], sensors[lo:hi]
             readings = drive.parse(t, s, values[lo:hi], None if scores is None else scores[lo:hi])
             # a drive's rows are together: one that another follows in the batch has ended
@@ -917,12 +923,12 @@ def _estimates(log, bus, cfg, schema, make_filter, every, max_gap, time_unit, bu
             shown(done)
     if drive is not None:
         yield from finish()
-    for d in list(buses):  # drives with bus samples only
-        drive = _DriveReplay(d, make_filter(), every, max_gap, schema, smooth)
-        if started is not None:
-            started(d, drive.f)
-        rows = bus_rows(d)
-        yield from finish()
+    if buses:  # drives with bus samples only: as in a fleet, not replayed
+        if not observed and drive is not None:
+            raise LogError(f"{bus}: none of the bus table's drives ({', '.join(sorted(buses)[:3])}) is a drive of "
+                           f"the log {log}; give the bus rows the log's drive ids")
+        _log.warning("bus samples of %d drive(s) without events are not replayed: %s", len(buses),
+                     ", ".join(sorted(buses)[:5]))
 
 
 def replay_table(events: pa.Table, config: str | Path | Mapping[str, object] | Config | None = None,
@@ -948,7 +954,7 @@ class Replayer:
                  time_unit: str | None = None, bus_time_unit: str | None = None, float32: bool = False,
                  columns=None, smooth: str | float | None = None):
         _check_args(every, max_gap, time_unit, bus_time_unit, smooth)
-        self.config, self.schema = _settings(config, float32, columns, smooth)  # once, not per table
+        self.config, self.schema = _settings(config, float32, columns, smooth, every, max_gap)  # once
         self.every, self.max_gap, self.time_unit, self.bus_time_unit = every, max_gap, time_unit, bus_time_unit
         self.smooth = smooth
 
@@ -987,7 +993,7 @@ def replay(log: str | Path, out: str | Path, every: float | None = None,
     """
     log = Path(log)
     _check_args(every, max_gap, time_unit, bus_time_unit, smooth)
-    cfg, schema = _settings(config, float32, columns, smooth)
+    cfg, schema = _settings(config, float32, columns, smooth, every, max_gap)
     inputs = [log] + ([Path(bus)] if bus is not None else [])
     out = check_output(out, OUTPUT_SUFFIXES, inputs=inputs)
     writer = _Writer(out, schema)  # the output's folder is known to take a file before any input is read

@@ -129,6 +129,21 @@ def test_many_drives_one_observer_each(drive, tmp_path):
     assert together.equals(apart)
 
 
+def test_bus_drives_without_events_are_named_not_replayed(drive, tmp_path, caplog):
+    log, bus = drive
+    pq.write_table(log, tmp_path / "log.parquet")
+    i = bus.schema.get_field_index("drive")
+    other = bus.set_column(i, "drive", pa.array(["elsewhere"] * bus.num_rows))
+    pq.write_table(other, tmp_path / "other.parquet")
+    with pytest.raises(LogError, match="none of the bus table's drives \\(elsewhere\\) is a drive of the log"):
+        replay(tmp_path / "log.parquet", tmp_path / "est.parquet", bus=tmp_path / "other.parquet", progress=False)
+    assert not (tmp_path / "est.parquet").exists()
+    pq.write_table(pa.concat_tables([bus, other]), tmp_path / "both.parquet")
+    replay(tmp_path / "log.parquet", tmp_path / "est.parquet", bus=tmp_path / "both.parquet", progress=False)
+    assert pq.read_table(tmp_path / "est.parquet").column("drive").unique().to_pylist() == ["track"]
+    assert "bus samples of 1 drive(s) without events are not replayed: elsewhere" in caplog.text
+
+
 def test_bad_bus_samples_become_rejected_rows_and_the_observer_goes_on(drive, tmp_path):
     log, bus = drive
     cols = {name: bus.column(name).to_numpy().copy() for name in bus.column_names if name != "drive"}

@@ -257,8 +257,9 @@ def test_drive_folders_named_files_and_overlaps(fleet, tmp_path, capsys):
     with pytest.raises(LogError, match="the output folder is inside the input folder"):
         replay_dataset([tmp_path / "c"], tmp_path / "c" / "x", jobs=1, progress=False)
     # resuming with other settings is refused
-    for other in ({"float32": True}, {"smooth": "drive"}):
-        with pytest.raises(LogError, match="computed with another configuration, other columns or other smoothing"):
+    for other in ({"float32": True}, {"smooth": "drive"}, {"every": 1.0}):
+        with pytest.raises(LogError, match="computed with another configuration, other columns, other smoothing or "
+                                           "other rows"):
             replay_dataset([logs / "r1.parquet", logs / "w1.parquet"], tmp_path / "c", jobs=1, resume=True,
                            progress=False, **other)
 
