@@ -187,6 +187,9 @@ def load_config(source: str | Path | Mapping[str, object] | Config | None = None
         return source
     if isinstance(source, Mapping):
         return _from_tables(dict(source), "configuration", None)
+    if not isinstance(source, (str, Path)):
+        raise ConfigError(f"a configuration is a TOML file's path, a mapping of its tables or a Config, not "
+                          f"{type(source).__name__}")
     path = Path(source)
     try:
         text = path.read_text()

@@ -76,6 +76,8 @@ HOLD = 1.0
 #: Bins of the expected calibration error, and the probability above which a wrong arg-max is confident.
 ECE_BINS = 10
 CONFIDENT = 0.9
+#: The largest true mu_max taken: beyond a tire's (a truth in percent, or in another unit, is refused).
+MAX_TRUE_MU = 2.0
 #: Seconds after a drive's last estimate beyond which its truth samples get a note (their estimate is stale).
 STALE = 10.0
 #: The figures in the order of the CSV columns; ``None`` where a figure cannot be computed.
@@ -343,10 +345,10 @@ def _truth_mu(table: pa.Table, path) -> np.ndarray:
     if not (pa.types.is_floating(col.type) or pa.types.is_integer(col.type) or pa.types.is_null(col.type)):
         raise EvaluationError(f"{path}: column 'mu_max' has type {col.type}; it must be float")
     mu = col.cast(pa.float64()).to_numpy(zero_copy_only=False)
-    bad = np.flatnonzero(np.isinf(mu) | (mu < 0))
+    bad = np.flatnonzero(np.isinf(mu) | (mu < 0) | (mu > MAX_TRUE_MU))
     if len(bad):
         raise EvaluationError(f"{path}: row {int(bad[0])}: column 'mu_max' is {float(mu[bad[0]]):g}; it must be a "
-                              "friction coefficient >= 0 (or null where unknown)")
+                              f"friction coefficient within 0..{MAX_TRUE_MU:g} (not percent; null where unknown)")
     return mu
 
 

@@ -1209,6 +1209,10 @@ def _check_belief(belief: np.ndarray, what: str):
 
 def _event_columns(times, sensors, values, scores):
     """``update_many``'s arguments checked: times as a 1-d float64 array, the rest one entry per event."""
+    for name, col in (("times", times), ("sensors", sensors), ("values", values), ("scores", scores)):
+        if np.ma.isMaskedArray(col) and np.ma.is_masked(col):  # np.asarray would take the masked entries
+            raise ValueError(f"{name} is a masked array with masked entries; give only the events that have values "
+                             "(None for a missing value)")
     raw = np.asarray(times)
     if raw.ndim != 1 or raw.dtype.kind not in "fiu":
         raise ValueError(f"times must be a 1-d sequence of numbers (seconds), got {type(times).__name__} "

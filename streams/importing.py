@@ -754,6 +754,10 @@ def import_files(paths: Iterable[str | Path], imap: ImportMap, drive: str | None
     paths = [Path(p) for p in paths]
     if not paths:
         raise ImportFileError("no measurement file given")
+    for i, p in enumerate(paths):  # a file given twice would give every sample twice
+        for q in paths[:i]:
+            if p.resolve() == q.resolve() or (p.exists() and q.exists() and p.samefile(q)):
+                raise ImportFileError(f"{p}: given twice (also as {q}); give each file of the drive once")
     config = load_config(config)
     drive_id = drive or paths[0].stem
     sources = []

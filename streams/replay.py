@@ -28,6 +28,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable, Collection, Iterable, Iterator, Mapping, Sequence
+from numbers import Real
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -81,7 +82,11 @@ def estimate_schema(float32: bool = False, columns: Collection[str] | None = Non
 def parse_columns(spec: str | Iterable[str]) -> tuple[str, ...]:
     """``--columns``: names of posterior columns or groups (R, W, T, P, mu, mu_stats), comma-separated or a
     list; the columns in table order. Raises :class:`LogError` naming an unknown one."""
-    names = [x.strip() for x in (spec.split(",") if isinstance(spec, str) else spec) if x.strip()]
+    items = spec.split(",") if isinstance(spec, str) else list(spec)
+    for x in items:
+        if not isinstance(x, str):
+            raise LogError(f"--columns: {x!r} is not a column name; give names of posterior columns or groups")
+    names = [x.strip() for x in items if x.strip()]
     if not names:
         raise LogError("--columns names no column; give posterior columns or groups "
                        f"({', '.join(COLUMN_GROUPS)})")
@@ -439,6 +444,7 @@ class _DriveReplay:
         self.o_step = np.empty(0, np.int64)  # when smoothing: the filter's recorded step behind the row
         self.o_done = np.empty(0, bool)
         # the time grid
+        self.rejected = 0   # events refused (their rows, which a grid does not have, would say why)
         self.g0 = math.nan
         self.last_applied = -math.inf
 
@@ -466,6 +472,7 @@ class _DriveReplay:
                 readings.refuse(i, f"rejected: older than events already replayed (more than {HOLDBACK_ROWS:,} "
                                    "events waited for late ones)")
         applied = valid & ~beyond
+        self.rejected += len(readings) - int(np.count_nonzero(applied))
         place = np.maximum(np.where(applied, times, prev), self.floor)
         n = len(readings)
         seq = np.arange(self.seq, self.seq + n)
@@ -494,6 +501,9 @@ class _DriveReplay:
 
     def finish(self) -> list[pa.RecordBatch]:
         out = self._run(math.inf)
+        if self.every is not None and self.rejected:  # a grid row shows no rejection
+            _log.warning("drive %r: %d of its events were rejected; the grid rows do not show them: replay "
+                         "without --every gives each its row and reason", self.drive, self.rejected)
         if self.smooth is None:
             return out
         smoothed = self.f.smoothed(None if self.smooth == "drive" else self.smooth)
@@ -828,13 +838,18 @@ def _source(x, name: str):
     return _Table(x, name) if isinstance(x, pa.Table) else (x if isinstance(x, _Table) else Path(x))
 
 
+def _number(x) -> bool:
+    """A real number, numpy's included, but not a bool."""
+    return isinstance(x, Real) and not isinstance(x, (bool, np.bool_))
+
+
 def _check_args(every, max_gap, time_unit, bus_time_unit, smooth=None) -> None:
-    if not (smooth is None or smooth == "drive" or (isinstance(smooth, (int, float)) and not isinstance(smooth, bool)
-                                                   and 0 < smooth < math.inf)):
+    if not (smooth is None or (isinstance(smooth, str) and smooth == "drive")
+            or (_number(smooth) and 0 < smooth < math.inf)):
         raise LogError(f"--smooth must be 'drive' or a lag of seconds (a positive number), got {smooth!r}")
-    if every is not None and not (isinstance(every, (int, float)) and MIN_EVERY <= every < math.inf):
+    if every is not None and not (_number(every) and MIN_EVERY <= every < math.inf):
         raise LogError(f"--every must be at least {MIN_EVERY:g} seconds and finite, got {every!r}")
-    if not (isinstance(max_gap, (int, float)) and 0 < max_gap < math.inf):
+    if not (_number(max_gap) and 0 < max_gap < math.inf):
         raise LogError(f"--max-gap must be > 0 seconds and finite, got {max_gap!r}")
     for name, unit in (("--time-unit", time_unit), ("--bus-time-unit", bus_time_unit)):
         if unit is not None and unit not in TIME_UNITS:
@@ -960,10 +975,21 @@ class Replayer:
 
     def __call__(self, events: pa.Table, bus: pa.Table | None = None,
                  make_filter: Callable[[], RoadFilter | StaticBaseline | CameraOnly] | None = None) -> pa.Table:
+        events, bus = _in_memory(events, "events"), None if bus is None else _in_memory(bus, "bus")
         batches = list(_estimates(_Table(events, "events"), None if bus is None else _Table(bus, "bus"),
                                   self.config, self.schema, make_filter, self.every, self.max_gap, self.time_unit,
                                   self.bus_time_unit, smooth=self.smooth))
         return pa.Table.from_batches(batches, schema=self.schema)
+
+
+def _in_memory(table, name: str) -> pa.Table:
+    """An in-memory table (a RecordBatch becomes one); ``LogError`` for anything else, a path included."""
+    if isinstance(table, pa.RecordBatch):
+        return pa.Table.from_batches([table])
+    if not isinstance(table, pa.Table):
+        raise LogError(f"{name} must be a pyarrow.Table or RecordBatch, got {type(table).__name__}"
+                       + (" (for files, use streams.replay)" if isinstance(table, (str, Path)) else ""))
+    return table
 
 
 def replay(log: str | Path, out: str | Path, every: float | None = None,

@@ -156,7 +156,8 @@ def test_truth_without_drive_scores_a_single_drive(small):
 
 @pytest.mark.parametrize("column, value, message", [
     ("W", "slush", r"row 2: column 'W' is 'slush'; it must be one of dry, wet, snow"),
-    ("mu_max", -0.3, r"row 2: column 'mu_max' is -0.3; it must be a friction coefficient >= 0"),
+    ("mu_max", -0.3, r"row 2: column 'mu_max' is -0.3; it must be a friction coefficient within 0..2"),
+    ("mu_max", 80.0, r"row 2: column 'mu_max' is 80; it must be a friction coefficient within 0..2 \(not percent"),
     ("t", math.nan, r"row 2: column 't' is empty or not finite"),
 ])
 def test_bad_truth_rows_are_named(small, column, value, message):

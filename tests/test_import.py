@@ -460,6 +460,12 @@ def test_csv_files_that_cannot_be_columns_are_one_line_errors(tmp_path, capsys, 
     assert not (tmp_path / "ev.parquet").exists()
 
 
+def test_a_file_given_twice_is_refused(tmp_path, capsys):
+    path = small_csv(tmp_path)
+    assert run_import(tmp_path, '[sensors.speed]\nchannel = "VehSpd"\n', path, tmp_path / "." / path.name) == 2
+    assert "given twice" in capsys.readouterr().err and not (tmp_path / "ev.parquet").exists()
+
+
 def test_acoustic_level_codes_become_levels_in_their_band(tmp_path):
     pcsv.write_csv(pa.table({"t": [0.0, 0.1, 0.2], "Wet": [2, 0, 1]}), tmp_path / "r.csv")
     imap = load_map({"sensors": {"rcs_left": {"channel": "Wet", "levels": [0, 1, 2]}}})
