@@ -1116,6 +1116,9 @@ class RoadFilter:
                 raise ValueError(f"RoadFilter snapshot: readers[{name!r}] is a {type(reader).__name__}, not a "
                                  f"{type(f.readers[name]).__name__}")
         f.readers = dict(readers)
+        if snapshot["state"].dtype != np.float64:
+            raise ValueError(f"RoadFilter snapshot: state is {snapshot['state'].dtype}, not float64 as snapshot() "
+                             "gives it")
         try:
             f._filter = dbn.ForwardFilter(f.model, snapshot["state"])
         except (TypeError, ValueError) as err:
@@ -1123,7 +1126,13 @@ class RoadFilter:
         _check_belief(f._filter.belief, "state")
         if not np.all(np.isfinite(f._filter.state[:2])):
             raise ValueError("RoadFilter snapshot: the state's time or odometer is not finite")
-        f._dyn = snapshot["dynamic"].copy()
+        dyn = snapshot["dynamic"]
+        if not (not math.isnan(dyn.last_t) and dyn.last_t < math.inf and math.isfinite(dyn.odo_s)
+                and (math.isnan(dyn.speed) or 0.0 <= dyn.speed < math.inf)
+                and 0 <= dyn.head <= dyn.tail <= len(dyn.frames) and 0 <= dyn.step_tail <= len(dyn.frames)):
+            raise ValueError("RoadFilter snapshot: dynamic (the odometer, the latest time, the frames waiting) is "
+                             "not a state the filter can be in")
+        f._dyn = dyn.copy()
         history = []
         for entry in snapshot["history"]:
             if not (isinstance(entry, tuple) and len(entry) == 3 and isinstance(entry[0], _Event)

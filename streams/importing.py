@@ -147,11 +147,13 @@ def _fail(where, message):
     raise ImportFileError(f"{where}: {message}")
 
 
-def _number(value, where: str, positive: bool = False) -> float:
+def _number(value, where: str, positive: bool = False, nonzero: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         _fail(where, f"{value!r} must be a finite number")
     if positive and value <= 0:
         _fail(where, f"{value!r} must be above 0")
+    if nonzero and value == 0:
+        _fail(where, "0 would make every sample the offset; give the raw value's factor")
     return float(value)
 
 
@@ -191,7 +193,8 @@ def _entry(section: str, name: str, spec, where: str) -> Entry:
     if channel is not None:
         channel = _string(channel, f"{at} channel")
     entry = Entry(key, name, channel, kind, factor, shift,
-                  _number(spec.get("scale", 1.0), f"{at} scale"), _number(spec.get("offset", 0.0), f"{at} offset"))
+                  _number(spec.get("scale", 1.0), f"{at} scale", nonzero=True),
+                  _number(spec.get("offset", 0.0), f"{at} offset"))
     if "ratio" in spec:
         entry.ratio = _number(spec["ratio"], f"{at} ratio", positive=True)
     if "can_channel" in spec:
@@ -202,7 +205,8 @@ def _entry(section: str, name: str, spec, where: str) -> Entry:
     if "classes" in spec:
         classes = spec["classes"]
         if (not isinstance(classes, list) or len(classes) != 7 or len(set(map(str, classes))) != 7
-                or not all(isinstance(c, (int, float, str)) and not isinstance(c, bool) for c in classes)):
+                or not all(isinstance(c, (int, float, str)) and not isinstance(c, bool)
+                           and (isinstance(c, str) or math.isfinite(c)) for c in classes)):
             _fail(f"{at} classes", f"{classes!r} must be 7 different raw values (numbers or labels), the camera's "
                                    "codes of AD AW CD CW CbD CbW S in this order")
         entry.classes = classes

@@ -385,6 +385,8 @@ def run_import(folder, map_text, *files, extra=()):
     ('[sensors.speed]\nchannel = "VehSpd"\ngain = 2\n', "unknown key 'gain'"),
     ('[bus.omega_fl]\nchannel = "VehSpd"\n', "names no channel for steering, torque_fl"),
     ('[sensors.camera]\nchannel = "VehSpd"\nclasses = [1, 2, 3]\n', "must be 7 different raw values"),
+    ('[sensors.camera]\nchannel = "VehSpd"\nclasses = [0, 1, 2, 3, 4, 5, inf]\n', "must be 7 different raw values"),
+    ('[sensors.speed]\nchannel = "VehSpd"\nscale = 0.0\n', "scale: 0 would make every sample the offset"),
 ])
 def test_map_and_channel_errors_name_the_key_and_leave_no_output(map_text, message, tmp_path, capsys):
     path = small_csv(tmp_path)

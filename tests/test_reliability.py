@@ -1,4 +1,5 @@
 """Hostile input, faults and load: no hang, no lost or overwritten data, no silent corruption."""
+import dataclasses
 import math
 import os
 import pickle
@@ -170,6 +171,11 @@ def test_restore_refuses_broken_snapshots():
         RoadFilter.restore(dict(snap, readers=dict(snap["readers"], camera=5)))
     with pytest.raises(ValueError, match="observer is a int, not a FrictionObserver or None"):
         RoadFilter.restore(dict(snap, observer=5))
+    with pytest.raises(ValueError, match="state is float32, not float64"):
+        RoadFilter.restore(dict(snap, state=snap["state"].astype(np.float32)))
+    for bad in ({"last_t": math.nan}, {"speed": -1.0}, {"head": 5}):
+        with pytest.raises(ValueError, match="dynamic .* is not a state the filter can be in"):
+            RoadFilter.restore(dict(snap, dynamic=dataclasses.replace(snap["dynamic"], **bad)))
     g = RoadFilter.restore(pickle.loads(pickle.dumps(snap)))
     np.testing.assert_array_equal(g._filter.state, f._filter.state)
 
