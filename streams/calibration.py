@@ -42,6 +42,11 @@ class Calibration:
     drives: int          # drives that gave a factor
 
 
+#: The largest standard deviation of the calibrated factor that ``roadbn calibrate`` writes a configuration
+#: with: beyond it the drive does not determine the stiffness (16 s of ordinary driving gives about 1 %).
+MAX_FACTOR_STD = 0.1
+
+
 def calibrate(buses: dict[str, DriveBus], config: str | Path | Mapping[str, object] | Config | None = None,
               mu: float = 1.0) -> Calibration:
     """Calibrate the slip stiffness of ``config``'s car on ``buses`` (drive -> ``streams.bus.DriveBus``,

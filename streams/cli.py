@@ -232,7 +232,7 @@ def _engine_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    from .calibration import calibrate
+    from .calibration import MAX_FACTOR_STD, calibrate
     from .config import to_toml
     from .replay import LogError, read_bus
 
@@ -244,6 +244,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         result = calibrate(read_bus(args.bus, config, args.time_unit), config, mu=args.mu)
     except (LogError, ValueError) as err:
         raise UsageError(str(err)) from None
+    if result.std > MAX_FACTOR_STD:
+        raise UsageError(f"{args.bus}: the bus signals determine the slip stiffness only to a factor of "
+                         f"{result.factor:.3g} +- {result.std:.2g} ({result.samples:,} samples; at most "
+                         f"+- {MAX_FACTOR_STD:g} is written): give a longer drive that speeds up and brakes gently")
     v = result.config.vehicle
     note = (f"roadbn configuration: vehicle.slip_stiffness calibrated on {args.bus} ({result.samples:,} bus samples, "
             f"{result.drives} drive{'s' if result.drives != 1 else ''}, mu_max taken as {args.mu:g}): "

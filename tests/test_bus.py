@@ -215,6 +215,9 @@ def test_calibrate_refuses_a_bad_bus_table(drive, tmp_path, capsys):
     pq.write_table(bus, tmp_path / "good.parquet")
     assert main(["calibrate", "--bus", str(tmp_path / "good.parquet"), "-o", str(out), "--mu", "3"]) == 2
     assert "--mu 3 must be within" in capsys.readouterr().err
+    pq.write_table(bus.slice(1100, 30), tmp_path / "short.parquet")  # 0.3 s of braking: too little to go on
+    assert main(["calibrate", "--bus", str(tmp_path / "short.parquet"), "-o", str(out)]) == 2
+    assert "determine the slip stiffness only to a factor of" in capsys.readouterr().err and not out.exists()
 
 
 def test_calibrate_checks_the_bus_with_the_configured_limits(drive):
