@@ -609,9 +609,9 @@ def update(mi, mf, state, c, obs, soft, t, work):
         for i in range(run):
             seg[i] *= f
     z = sum8(p)
-    if not (z > 0.0 and z < np.inf):  # p is zero or not finite now; step() restores the state it saved
-        return -np.inf
     inv = 1.0 / z
+    if not (z > 0.0 and inv < np.inf):  # zero, subnormal or not finite now; step() restores the state it saved
+        return -np.inf
     for j in range(n):
         v = p[j] * inv
         p[j] = v if v >= FLOOR else 0.0

@@ -335,27 +335,29 @@ def ahead_tail(state, ami, amf, astate, due, tau, obs, rows, soft, lo, hi, store
     """``store[j - lo]`` <- for j in [lo, hi): the message at reading j's slice of readings j+1..hi-1,
     which fall due at later slices than ``state``'s.
 
-    Reading j's slice is at odometer ``due[j]`` and time ``max(tau[j], t)``, t the state's time
-    (``due`` and ``tau`` nondecreasing, ``due`` from the state's odometer on); ``obs``, ``rows`` and
+    Reading j's slice is at odometer ``max(due[j], s)`` and time ``max(tau[j], t)``, s and t the state's
+    odometer and time (``due`` and ``tau`` nondecreasing); ``obs``, ``rows`` and
     ``soft`` give its state or likelihood as ``run`` takes them. Computed on the ahead model (``ami``,
     ``amf``; ``astate`` a state array of it to work in, ``awork``, ``akmat`` its buffers), the last
     reading first: its factor as the filter's ``update`` applies it (tempered against the reading
     before it), then the transition back to that reading's slice, transposed. ``store[j - lo]`` does
-    not depend on the state's time where ``tau[j]`` is at least it.
+    not depend on the state's time and odometer where ``tau[j]`` and ``due[j]`` are at least them.
     """
     ba = ami[I_BELIEF]
     beta = astate[ba:ba + ami[I_N]]
     beta[:] = 1.0
     copy_into(store[hi - 1 - lo], beta)
     now_t = state[S_T]
+    now_s = state[S_S]
     for e in range(hi - 1, lo, -1):
         te = max(tau[e], now_t)
         tp = max(tau[e - 1], now_t)
+        de = max(due[e], now_s)
+        dp = max(due[e - 1], now_s)
         row = rows[e]
-        _reading_factor(ami, amf, astate, te, due[e], tp, due[e - 1], obs[e], soft[row] if row >= 0 else soft[0],
-                        awork, beta)
-        if te > tp or due[e] > due[e - 1]:
-            predict_t(ami, amf, beta, tp, te, due[e] - due[e - 1], awork, akmat)
+        _reading_factor(ami, amf, astate, te, de, tp, dp, obs[e], soft[row] if row >= 0 else soft[0], awork, beta)
+        if te > tp or de > dp:
+            predict_t(ami, amf, beta, tp, te, de - dp, awork, akmat)
         if (hi - e) % AHEAD_SCALE == 0:
             _rescale(beta)
         copy_into(store[e - 1 - lo], beta)
@@ -374,8 +376,8 @@ def ahead_head(mi, state, ami, amf, astate, c, due, tau, obs, rows, soft, lo, ta
     now_s = state[S_S]
     te = max(tau[lo], now_t)
     row = rows[lo]
-    _reading_factor(ami, amf, astate, te, due[lo], state[S_CH + c], state[S_CH + mi[I_NCH] + c], obs[lo],
-                    soft[row] if row >= 0 else soft[0], awork, beta)
+    _reading_factor(ami, amf, astate, te, max(due[lo], now_s), state[S_CH + c], state[S_CH + mi[I_NCH] + c],
+                    obs[lo], soft[row] if row >= 0 else soft[0], awork, beta)
     if te > now_t or due[lo] > now_s:  # (a reading due before the state's odometer is taken at it)
         predict_t(ami, amf, beta, now_t, te, max(due[lo] - now_s, 0.0), awork, akmat)
     _rescale(beta)
@@ -451,9 +453,10 @@ def run_ahead(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, wo
         if b <= a:
             marginals(mi, mf, state, out[e], work)
             continue
-        # a kept tail serves while its readings do and no time of theirs has yet been overtaken (times
-        # only grow, so it was computed before that too, and is what ahead_tail would compute now)
-        if not (b == c_hi and a >= c_lo and state[S_T] <= tau[a]):
+        # a kept tail serves while its readings do and no time or odometer of theirs has yet been
+        # overtaken (both only grow, so it was computed before that too, and is what ahead_tail would
+        # compute now)
+        if not (b == c_hi and a >= c_lo and state[S_T] <= tau[a] and state[S_S] <= due[a]):
             ahead_tail(state, ami, amf, astate, due, tau, q_obs, q_rows, soft, a, b, store, awork, akmat)
             c_lo, c_hi = a, b
         ahead_head(mi, state, ami, amf, astate, c, due, tau, q_obs, q_rows, soft, a, store[a - c_lo], awork, akmat)

@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from numbers import Real
 
 import numpy as np
 
@@ -32,6 +33,10 @@ from . import _smoother_kernels as S
 from .inference import expand
 from .network import BayesNet
 from .transitions import CTMC, BirthDeath, Relaxation, ticked
+
+#: The shortest smoothing lag [s]: far below any sensor's period, and far above what would make the
+#: number of windows over a drive overflow.
+MIN_LAG = 1e-6
 
 
 @dataclass(frozen=True)
@@ -675,6 +680,10 @@ class ForwardFilter:
         if self.state.shape != (self.compiled.state_size,):
             raise ValueError(f"a filter state for this model has {self.compiled.state_size} entries, "
                              f"got {self.state.shape}")
+        belief = self.state[self.compiled.belief]
+        if not (np.all(np.isfinite(belief)) and np.all(belief >= 0) and abs(belief.sum() - 1.0) < 1e-9):
+            raise ValueError("a filter state's belief must be finite, non-negative and sum to 1 (a state that a "
+                             "filter of this model had)")
         self._work, self._kmat, self._scratch = self.compiled.buffers()
         self._hard = {name: (c, model.slice.variables[model.channels[name].node].card)
                       for name, c in self.compiled.channel_index.items()}
@@ -847,8 +856,8 @@ class ForwardFilter:
         the message of what comes after the batch (readings still to fall due,
         :meth:`message_ahead`), which the windows that reach the batch's end start from.
         """
-        if lag is not None and not (math.isfinite(lag) and lag > 0):
-            raise ValueError(f"lag must be a positive number of seconds or None (the whole batch), got {lag!r}")
+        if lag is not None and not (isinstance(lag, Real) and math.isfinite(lag) and lag >= MIN_LAG):
+            raise ValueError(f"lag must be at least {MIN_LAG:g} seconds, or None (the whole batch), got {lag!r}")
         if block < 1:
             raise ValueError(f"block must be at least 1 event, got {block!r}")
         if beta_end is not None:
@@ -1013,7 +1022,7 @@ class ForwardFilter:
         readings = (due, tau, values, soft_rows, soft)
         kept = self._kept_tail
         if (key is not None and kept is not None and kept[0] == channel and kept[1] is key[0] and kept[3] == key[2]
-                and key[1] >= kept[2] and self.state[K.S_T] <= tau[0]):
+                and key[1] >= kept[2] and self.state[K.S_T] <= tau[0] and self.state[K.S_S] <= due[0]):
             store = kept[4][key[1] - kept[2]:]
         else:
             store = np.empty((k, sub.model.size))

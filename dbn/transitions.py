@@ -225,7 +225,11 @@ class BirthDeath:
                 if 0 <= j < k and pi[j] > 0:
                     q[i, j] = 1.0 if pi[i] == 0 else min(1.0, pi[j] / pi[i])
         np.fill_diagonal(q, -q.sum(axis=1))
-        return q / self.tau
+        q = q / self.tau
+        if not np.all(np.isfinite(q)):  # a tau so small that the rates overflow
+            raise ValueError(f"a birth-death chain's tau {self.tau!r} makes its rates overflow; give a tau of "
+                             "seconds or metres, not far below them")
+        return q
 
     def matrix(self, dt: float, ds: float, target_row: np.ndarray) -> np.ndarray:
         """K[x_old, x_new] for one configuration of the parents by scipy's expm (the reference)."""

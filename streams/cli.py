@@ -128,7 +128,7 @@ def _smooth(text: str | None) -> str | float | None:
     try:
         return float(text)
     except ValueError:
-        raise UsageError(f"--smooth must be 'drive' or a lag of seconds (a positive number), got {text!r}") from None
+        raise UsageError(f"--smooth must be 'drive' or a lag of at least 1e-06 seconds, got {text!r}") from None
 
 
 def cmd_replay(args: argparse.Namespace) -> int:

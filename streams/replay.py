@@ -38,6 +38,8 @@ import pyarrow.compute as pc
 import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 
+from dbn.dynamic import MIN_LAG
+
 from .bus import OBSERVER_RESET, SILENT
 from .files import OutputError, check_output, commit, progress_bar, raise_if_interrupted, temp_beside
 from .filter import SENSORS, RoadFilter, mu_intervals, mu_means
@@ -845,8 +847,8 @@ def _number(x) -> bool:
 
 def _check_args(every, max_gap, time_unit, bus_time_unit, smooth=None) -> None:
     if not (smooth is None or (isinstance(smooth, str) and smooth == "drive")
-            or (_number(smooth) and 0 < smooth < math.inf)):
-        raise LogError(f"--smooth must be 'drive' or a lag of seconds (a positive number), got {smooth!r}")
+            or (_number(smooth) and MIN_LAG <= smooth < math.inf)):
+        raise LogError(f"--smooth must be 'drive' or a lag of at least {MIN_LAG:g} seconds, got {smooth!r}")
     if every is not None and not (_number(every) and MIN_EVERY <= every < math.inf):
         raise LogError(f"--every must be at least {MIN_EVERY:g} seconds and finite, got {every!r}")
     if not (_number(max_gap) and 0 < max_gap < math.inf):

@@ -1,4 +1,5 @@
 """Bus tables in replay: the friction observer inside, equal to streaming through update_bus, and bad input."""
+import logging
 import math
 
 import numpy as np
@@ -139,7 +140,8 @@ def test_bus_drives_without_events_are_named_not_replayed(drive, tmp_path, caplo
         replay(tmp_path / "log.parquet", tmp_path / "est.parquet", bus=tmp_path / "other.parquet", progress=False)
     assert not (tmp_path / "est.parquet").exists()
     pq.write_table(pa.concat_tables([bus, other]), tmp_path / "both.parquet")
-    replay(tmp_path / "log.parquet", tmp_path / "est.parquet", bus=tmp_path / "both.parquet", progress=False)
+    with caplog.at_level(logging.WARNING, logger="streams"):  # (a command run before may have set it quieter)
+        replay(tmp_path / "log.parquet", tmp_path / "est.parquet", bus=tmp_path / "both.parquet", progress=False)
     assert pq.read_table(tmp_path / "est.parquet").column("drive").unique().to_pylist() == ["track"]
     assert "bus samples of 1 drive(s) without events are not replayed: elsewhere" in caplog.text
 

@@ -161,7 +161,7 @@ def test_restore_refuses_broken_snapshots():
         with pytest.raises(ValueError, match=f"missing {key}"):
             RoadFilter.restore(broken)
     nan_state = dict(snap, state=np.full_like(snap["state"], np.nan))
-    with pytest.raises(ValueError, match="not finite, non-negative and normalised"):
+    with pytest.raises(ValueError, match="belief must be finite, non-negative and sum to 1"):
         RoadFilter.restore(nan_state)
     with pytest.raises(ValueError, match="state is a list"):
         RoadFilter.restore(dict(snap, state=[0.0]))

@@ -1,4 +1,6 @@
 """Replay of event logs, against the streaming API, and its errors."""
+import logging
+
 import numpy as np
 import pyarrow as pa
 import pyarrow.ipc as ipc
@@ -103,7 +105,8 @@ def test_every_writes_a_time_grid(tmp_path):
 def test_a_grid_says_how_many_events_were_rejected(tmp_path, caplog):
     """A grid row carries no status: a drive whose events were refused says so on stderr."""
     rows = [("d", 1e9 if i == 0 else 0.1 * i, "rcs_left", 30000.0, None) for i in range(20)]
-    replay(write_log(tmp_path / "log.parquet", rows), tmp_path / "grid.parquet", every=0.5, progress=False)
+    with caplog.at_level(logging.WARNING, logger="streams"):  # (a command run before may have set it quieter)
+        replay(write_log(tmp_path / "log.parquet", rows), tmp_path / "grid.parquet", every=0.5, progress=False)
     assert "drive 'd': 19 of its events were rejected; the grid rows do not show them" in caplog.text
 
 

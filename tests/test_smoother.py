@@ -122,8 +122,8 @@ def test_a_second_batch_goes_on_from_the_filter_state():
 def test_smooth_arguments_are_checked():
     model = dbn.road_model(rcs_lag=False, camera_mode=False)
     events = random_stream(np.random.default_rng(SEED), model, 5)
-    for lag in (0.0, -1.0, math.inf, math.nan):
-        with pytest.raises(ValueError, match="lag must be a positive number of seconds"):
+    for lag in (0.0, -1.0, math.inf, math.nan, 1e-20, "x"):  # 1e-20: more windows than an int64 counts
+        with pytest.raises(ValueError, match="lag must be at least 1e-06 seconds"):
             model.filter().smooth(*batch(model, events), lag=lag)
     with pytest.raises(ValueError, match="block must be at least 1"):
         model.filter().smooth(*batch(model, events), block=0)
@@ -187,8 +187,8 @@ def test_smoothing_arguments_are_checked(tmp_path, drive, capsys):
     from streams.replay import LogError
 
     log, _ = drive
-    for bad in (0, -2.0, math.inf, "whole", True):
-        with pytest.raises(LogError, match="--smooth must be 'drive' or a lag of seconds"):
+    for bad in (0, -2.0, math.inf, "whole", True, 1e-20):
+        with pytest.raises(LogError, match="--smooth must be 'drive' or a lag of at least 1e-06 seconds"):
             replay_table(log, smooth=bad)
     with pytest.raises(LogError, match="smoothing needs roadbn's dynamic filter, not StaticBaseline"):
         replay_table(log, smooth="drive", make_filter=StaticBaseline)
@@ -196,5 +196,5 @@ def test_smoothing_arguments_are_checked(tmp_path, drive, capsys):
 
     pq.write_table(log, tmp_path / "log.parquet")
     assert main(["replay", str(tmp_path / "log.parquet"), "-o", str(tmp_path / "e.parquet"), "--smooth", "soon"]) != 0
-    assert "--smooth must be 'drive' or a lag of seconds (a positive number), got 'soon'" in capsys.readouterr().err
+    assert "--smooth must be 'drive' or a lag of at least 1e-06 seconds, got 'soon'" in capsys.readouterr().err
     assert not (tmp_path / "e.parquet").exists()
