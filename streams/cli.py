@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from .files import (PENDING_SIGNAL, Interrupted, OutputError, OutputPathError, atomic_file, check_output,
-                    raise_if_interrupted, write_table, write_table_atomic)
+                    raise_if_interrupted, same_file, write_table, write_table_atomic)
 from .plots import MissingExtra
 
 if TYPE_CHECKING:
@@ -122,13 +122,13 @@ def format_domain_table(results: Sequence[DomainResult]) -> str:
 
 
 def _smooth(text: str | None) -> str | float | None:
-    """--smooth's value: 'drive' or a lag in seconds."""
+    """--smooth's value: 'drive' or a lag in seconds (other text is passed on, for the replay to refuse)."""
     if text is None or text == "drive":
         return text
     try:
         return float(text)
     except ValueError:
-        raise UsageError(f"--smooth must be 'drive' or a lag of at least 1e-06 seconds, got {text!r}") from None
+        return text  # refused, with what is allowed, where the replay's settings are checked
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -275,7 +275,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     named = [(flag, p) for flag, p in (("-o", out), ("--truth", truth), ("--bus", bus)) if p is not None]
     for i, (flag, p) in enumerate(named):
         for other_flag, other in named[:i]:
-            if p.resolve() == other.resolve():
+            if same_file(p, other):
                 raise UsageError(f"{flag} {p}: is also {other_flag}; give each output its own file")
     recording = Path(args.recording) if args.recording else None
     if recording is not None and recording.exists() and not recording.is_dir():

@@ -59,6 +59,11 @@ def _umask() -> int:
     return mask
 
 
+def same_file(a: Path, b: Path) -> bool:
+    """Whether two paths name one file: the same path, or links to one file."""
+    return a.resolve() == b.resolve() or (a.exists() and b.exists() and os.path.samefile(a, b))
+
+
 def check_output(path: str | Path, suffixes: tuple[str, ...], inputs: Iterable[str | Path] = ()) -> Path:
     """``path`` as an output file: its name ends in one of ``suffixes``, it is not a folder nor one of
     ``inputs``, and its folder exists and can be written. Raises :class:`OutputPathError` otherwise."""
@@ -76,9 +81,7 @@ def check_output(path: str | Path, suffixes: tuple[str, ...], inputs: Iterable[s
         raise OutputPathError(f"{path}: the folder {folder} cannot be written (permission denied)")
     for source in inputs:
         source = Path(source)
-        same = out.resolve() == source.resolve() or (out.exists() and source.exists()
-                                                      and os.path.samefile(out, source))
-        if same:
+        if same_file(out, source):
             raise OutputPathError(f"{path}: is the input {source}; give another output file")
     return out
 

@@ -1123,7 +1123,6 @@ class RoadFilter:
             f._filter = dbn.ForwardFilter(f.model, snapshot["state"])
         except (TypeError, ValueError) as err:
             raise ValueError(f"RoadFilter snapshot: state: {err}") from None
-        _check_belief(f._filter.belief, "state")
         if not np.all(np.isfinite(f._filter.state[:2])):
             raise ValueError("RoadFilter snapshot: the state's time or odometer is not finite")
         dyn = snapshot["dynamic"]

@@ -753,14 +753,14 @@ def import_files(paths: Iterable[str | Path], imap: ImportMap, drive: str | None
     """Read the measurement files ``paths`` (one drive, maybe split over several files) through ``imap``;
     ``progress`` shows a bar over the map's entries on a terminal."""
     from .config import load_config
-    from .files import progress_bar
+    from .files import progress_bar, same_file
 
     paths = [Path(p) for p in paths]
     if not paths:
         raise ImportFileError("no measurement file given")
     for i, p in enumerate(paths):  # a file given twice would give every sample twice
         for q in paths[:i]:
-            if p.resolve() == q.resolve() or (p.exists() and q.exists() and p.samefile(q)):
+            if same_file(p, q):
                 raise ImportFileError(f"{p}: given twice (also as {q}); give each file of the drive once")
     config = load_config(config)
     drive_id = drive or paths[0].stem
