@@ -509,6 +509,21 @@ class FrictionObserver:
     def _torque_std(self, torques):
         return self.settings.r_torque_share * np.abs(torques) + self.settings.r_torque_floor
 
+    def _torque_steps(self, torques):
+        """A measured torque further from its state than ``settings.torque_jump`` standard deviations (of the
+        state and the measurement together) has stepped within the last bus interval, and the torque that
+        acted over the interval is anywhere between the two: the state moves to their middle with half the
+        difference as its standard deviation, before the prediction. A random walk alone would trail a brake
+        step by several samples, and the wheels' deceleration meanwhile read as a low mu_max that the weak
+        information of braking far from the limit could take seconds to undo.
+        """
+        x, P = self.ukf.x, self.ukf.P
+        gap = torques - x[8:12]
+        noise = self._torque_std(torques) ** 2 + np.diagonal(P)[8:12]
+        for i in np.flatnonzero(gap ** 2 > self.settings.torque_jump ** 2 * noise):
+            x[8 + i] += 0.5 * gap[i]
+            P[8 + i, 8 + i] += (0.5 * gap[i]) ** 2
+
     def _start(self, omegas, yaw_rate, torques):
         """The state from a sample: speed from the rear wheels, mu_max at its prior (or the calibration's);
         a calibration's restart keeps its stiffness factor and that factor's variance."""
@@ -549,6 +564,8 @@ class FrictionObserver:
         if self._q_dt != dt:
             self.ukf.Q = self._q10 * (dt / 0.01)
             self._q_dt = dt
+        if not fresh:
+            self._torque_steps(values[1:5])
         self._u[0] = values[0]
         loads = self._loads
         ax, ay = values[10:12] / self._tilt   # level accelerations

@@ -1082,7 +1082,7 @@ class RoadFilter:
     def snapshot(self) -> dict:
         """Everything needed to resume exactly: a dict of plain values and arrays (picklable)."""
         return {
-            "version": 5, "reorder_window": self.reorder_window, "look_ahead": self.look_ahead,
+            "version": 6, "reorder_window": self.reorder_window, "look_ahead": self.look_ahead,
             "config": self.config, "model": self.model, "readers": self.readers, "state": self._filter.state.copy(),
             "dynamic": self._dyn.copy(),
             "history": [(e, s.copy(), d.copy()) for e, s, d in self._history],
@@ -1097,8 +1097,8 @@ class RoadFilter:
         A snapshot with a missing or mistyped entry, or whose belief is not
         finite, non-negative and normalised, raises ``ValueError``.
         """
-        if not isinstance(snapshot, dict) or snapshot.get("version") != 5:
-            raise ValueError("not a RoadFilter snapshot of this roadbn (version 5)")
+        if not isinstance(snapshot, dict) or snapshot.get("version") != 6:
+            raise ValueError("not a RoadFilter snapshot of this roadbn (version 6)")
         missing = sorted(set(_SNAPSHOT_TYPES) - set(snapshot))
         if missing:
             raise ValueError(f"RoadFilter snapshot: missing {', '.join(missing)}")

@@ -224,7 +224,7 @@ def test_bus_datasets_run_the_observer_per_drive(tmp_path):
     buses.mkdir()
     want = {}
     for i, name in enumerate(("p", "q")):
-        sim = simulate_drive("rain", seed=50 + i, observer_events=False)
+        sim = simulate_drive("test-track", seed=50 + i, observer_events=False)
         log = sim.log.filter(pa.compute.less(sim.log.column("t"), 25.0))
         bus = sim.bus.filter(pa.compute.less(sim.bus.column("t"), 25.0))
         log = log.set_column(0, "drive", pa.array([name] * log.num_rows))

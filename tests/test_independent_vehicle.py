@@ -72,18 +72,37 @@ def test_a_wrong_cornering_stiffness_withholds_the_cornering_estimates():
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "on mu_max 1.0 the estimates are honest but low: step steer and sine steer settle at 0.88-0.93, "
-    "0.12-0.14 low at worst, within 3 of their claimed std of 0.09: at half the friction the data "
-    "hardly move the estimate from the prior (0.7 +- 0.3)"))
+    "on mu_max 1.0 the estimates are honest but low: step steer and sine steer settle at 0.88-0.97, "
+    "0.12-0.15 low at worst, within 3 of their claimed std of 0.08-0.1. At half the friction the data "
+    "hardly bound mu_max from above: started from 0.4 or 1.0 instead of 0.7 (all +- 0.3) the sine steer "
+    "ends at 0.82 or 0.93, twice the spread the claimed std implies"))
 def test_cornering_on_high_friction_within_0_1():
     assert not problems(estimates(drive("sine_steer", 0.04, 1.0, duration=4.0, seed=5)), 1.0)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "braking at 0.5 g on mu_max 1.0 settles at 0.88-0.92 with a claimed std of 0.06-0.07: within 3 std "
-    "for 83-100 % of the estimates over three seeds, 83 % on this one"))
-def test_braking_at_half_a_g_on_high_friction_is_honest():
-    assert not problems(estimates(drive("brake", 4.9, 1.0, duration=4.0, seed=11)), 1.0, accurate=False)
+@pytest.mark.parametrize("seed", (11, 29))
+def test_braking_at_half_a_g_on_high_friction_is_withheld_or_honest(seed):
+    """Braking at 0.5 g on mu_max 1.0, a step of the brake torque. While the torque states trailed the
+    step, the wheels' deceleration read as mu_max 0.6-0.75, and the weak information of braking at half
+    the friction took seconds to undo it: 83 % and 82 % of these seeds' estimates were within 3 std.
+    Now what is emitted is honest (at half the friction that is nothing: the estimate's std stays above
+    ``max_std``)."""
+    est = estimates(drive("brake", 4.9, 1.0, duration=4.0, seed=seed))
+    assert len(est) == 0 or np.mean(np.abs(est[:, 1] - 1.0) <= 3 * est[:, 2]) >= 0.95
+
+
+def test_the_torque_states_follow_a_brake_step():
+    """Within three samples of a brake step of 530 N m the front torque states are within twice their
+    noise (15.6 N m) of the applied torque, where a random walk of 10 N m per 10 ms alone trails it for
+    tens of milliseconds."""
+    bus = drive("brake", 4.9, 1.0, duration=1.2, seed=5, noise=False)
+    obs = FrictionObserver(roadbn_params())
+    onset = int(np.argmax(np.abs(bus.torques[:, 0]) > 100.0))
+    for i, s in enumerate(bus.samples()):
+        obs.step(*s)
+        if i == onset + 2:
+            break
+    assert np.abs(obs.ukf.x[8:10] - bus.torques[onset + 2, :2]).max() < 2 * (0.02 * 530 + 5.0)
 
 
 @pytest.mark.parametrize("kind, amount", [("step_steer", 0.025), ("brake", 4.9)])

@@ -168,12 +168,10 @@ def test_braking_on_a_medium_friction_road():
     assert estimates and abs(estimates[-1].mu - 0.6) < 0.1
 
 
-@pytest.mark.xfail(strict=True, reason="straight braking at 0.3 g uses only 30 % of mu 1.0: the slip hardly "
-                   "depends on mu there (S_mu about 0.02), so the estimate never gets confident enough to be "
-                   "emitted")
-def test_braking_on_a_high_friction_road():
-    estimates = braking_estimates(1.0)
-    assert estimates and abs(estimates[-1].mu - 1.0) < 0.1
+def test_braking_far_from_the_limit_is_withheld():
+    """Straight braking at 0.3 g uses only 30 % of mu 1.0: the slip hardly depends on mu there (S_mu about
+    0.02), and the estimate never gets confident enough to be emitted."""
+    assert braking_estimates(1.0) == []
 
 
 def test_no_confident_estimate_without_information():
