@@ -367,6 +367,24 @@ def _points(x, low, out):
 
 
 @jit(fast=True)
+def torque_steps(x, P, R, torques, share, floor, jump):
+    """The torque measurements' variances into R's first four diagonal entries (``share`` of the value plus
+    ``floor``), and a torque that steps: a measured torque further from its state than ``jump`` standard
+    deviations (of the state and the measurement together) has stepped within the last bus interval, and
+    the torque that acted over the interval is anywhere between the two, so the state moves to their
+    middle with half the difference as its standard deviation, before the prediction. A random walk alone
+    trails a brake step by several samples, and the wheels' deceleration meanwhile reads as a low mu_max
+    that the weak information of braking far from the limit can take seconds to undo."""
+    for i in range(4):
+        std = share * abs(torques[i]) + floor
+        R[i, i] = std * std
+        gap = torques[i] - x[8 + i]
+        if gap * gap > jump * jump * (std * std + P[8 + i, 8 + i]):
+            x[8 + i] += 0.5 * gap
+            P[8 + i, 8 + i] += 0.25 * gap * gap
+
+
+@jit(fast=True)
 def ukf_step(x, P, Q, R, z, u, p, dt, substeps, acc, kinematic, body, wm, wc, scale, with_speed, work):
     """One predict and update of the observer's UKF in place on x and P, as ``GuardedUKF.predict`` and
     ``update`` do it with ``propagate`` and ``measure`` (the same sigma points, weights and order of
@@ -509,21 +527,6 @@ class FrictionObserver:
     def _torque_std(self, torques):
         return self.settings.r_torque_share * np.abs(torques) + self.settings.r_torque_floor
 
-    def _torque_steps(self, torques):
-        """A measured torque further from its state than ``settings.torque_jump`` standard deviations (of the
-        state and the measurement together) has stepped within the last bus interval, and the torque that
-        acted over the interval is anywhere between the two: the state moves to their middle with half the
-        difference as its standard deviation, before the prediction. A random walk alone would trail a brake
-        step by several samples, and the wheels' deceleration meanwhile read as a low mu_max that the weak
-        information of braking far from the limit could take seconds to undo.
-        """
-        x, P = self.ukf.x, self.ukf.P
-        gap = torques - x[8:12]
-        noise = self._torque_std(torques) ** 2 + np.diagonal(P)[8:12]
-        for i in np.flatnonzero(gap ** 2 > self.settings.torque_jump ** 2 * noise):
-            x[8 + i] += 0.5 * gap[i]
-            P[8 + i, 8 + i] += (0.5 * gap[i]) ** 2
-
     def _start(self, omegas, yaw_rate, torques):
         """The state from a sample: speed from the rear wheels, mu_max at its prior (or the calibration's);
         a calibration's restart keeps its stiffness factor and that factor's variance."""
@@ -550,10 +553,11 @@ class FrictionObserver:
                      ) -> Estimate | None:
         """:meth:`step` on a sample already checked by ``limits.check`` (its 12 values); ``speed``, a
         measurement of the speed over ground [m/s] with noise ``settings.r_speed``, where there is one."""
+        s = self.settings
         dt = self.dt if dt is None else float(dt)
         if not dt > 0.0:
             raise ValueError(f"observer: the time step {dt!r} s must be > 0")
-        if dt > self.settings.max_dt:  # a gap: start afresh from this sample, as from the first
+        if dt > s.max_dt:  # a gap: start afresh from this sample, as from the first
             if self.started:
                 self.restarts += 1
                 self.started = False
@@ -564,8 +568,6 @@ class FrictionObserver:
         if self._q_dt != dt:
             self.ukf.Q = self._q10 * (dt / 0.01)
             self._q_dt = dt
-        if not fresh:
-            self._torque_steps(values[1:5])
         self._u[0] = values[0]
         loads = self._loads
         ax, ay = values[10:12] / self._tilt   # level accelerations
@@ -577,17 +579,17 @@ class FrictionObserver:
             body_loads(loads, ax, ay, self._p, dt, max(1, math.ceil(dt / 0.002 - 1e-9)))
         self._acc[6:] = loads[AUX_LX:AUX_LYD + 1]    # ... and where it ends, at this sample
         r = self.ukf.R
-        r.flat[:4 * 12:12] = self._torque_std(values[1:5]) ** 2   # the torques' diagonal entries
+        torque_steps(self.ukf.x, self.ukf.P, r, values[1:5], s.r_torque_share, s.r_torque_floor, s.torque_jump)
         if speed is None:
             z, rz = values[1:], r
         else:
             z, rz = np.append(values[1:], speed), self._r12
             rz[:11, :11] = r
-            rz[11, 11] = self.settings.r_speed ** 2
+            rz[11, 11] = s.r_speed ** 2
         if not (self.compiled and self._compiled_step(z, rz, dt, speed is not None)):
             self.ukf.predict(dt=dt, u=self._u)
             self.ukf.update(z, R=rz, u=self._u, speed=speed is not None)
-        if not (np.all(np.isfinite(self.ukf.x)) and np.all(np.isfinite(self.ukf.P))):
+        if not math.isfinite(self.ukf.x.sum() + self.ukf.P.sum()):
             # a state that is not finite never recovers: start afresh from the next sample
             self.started = None   # not finite: nothing of it is kept
             self.resets += 1
@@ -601,7 +603,6 @@ class FrictionObserver:
         out = np.empty((1, 11))
         measure(x[None, :].copy(), self._u, self._p, out, sens, self.settings.body_accelerometer, self._acc[6:])
         std = math.sqrt(max(self.ukf.P[7, 7], 0.0))
-        s = self.settings
         if x[6] < s.min_speed or sens[0] < s.threshold or std > s.max_std:
             return None
         return Estimate(float(x[7]), std, float(sens[0]))
