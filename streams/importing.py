@@ -25,7 +25,8 @@ older than ``[bus] max_hold`` seconds, so that replay rejects the row.
 
 Errors, all found before anything is written (:class:`ImportFileError`): an
 unknown map key, a unit that is not of the right kind, a channel or signal
-the files lack (named with the map key), a frame that the DBC cannot decode.
+the files lack (named with the map key), a frame that the DBC cannot decode,
+a damaged line of a CSV or ASC file (named by its number).
 A sample whose value is out of range is written as it is and replay rejects
 it with its reason; a camera value that is none of the map's ``classes`` is
 written as null (replay rejects it) and counted in the summary.
@@ -35,6 +36,7 @@ from __future__ import annotations
 import difflib
 import gc
 import math
+import re
 import sys
 import tomllib
 from collections.abc import Iterable, Mapping
@@ -573,9 +575,10 @@ class _CanLog(_Source):
                 msgs = list(reader)
                 start = reader.start_timestamp or (msgs[0].timestamp if msgs else 0.0)
             else:
-                reader = can.ASCReader(str(path), relative_timestamp=True)
-                msgs = list(reader)
+                msgs = _asc_messages(path, can)
                 start = _asc_start(path, can)
+        except ImportFileError:
+            raise
         except Exception as err:  # python-can raises many kinds for a damaged file
             raise ImportFileError(f"{path}: not a {fmt.upper()} file python-can can read "
                                   f"({str(err).splitlines()[0] if str(err) else type(err).__name__})") from None
@@ -596,10 +599,62 @@ class _CanLog(_Source):
                              np.array([m.channel + 1 if isinstance(m.channel, int) else 0 for m in msgs], np.int64))
 
 
+#: An ASC line that holds a CAN frame: a time, a channel (or CANFD), and a direction somewhere after.
+_ASC_FRAME = re.compile(r"\s*\d[\w.]*\s+(\d+|CANFD)\s.*\b(Rx|Tx)\b")
+
+
+class _Lines:
+    """A text file's lines, counted as a reader takes them (which line python-can is at)."""
+
+    def __init__(self, fh):
+        self.fh = fh
+        self.number = 0      # of the line handed out last
+        self.frames = []     # the numbers of the lines that look like CAN frames
+
+    def __iter__(self):
+        return self
+
+    def __next__(self) -> str:
+        line = next(self.fh)
+        self.number += 1
+        if _ASC_FRAME.match(line):
+            self.frames.append(self.number)
+        return line
+
+    def close(self) -> None:
+        self.fh.close()
+
+
+def _asc_messages(path: Path, can) -> list:
+    """The frames of an ASC file, read with python-can; ``ImportFileError`` naming the line of a frame that
+    python-can cannot read, skips, or reads with fewer data bytes than its length says."""
+    lines = _Lines(open(path, errors="replace"))
+    msgs, read = [], []
+    try:
+        for msg in can.ASCReader(lines, relative_timestamp=True):
+            if not (msg.is_error_frame or msg.is_remote_frame or msg.is_fd) and len(msg.data) != msg.dlc:
+                raise ImportFileError(f"{path}: line {lines.number}: a CAN frame of length {msg.dlc} with "
+                                      f"{len(msg.data)} data bytes; repair or remove the line")
+            msgs.append(msg)
+            read.append(lines.number)
+    except ImportFileError:
+        raise
+    except (ValueError, IndexError) as err:
+        raise ImportFileError(f"{path}: line {lines.number}: not a CAN frame python-can can read "
+                              f"({str(err).splitlines()[0] if str(err) else type(err).__name__}); repair or "
+                              f"remove the line") from None
+    finally:
+        lines.close()
+    skipped = sorted(set(lines.frames) - set(read))
+    if skipped:
+        raise ImportFileError(f"{path}: line {skipped[0]}: not a CAN frame python-can can read "
+                              f"({len(skipped)} such line{'s' if len(skipped) > 1 else ''}); repair or remove "
+                              f"{'them' if len(skipped) > 1 else 'it'}")
+    return msgs
+
+
 def _asc_start(path: Path, can) -> float | None:
     """The ASC file's trigger block start [s since the epoch, local time as python-can reads it], or None."""
-    import re
-
     with open(path, errors="replace") as fh:
         for _, line in zip(range(50), fh):
             m = re.match(r"\s*begin\s+triggerblock\s+\w+\s+(?P<when>.+)", line, re.IGNORECASE)

@@ -549,6 +549,27 @@ def test_damaged_and_foreign_files_are_one_line_errors(can_drive, tmp_path, caps
         assert not (tmp_path / "ev.parquet").exists()
 
 
+def test_a_damaged_asc_line_is_named(can_drive, tmp_path, capsys):
+    """python-can raises on a bad data byte without saying where, reads a frame cut short as a shorter
+    frame, and skips a frame whose time is damaged: each is an error naming its line."""
+    folder, db, frames, *_ = can_drive
+    write_can_log(tmp_path / "whole.asc", db, frames[:40], can.ASCWriter)
+    (tmp_path / "vehicle.dbc").write_bytes((folder / "vehicle.dbc").read_bytes())
+    lines = (tmp_path / "whole.asc").read_text().splitlines()
+    at = [i for i, line in enumerate(lines) if " Rx " in line][20]   # the 21st frame
+    fields = lines[at].split()
+    for damage, message in (
+            (" ".join(fields[:-1] + ["GG"]), "not a CAN frame python-can can read (invalid literal for int() "
+                                            "with base 16: 'GG')"),
+            (" ".join(fields[:-2]), f"a CAN frame of length {fields[5]} with {int(fields[5]) - 2} data bytes"),
+            ("0.0x" + lines[at].strip()[4:], "not a CAN frame python-can can read (1 such line)")):
+        (tmp_path / "bad.asc").write_text("\n".join(lines[:at] + [damage] + lines[at + 1:]) + "\n")
+        assert run_import(tmp_path, CAN_MAP, tmp_path / "bad.asc") == 2
+        err = capsys.readouterr().err
+        assert f"bad.asc: line {at + 1}: {message}" in err and len(err.splitlines()) == 1, err
+        assert not (tmp_path / "ev.parquet").exists()
+
+
 def test_multiplexed_signals_are_sampled_only_in_their_frames(tmp_path):
     from cantools.database import Database
     from cantools.database.can import Message, Signal
