@@ -664,6 +664,19 @@ def _scaled(soft: np.ndarray, used: np.ndarray) -> np.ndarray:
     return soft
 
 
+def _indices(values, name: str) -> np.ndarray:
+    """``values`` as a contiguous int64 array; ``ValueError`` for what is not a whole number that fits (a float
+    index such as 1.7 had been cut to 1)."""
+    a = np.asarray(values)
+    if a.dtype.kind == "f":
+        bad = ~(np.isfinite(a) & (a == np.round(a)) & (np.abs(a) < 2.0 ** 62))
+        if np.any(bad):
+            raise ValueError(f"{name} must be whole numbers (indices), got {float(a[bad].flat[0])!r}")
+    elif a.size and a.dtype.kind not in "iu":
+        raise ValueError(f"{name} must be integer indices, not {a.dtype}")
+    return np.ascontiguousarray(a, dtype=np.int64)
+
+
 class ForwardFilter:
     """The exact forward filter of a :class:`DynamicNetwork`, one event at a time.
 
@@ -741,7 +754,8 @@ class ForwardFilter:
         channel, due, tau, values, rows, lo, hi = ahead
         model = self._ahead_buffers(channel)[0]
         due, tau = (np.ascontiguousarray(a, dtype=np.float64) for a in (due, tau))
-        values, rows, lo, hi = (np.ascontiguousarray(a, dtype=np.int64) for a in (values, rows, lo, hi))
+        values, rows, lo, hi = (_indices(a, name) for a, name in ((values, "ahead values"), (rows, "ahead soft rows"),
+                                                                  (lo, "ahead lo"), (hi, "ahead hi")))
         m = due.shape[0]
         if not (tau.shape == values.shape == rows.shape == (m,) and lo.shape == hi.shape == (n,)):
             raise ValueError("ahead: due, tau, values and soft_rows need one entry per reading, lo and hi one "
@@ -764,8 +778,8 @@ class ForwardFilter:
         times = np.ascontiguousarray(times, dtype=np.float64)
         n = times.shape[0]
         odometer = np.ascontiguousarray(odometer, dtype=np.float64)
-        channels = np.ascontiguousarray(channels, dtype=np.int64)
-        values = np.ascontiguousarray(values, dtype=np.int64)
+        channels = _indices(channels, "channels")
+        values = _indices(values, "values")
         if not (odometer.shape == channels.shape == values.shape == (n,)):
             raise ValueError("times, odometer, channels and values must be 1-d arrays of one length")
         if np.any((channels < -1) | (channels >= len(self.compiled.channel_index))):
@@ -774,7 +788,7 @@ class ForwardFilter:
             soft = np.zeros((1, self.compiled.kmax_obs))
             soft_rows = np.full(n, -1, dtype=np.int64)
         soft = np.ascontiguousarray(soft, dtype=np.float64)
-        soft_rows = np.ascontiguousarray(soft_rows, dtype=np.int64)
+        soft_rows = _indices(soft_rows, "soft_rows")
         if soft.ndim != 2 or soft.shape[1] < self.compiled.kmax_obs or soft_rows.shape != (n,):
             raise ValueError(f"soft must be (rows, >= {self.compiled.kmax_obs}) and soft_rows one per event")
         if np.any((values < 0) & (channels >= 0) & (soft_rows < 0)):

@@ -157,7 +157,11 @@ def map_table(counts: np.ndarray, prior: np.ndarray, strength: float, outlier: f
     prior = np.asarray(prior, dtype=np.float64)
     if counts.shape != prior.shape:
         raise ValueError(f"counts {counts.shape} and prior {prior.shape} must have one shape")
-    if not strength > 0:
+    if not (np.all(np.isfinite(counts)) and np.all(counts >= 0)):
+        raise ValueError("counts must be finite and >= 0 (readings per entry)")
+    if not (np.all(np.isfinite(prior)) and np.all(prior >= 0) and np.all(prior.sum(axis=-1) > 0)):
+        raise ValueError("the prior's entries must be finite and >= 0, each row with some weight")
+    if not (strength > 0 and math.isfinite(strength)):
         raise ValueError(f"the prior's strength must be > 0 pseudo-readings per row, got {strength!r}")
     if not 0.0 <= outlier < 1.0:
         raise ValueError(f"the outlier probability must lie in [0, 1), got {outlier!r}")

@@ -146,13 +146,20 @@ def road_model(rcs_lag: bool = True, camera_mode: bool = True, tempering: bool =
     unknown = set(params) - set(DEFAULTS)
     if unknown:
         raise ValueError(f"unknown road-model parameters {sorted(unknown)}; they are {sorted(DEFAULTS)}")
+    for name, switch in (("rcs_lag", rcs_lag), ("camera_mode", camera_mode), ("tempering", tempering),
+                         ("persistent_friction", persistent_friction)):
+        if not isinstance(switch, (bool, np.bool_)):
+            raise ValueError(f"road_model: {name} must be True or False, got {switch!r}")
+    for k, v in params.items():
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+            raise ValueError(f"road-model parameter {k} must be a number (seconds or metres), got {v!r}")
     par = {**DEFAULTS, **{k: float(v) for k, v in params.items()}}
     for k, v in par.items():
         if k in MAY_BE_ZERO:
             if not 0.0 <= v < math.inf:
                 raise ValueError(f"road-model parameter {k} must be >= 0 and finite (0 switches it off), got {v!r}")
-        elif not v > 0:
-            raise ValueError(f"road-model parameter {k} must be > 0 (seconds or metres), got {v!r}")
+        elif not 0.0 < v < math.inf:
+            raise ValueError(f"road-model parameter {k} must be > 0 and finite (seconds or metres), got {v!r}")
 
     def tick(exit_rate: float) -> float:
         return par["slow_tick"] if exit_rate * par["slow_tick"] <= TICK_MOVE else 0.0

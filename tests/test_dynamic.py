@@ -650,6 +650,12 @@ def test_bad_relaxation_and_channel():
         dbn.road_model(segment_lenght=100.0)
     with pytest.raises(ValueError, match="must be > 0"):
         dbn.road_model(rcs_tau=0.0)
+    with pytest.raises(ValueError, match="rcs_tau must be > 0 and finite"):
+        dbn.road_model(rcs_tau=math.inf)
+    with pytest.raises(ValueError, match="road-model parameter rcs_tau must be a number"):   # had been TypeError
+        dbn.road_model(rcs_tau=None)
+    with pytest.raises(ValueError, match="road_model: tempering must be True or False, got 'no'"):  # 'no' was true
+        dbn.road_model(tempering="no")
 
 
 def test_relaxation_zero_tau_redraws_from_the_table():
@@ -798,6 +804,19 @@ def test_bad_readings_raise():
     with pytest.raises(ValueError, match="a likelihood needs 7 finite non-negative entries"):
         f.step(0.0, 0.0, "camera", scores=[0.5, 0.5])
     assert not f.started
+
+
+def test_batch_indices_must_be_whole_numbers():
+    """A float channel or state index had been cut to an integer: 1.7 read as 1."""
+    f = dbn.road_model().filter()
+    camera = f.compiled.channel_index["camera"]
+    with pytest.raises(ValueError, match="values must be whole numbers \\(indices\\), got 1.7"):
+        f.run([0.0, 0.1], [0.0, 1.0], [camera, camera], [1.0, 1.7])
+    with pytest.raises(ValueError, match="channels must be integer indices, not <U6"):
+        f.run([0.0], [0.0], ["camera"], [1])
+    assert not f.started
+    out, _, status = f.run([0.0, 0.1], [0.0, 1.0], [float(camera)] * 2, [1.0, 1.0])   # whole floats are indices
+    assert np.all(np.isfinite(out)) and f.started
 
 
 def test_kernels_are_cached_on_disk():

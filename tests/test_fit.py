@@ -74,6 +74,13 @@ def test_map_table_is_the_dirichlet_posterior_mode():
         map_table(counts[:1], prior, 1.0)
     with pytest.raises(ValueError, match=r"outlier probability must lie in \[0, 1\)"):
         map_table(counts, prior, 1.0, outlier=1.0)
+    for bad in (-1.0, np.nan, np.inf):   # a negative count had given a row with a negative entry
+        with pytest.raises(ValueError, match="counts must be finite and >= 0"):
+            map_table(np.array([[10.0, bad], [0.0, 0.0]]), prior, 1.0)
+    with pytest.raises(ValueError, match="the prior's entries must be finite and >= 0, each row with some weight"):
+        map_table(counts, np.array([[0.5, 0.5], [0.0, 0.0]]), 1.0)
+    with pytest.raises(ValueError, match="strength must be > 0"):
+        map_table(counts, prior, np.inf)
 
 
 def test_map_table_under_an_outlier_floor_is_scipys_constrained_optimum():
