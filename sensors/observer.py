@@ -36,7 +36,7 @@ from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter, unsce
 from dbn._numba import jit
 
 from .settings import BusLimits, ObserverSettings
-from .vehicle import (AUX_AX, AUX_AY, AUX_LX, AUX_LYD, AUX_SX, AUX_SY, G, N_AUX, P_CX, P_PITCH, P_ROLL, VehicleParams,
+from .vehicle import (AUX_AX, AUX_AY, AUX_LX, AUX_SX, AUX_SY, G, N_AUX, P_CX, P_PITCH, P_ROLL, VehicleParams,
                       body_loads, dynamics, step)
 
 
@@ -279,7 +279,7 @@ def propagate(sigmas, u, p, dt, substeps, acc, out, kinematic=False):
         for i in range(7):
             cur[i] = sigmas[k, i]
         for _ in range(substeps):
-            step(cur, uk, mu, pk, h, new, aux, dx, 1)
+            step(cur, uk, mu, pk, h, new, aux, dx, 1, False)   # the sensitivities are measure()'s
             if kinematic:
                 cb, sb = math.cos(cur[1]), math.sin(cur[1])
                 new[6] = max(cur[6] + h * (acc[0] * cb + acc[1] * sb), 0.0)
@@ -364,6 +364,39 @@ def _points(x, low, out):
         for j in range(n):
             out[k + 1, j] = x[j] + low[j, k]
             out[n + k + 1, j] = x[j] - low[j, k]
+
+
+@jit(fast=True)
+def advance_loads(acc, loads, ax, ay, p, dt, steps, fresh):
+    """``acc`` for a step to a sample of level accelerations ``ax``, ``ay``: those, then the body's load
+    accelerations and their rates (``loads``, ``sensors.vehicle.body_loads``) where the step starts, which
+    it moves on by ``dt`` in ``steps``, and where it ends. A ``fresh`` start has the body at rest in the
+    loads of its sample."""
+    if fresh:
+        loads[AUX_LX] = ax
+        loads[AUX_LX + 1] = ay
+        loads[AUX_LX + 2] = 0.0
+        loads[AUX_LX + 3] = 0.0
+    acc[0] = ax
+    acc[1] = ay
+    for i in range(4):
+        acc[2 + i] = loads[AUX_LX + i]
+    if not fresh:
+        body_loads(loads, ax, ay, p, dt, steps)
+    for i in range(4):
+        acc[6 + i] = loads[AUX_LX + i]
+
+
+@jit
+def finite(x, P) -> bool:
+    """Whether every entry of ``x`` and ``P`` is finite."""
+    for v in x:
+        if not math.isfinite(v):
+            return False
+    for v in P.flat:
+        if not math.isfinite(v):
+            return False
+    return True
 
 
 @jit(fast=True)
@@ -484,8 +517,11 @@ class FrictionObserver:
         # a body-fixed sensor reads a_x (1 + g pitch_gradient) and a_y (1 + g roll_gradient), to first order:
         # what the speed and the body's loads follow is the level acceleration
         pr = self.params
-        self._tilt = (np.array([1.0 + G * pr.pitch_gradient, 1.0 + G * pr.roll_gradient]) if s.body_accelerometer
-                      else np.ones(2))
+        self._tilt = ((1.0 + G * pr.pitch_gradient, 1.0 + G * pr.roll_gradient) if s.body_accelerometer
+                      else (1.0, 1.0))
+        self._saved = (np.empty(n), np.empty((n, n)))   # x and P before a compiled step, for its repair
+        self._one = (np.empty((1, n)), np.empty((1, 11)), np.empty(1))   # the estimate's point, h, S_mu
+        self._steps = (1, 1)   # model substeps and body-load steps for the bus step self._q_dt
 
     def _compiled_step(self, z, r, dt, with_speed) -> bool:
         """The predict and update in one compiled call (``ukf_step``); False where it leaves the repair of
@@ -493,17 +529,18 @@ class FrictionObserver:
         ukf = self.ukf
         x = np.ascontiguousarray(ukf.x, dtype=np.float64)
         P = np.ascontiguousarray(ukf.P, dtype=np.float64)
-        saved = (x.copy(), P.copy())
-        substeps = self._substeps(dt)
+        saved = self._saved
+        np.copyto(saved[0], x)
+        np.copyto(saved[1], P)
         try:
-            code = ukf_step(x, P, np.ascontiguousarray(ukf.Q), r, z, self._u, self._p, dt, substeps, self._acc,
+            code = ukf_step(x, P, np.ascontiguousarray(ukf.Q), r, z, self._u, self._p, dt, self._steps[0], self._acc,
                             self.settings.speed_from_accelerometer, self.settings.body_accelerometer, ukf.Wm,
                             ukf.Wc, self._scale, with_speed, self._work)
         except np.linalg.LinAlgError:   # S not positive definite: keep the prediction, skip this measurement
             ukf.repairs += 1
             code = 0
         if code != 0:
-            ukf.x, ukf.P = saved
+            ukf.x, ukf.P = saved[0].copy(), saved[1].copy()
             return False
         ukf.x, ukf.P = x, P
         return True
@@ -568,16 +605,11 @@ class FrictionObserver:
         if self._q_dt != dt:
             self.ukf.Q = self._q10 * (dt / 0.01)
             self._q_dt = dt
+            self._steps = (self._substeps(dt), max(1, math.ceil(dt / 0.002 - 1e-9)))
         self._u[0] = values[0]
-        loads = self._loads
-        ax, ay = values[10:12] / self._tilt   # level accelerations
-        if fresh:   # the body at rest in its loads of the first sample
-            loads[AUX_LX:AUX_LYD + 1] = (ax, ay, 0.0, 0.0)
-        self._acc[:2] = ax, ay
-        self._acc[2:6] = loads[AUX_LX:AUX_LYD + 1]   # the body's loads where the step starts ...
-        if not fresh:
-            body_loads(loads, ax, ay, self._p, dt, max(1, math.ceil(dt / 0.002 - 1e-9)))
-        self._acc[6:] = loads[AUX_LX:AUX_LYD + 1]    # ... and where it ends, at this sample
+        # the level accelerations, and the body's loads where the step starts and where it ends, at this sample
+        advance_loads(self._acc, self._loads, values[10] / self._tilt[0], values[11] / self._tilt[1], self._p, dt,
+                      self._steps[1], fresh)
         r = self.ukf.R
         torque_steps(self.ukf.x, self.ukf.P, r, values[1:5], s.r_torque_share, s.r_torque_floor, s.torque_jump)
         if speed is None:
@@ -589,7 +621,7 @@ class FrictionObserver:
         if not (self.compiled and self._compiled_step(z, rz, dt, speed is not None)):
             self.ukf.predict(dt=dt, u=self._u)
             self.ukf.update(z, R=rz, u=self._u, speed=speed is not None)
-        if not math.isfinite(self.ukf.x.sum() + self.ukf.P.sum()):
+        if not finite(self.ukf.x, self.ukf.P):
             # a state that is not finite never recovers: start afresh from the next sample
             self.started = None   # not finite: nothing of it is kept
             self.resets += 1
@@ -599,9 +631,9 @@ class FrictionObserver:
         if self.calibrate is not None:
             x[12] = min(max(x[12], STIFFNESS_RANGE[0]), STIFFNESS_RANGE[1])
             return None
-        sens = np.empty(1)
-        out = np.empty((1, 11))
-        measure(x[None, :].copy(), self._u, self._p, out, sens, self.settings.body_accelerometer, self._acc[6:])
+        point, out, sens = self._one
+        point[0] = x
+        measure(point, self._u, self._p, out, sens, s.body_accelerometer, self._acc[6:])
         std = math.sqrt(max(self.ukf.P[7, 7], 0.0))
         if x[6] < s.min_speed or sens[0] < s.threshold or std > s.max_std:
             return None

@@ -68,7 +68,7 @@ class ObserverSettings:
                 raise ValueError(f"observer.{name} = {getattr(self, name)!r} must be true or false")
 
 
-_NUMBERS = (float, int, np.float64, np.float32, np.int64, np.int32)
+_NUMBERS = frozenset((float, int, np.float64, np.float32, np.int64, np.int32))
 
 
 def _four(values) -> bool:
@@ -118,7 +118,9 @@ class BusLimits:
               yaw_rate: float, ax: float, ay: float) -> np.ndarray:
         """The sample as 12 float64 values (steering, 4 torques, 4 wheel speeds, yaw rate, a_x, a_y),
         or ``ValueError`` naming the signal that is missing, not a number, or out of range."""
-        if all(type(v) in _NUMBERS for v in (steering, yaw_rate, ax, ay)) and _four(torques) and _four(omegas):
+        numbers = _NUMBERS
+        if (type(steering) in numbers and type(yaw_rate) in numbers and type(ax) in numbers and type(ay) in numbers
+                and _four(torques) and _four(omegas)):
             out = np.empty(12)
             try:
                 out[0], out[9], out[10], out[11] = steering, yaw_rate, ax, ay
@@ -127,7 +129,7 @@ class BusLimits:
             except OverflowError:  # an integer beyond every float: named below
                 pass
             else:
-                if bool(np.all(np.abs(out) <= self.bounds)):
+                if (np.abs(out) <= self.bounds).all():
                     return out   # the common case; anything else gets the checks below, which name the fault
         out = np.empty(12)
         for i, (name, value, limit, count) in enumerate((

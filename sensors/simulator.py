@@ -173,7 +173,7 @@ def simulate(duration: float, speed: float, road: Iterable[tuple[float, float]],
         dist[k] = s
         mus[k] = road_mu(road, s)
         for _ in range(substeps):
-            step(x, u, mu, p, PLANT_DT, new, aux, dx)
+            step(x, u, mu, p, PLANT_DT, new, aux, dx, 2, False)   # no sensitivities: the bus has none
             s += PLANT_DT * x[6] * math.cos(x[1])
             x[:] = new
         acc[k] = aux[AUX_AX], aux[AUX_AY]

@@ -38,10 +38,11 @@ G = 9.81
 N_STATE = 7
 N_INPUT = 5
 #: aux outputs of ``dynamics``: a_x, a_y, then S_mu_x (4), S_mu_y (4), F_z (4), F_x wheel (4), F_y wheel (4),
-#: and the body's load accelerations that the wheel loads follow, with their rates (pitch and roll)
-AUX_AX, AUX_AY, AUX_SX, AUX_SY, AUX_FZ, AUX_FX, AUX_FY, AUX_LX, AUX_LY, AUX_LXD, AUX_LYD = (
-    0, 1, 2, 6, 10, 14, 18, 22, 23, 24, 25)
-N_AUX = 26
+#: the body's load accelerations that the wheel loads follow, with their rates (pitch and roll), and each
+#: wheel's speed along its own axis (4)
+AUX_AX, AUX_AY, AUX_SX, AUX_SY, AUX_FZ, AUX_FX, AUX_FY, AUX_LX, AUX_LY, AUX_LXD, AUX_LYD, AUX_UL = (
+    0, 1, 2, 6, 10, 14, 18, 22, 23, 24, 25, 26)
+N_AUX = 30
 
 
 def param(default: float, unit: str, doc: str, lo: float, hi: float) -> Any:
@@ -126,8 +127,9 @@ class VehicleParams:
 
 
 @jit(fast=True)
-def magic(y, c, e):
-    """g(y) and g'(y) of the normalised magic formula (slope 1 at 0, peak 1)."""
+def magic(y, c, e, deriv=True):
+    """g(y) and g'(y) of the normalised magic formula (slope 1 at 0, peak 1); without ``deriv`` g'(y) is 0
+    (not computed)."""
     b = 1.0 / c
     by = b * y
     if e == 0.0:
@@ -137,12 +139,14 @@ def magic(y, c, e):
         phi = by - e * (by - math.atan(by))
         dphi = b - e * (b - b / (1.0 + by * by))
     arg = c * math.atan(phi)
+    if not deriv:
+        return math.sin(arg), 0.0
     return math.sin(arg), math.cos(arg) * c / (1.0 + phi * phi) * dphi
 
 
 @jit(fast=True)
-def tire(sx, sy, mu, cx, ex, cy, ey):
-    """Normalised forces (F_x, F_y) / F_z and sensitivities d/dmu of them.
+def tire(sx, sy, mu, cx, ex, cy, ey, sens=True):
+    """Normalised forces (F_x, F_y) / F_z and sensitivities d/dmu of them (0 without ``sens``).
 
     The longitudinal and the lateral curve each have their own shape and
     curvature factors (``cx``, ``ex`` and ``cy``, ``ey``), both at the
@@ -152,21 +156,24 @@ def tire(sx, sy, mu, cx, ex, cy, ey):
     if s < 1e-12:
         return sx, sy, 0.0, 0.0
     y = s / mu
-    gx, dgx = magic(y, cx, ex)
+    gx, dgx = magic(y, cx, ex, sens)
     if cy == cx and ey == ex:
         gy, dgy = gx, dgx
     else:
-        gy, dgy = magic(y, cy, ey)
+        gy, dgy = magic(y, cy, ey, sens)
+    if not sens:
+        return mu * gx * sx / s, mu * gy * sy / s, 0.0, 0.0
     return mu * gx * sx / s, mu * gy * sy / s, (gx - y * dgx) * sx / s, (gy - y * dgy) * sy / s
 
 
 @jit(fast=True)
-def dynamics(x, u, mu, p, dx, aux, sweeps=2):
+def dynamics(x, u, mu, p, dx, aux, sweeps=2, sens=True):
     """dx/dt of the state and the aux outputs, for friction ``mu`` (one value per wheel).
 
     The wheel loads follow from the accelerations, which follow from the
     loads: ``sweeps`` rounds of that, the first from the accelerations
     already in ``aux`` (from the previous step, when stepping along).
+    Without ``sens`` the sensitivities S_mu in ``aux`` are 0 (not computed).
     """
     r = x[0]
     beta = x[1]
@@ -217,7 +224,7 @@ def dynamics(x, u, mu, p, dx, aux, sweeps=2):
             kappa = min(max(kappa, -1.0), 1.0)
             tan_a = -wl / den
             fxn, fyn, sxn, syn = tire(p[P_CX] * kappa, (p[P_CY] if front else p[P_CYR]) * tan_a, mu[i], p[P_CXS],
-                                      p[P_EX], p[P_CYS], p[P_EY])
+                                      p[P_EX], p[P_CYS], p[P_EY], sens and sweep == sweeps - 1)
             fxw = fxn * fz
             fyw = fyn * fz
             fxb = fxw * cd - fyw * sd
@@ -231,7 +238,9 @@ def dynamics(x, u, mu, p, dx, aux, sweeps=2):
                 aux[AUX_FZ + i] = fz
                 aux[AUX_FX + i] = fxw
                 aux[AUX_FY + i] = fyw
-                roll = p[P_FR] * fz * rad * math.tanh(x[2 + i] / 0.5)
+                aux[AUX_UL + i] = ul
+                spin = x[2 + i] / 0.5   # tanh is +-1.0 exactly beyond 19.1
+                roll = p[P_FR] * fz * rad * (math.tanh(spin) if abs(spin) < 19.1 else math.copysign(1.0, spin))
                 dx[2 + i] = (u[1 + i] - rad * fxw - roll) / p[P_J]
         fx_tot -= 0.5 * p[P_RHO] * p[P_CDA] * vx * abs(vx)
         ax = fx_tot / m
@@ -268,25 +277,15 @@ def body_loads(aux, ax, ay, p, dt, steps=1):
 
 
 @jit(fast=True)
-def step(x, u, mu, p, dt, out, aux, dx, sweeps=2):
-    """One semi-implicit Euler step of ``dt``: ``out`` gets the new state, ``aux`` the outputs at x and
-    the lagged accelerations moved on by ``dt``."""
-    dynamics(x, u, mu, p, dx, aux, sweeps)
+def step(x, u, mu, p, dt, out, aux, dx, sweeps=2, sens=True):
+    """One semi-implicit Euler step of ``dt``: ``out`` gets the new state, ``aux`` the outputs at x (the
+    sensitivities only with ``sens``) and the lagged accelerations moved on by ``dt``."""
+    dynamics(x, u, mu, p, dx, aux, sweeps, sens)
     body_loads(aux, aux[AUX_AX], aux[AUX_AY], p, dt)
     rad = p[P_R]
-    vx = x[6] * math.cos(x[1])
-    vy = x[6] * math.sin(x[1])
-    cdf = math.cos(u[0])
-    sdf = math.sin(u[0])
     for i in range(4):
         # each wheel implicitly in its own slip stiffness (linear tire, the stiffest case)
-        front = i < 2
-        xi = p[P_LF] if front else -p[P_LR]
-        yi = (p[P_BF] if front else p[P_BR]) * (0.5 if i % 2 == 0 else -0.5)
-        ui = vx - x[0] * yi
-        wi = vy + x[0] * xi
-        ul = ui * cdf + wi * sdf if front else ui
-        stiff = rad * rad * p[P_CX] * aux[AUX_FZ + i] / (p[P_J] * max(abs(ul), p[P_VMIN]))
+        stiff = rad * rad * p[P_CX] * aux[AUX_FZ + i] / (p[P_J] * max(abs(aux[AUX_UL + i]), p[P_VMIN]))
         out[2 + i] = max(x[2 + i] + dt * dx[2 + i] / (1.0 + dt * stiff), 0.0)
     out[0] = x[0] + dt * dx[0]
     out[1] = x[1] + dt * dx[1]
