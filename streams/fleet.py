@@ -341,19 +341,27 @@ def run_unit(unit: Unit, bus_pieces: list, out: str) -> list:
     return done
 
 
-def _settings_of(out: Path, schema: pa.Schema) -> None:
-    """Refuse to resume into a folder whose drives were computed with other settings."""
-    for folder in sorted(out.glob("drive=*")):
-        if (folder / PART).is_file():
-            have = pq.read_schema(folder / PART)
-            want = schema.remove(schema.get_field_index("drive"))
-            meta = have.metadata or {}
-            if not have.equals(want) or any(meta.get(k) != schema.metadata[k]
-                                            for k in (b"roadbn.config", b"roadbn.smooth", b"roadbn.rows")):
-                raise LogError(f"{out}: its drives were computed with another configuration, other columns, "
-                               f"other smoothing or other rows (--every, --max-gap) ({folder.name}); resume with the "
-                               "same settings, or replay into another folder")
-            return
+def _resumable(out: Path, done: set, schema: pa.Schema) -> set:
+    """The drives of ``done`` to skip on resuming into ``out``: a drive whose file is no Parquet file it can
+    read is replayed again (with a warning naming it); a folder computed with other settings is refused."""
+    want = schema.remove(schema.get_field_index("drive"))
+    keep = set()
+    for drive in sorted(done):
+        path = drive_folder(out, drive) / PART
+        try:
+            have = pq.read_schema(path)
+        except (pa.ArrowException, OSError) as err:
+            log.warning("%s: not a Parquet file roadbn can read (%s): drive %r is replayed again", path,
+                        str(err).splitlines()[0] if str(err) else type(err).__name__, drive)
+            continue
+        meta = have.metadata or {}
+        if not have.equals(want) or any(meta.get(k) != schema.metadata[k]
+                                        for k in (b"roadbn.config", b"roadbn.smooth", b"roadbn.rows")):
+            raise LogError(f"{out}: its drives were computed with another configuration, other columns, "
+                           f"other smoothing or other rows (--every, --max-gap) ({path.parent.name}); resume with "
+                           "the same settings, or replay into another folder")
+        keep.add(drive)
+    return keep
 
 
 def replay_dataset(inputs: Sequence[str | Path], out: str | Path, jobs: int | None = None, resume: bool = False,
@@ -422,8 +430,7 @@ def _replay_planned(inputs, out: Path, wanted: int, resume: bool, bus, progress:
         done = done_drives(out) if resume else set()
     except OSError as err:
         raise OutputPathError(f"{out}: cannot be used as the output folder ({err.strerror or err})") from None
-    if done:
-        _settings_of(out, schema)
+    done = _resumable(out, done, schema)
     todo = []
     for u in units:
         left = [d for d in u.drives if d not in done]

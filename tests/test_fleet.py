@@ -1,5 +1,6 @@
 """Fleet replay: datasets in (files, folders, hive partitions, globs), a dataset partitioned by drive out,
 drives in several processes, resume after a kill; every drive's rows those of replay_table on it alone."""
+import logging
 import os
 import re
 import signal
@@ -91,6 +92,21 @@ def test_resume_redoes_only_the_missing_drives(fleet, tmp_path):
     assert counts == {"drives": 1, "skipped": 2, "rows": counts["rows"], "events": drives["w1"].num_rows}
     assert (out / "drive=r1" / "part-0.parquet").stat().st_mtime_ns == kept
     assert not stale.exists()
+    assert_same_rows(read_drive(out, "w1"), replay_table(drives["w1"]).drop_columns(["drive"]))
+
+
+def test_resume_replays_a_drive_whose_file_is_damaged(fleet, tmp_path, caplog):
+    """A damaged part-0 (a disk that filled, a copy cut short) had counted as done: the drive was never
+    replayed again."""
+    root, logs, drives = fleet
+    out = tmp_path / "est"
+    replay_dataset([logs / "r1.parquet", logs / "w1.parquet"], out, jobs=1, progress=False)
+    (out / "drive=w1" / "part-0.parquet").write_bytes(b"PAR1 cut short")
+    with caplog.at_level(logging.WARNING, logger="streams"):
+        counts = replay_dataset([logs / "r1.parquet", logs / "w1.parquet"], out, jobs=1, resume=True, progress=False)
+    assert counts["drives"] == 1 and counts["skipped"] == 1
+    assert "drive=w1/part-0.parquet: not a Parquet file roadbn can read" in caplog.text
+    assert "drive 'w1' is replayed again" in caplog.text
     assert_same_rows(read_drive(out, "w1"), replay_table(drives["w1"]).drop_columns(["drive"]))
 
 
