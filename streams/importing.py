@@ -16,8 +16,9 @@ in the map's ``unit``, then converted to roadbn's unit (:data:`UNITS`).
 Time: every sample keeps its own timestamp, in seconds since the start of
 the recording (the MDF header's start time, the BLF header's, the ASC
 trigger block's; a CSV's time column as it is). Several files of one drive
-(a split recording) are placed by their start times and imported together.
-The events come out in time order. The bus table has one row per sample of
+(a split recording) are placed by their start times and imported together;
+where they overlap, a later file's samples up to the last one of the files
+before it are left out (and counted in the notes). The events come out in time order. The bus table has one row per sample of
 its clock column (``[bus] clock``, by default the bus column with the most
 samples); every other column holds its latest sample at or before that time
 (as a control unit's task reads the bus), and is null where that sample is
@@ -695,17 +696,29 @@ class Imported:
 
 
 def _samples(sources: list[_Source], offsets: list[float], channel: str, key: str, can,
-             bus: int | None = None) -> tuple:
+             bus: int | None = None, notes: list[str] | None = None) -> tuple:
     """(times, values) of ``channel`` (on CAN channel ``bus``, if given) over every file, placed by the
-    files' start times, in time order."""
+    files' start times, in time order. Where files overlap, a later file's samples at or before the last
+    sample of the files before it are left out (a logger that records a buffer again; two copies of
+    one stretch would count its evidence twice), and counted in ``notes``."""
     ts, vs = [], []
+    end = -math.inf
     for src, off in zip(sources, offsets):
         try:
             t, v = src.channel(channel, can, bus)
         except (_Missing, ImportFileError) as err:
             raise ImportFileError(f"map key {key}: channel {channel!r}: {err}") from None
-        ts.append(np.asarray(t, np.float64) + off)
-        vs.append(np.asarray(v))
+        t, v = np.asarray(t, np.float64) + off, np.asarray(v)
+        later = t > end
+        if not later.all():
+            if notes is not None:
+                notes.append(f"{key}: {int((~later).sum()):,} samples of {src.path.name} at or before the last "
+                             f"one of the file before it ({end:.3f} s) are left out: the files overlap")
+            t, v = t[later], v[later]
+        if len(t):
+            end = max(end, float(t.max()))
+        ts.append(t)
+        vs.append(v)
     t = np.concatenate(ts)
     v = np.concatenate(vs)
     order = np.argsort(t, kind="stable")
@@ -721,7 +734,7 @@ def _numeric(values: np.ndarray, key: str, channel: str) -> np.ndarray:
 def _camera(entry: Entry, sources, offsets, can, notes) -> tuple:
     t = value = scores = None
     if entry.channel is not None:
-        t, raw = _samples(sources, offsets, entry.channel, entry.key, can, entry.can_channel)
+        t, raw = _samples(sources, offsets, entry.channel, entry.key, can, entry.can_channel, notes)
     if entry.channel is not None and entry.scores is None:  # with scores, the class channel only times the frames
         codes = {str(c) if isinstance(c, str) else float(c): i for i, c in enumerate(entry.classes)}
         text = raw.dtype == object or raw.dtype.kind in "SU"
@@ -847,7 +860,7 @@ def import_files(paths: Iterable[str | Path], imap: ImportMap, drive: str | None
             if entry.name == "camera":
                 t, value, scores = _camera(entry, sources, offsets, can, notes)
             else:
-                t, raw = _samples(sources, offsets, entry.channel, entry.key, can, entry.can_channel)
+                t, raw = _samples(sources, offsets, entry.channel, entry.key, can, entry.can_channel, notes)
                 raw = _numeric(raw, entry.key, entry.channel)
                 value = (_rcs(entry, raw, config.rcs_thresholds, notes) if entry.name.startswith("rcs")
                          else entry.convert(raw))
@@ -859,7 +872,7 @@ def import_files(paths: Iterable[str | Path], imap: ImportMap, drive: str | None
             columns = {}
             for entry in imap.bus:
                 bar.update()
-                t, raw = _samples(sources, offsets, entry.channel, entry.key, can, entry.can_channel)
+                t, raw = _samples(sources, offsets, entry.channel, entry.key, can, entry.can_channel, notes)
                 columns[entry.name] = (t, entry.convert(_numeric(raw, entry.key, entry.channel)))
             bus_table = _bus_table(imap, columns, drive_id, notes)
             counts["bus rows"] = bus_table.num_rows

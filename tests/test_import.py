@@ -462,6 +462,19 @@ def test_csv_files_that_cannot_be_columns_are_one_line_errors(tmp_path, capsys, 
     assert not (tmp_path / "ev.parquet").exists()
 
 
+def test_overlapping_split_files_give_each_stretch_once(tmp_path, capsys):
+    """A second file that records the last 0.1 s of the first again had given those samples twice."""
+    pcsv.write_csv(pa.table({"t": [0.0, 0.1, 0.2], "VehSpd": [50.0, 54.0, 58.0]}), tmp_path / "a.csv")
+    pcsv.write_csv(pa.table({"t": [0.1, 0.2, 0.3], "VehSpd": [54.0, 58.0, 62.0]}), tmp_path / "b.csv")
+    assert run_import(tmp_path, '[sensors.speed]\nchannel = "VehSpd"\nunit = "km/h"\n', tmp_path / "a.csv",
+                      tmp_path / "b.csv") == 0
+    events = pq.read_table(tmp_path / "ev.parquet")
+    np.testing.assert_allclose(events.column("t").to_numpy(), [0.0, 0.1, 0.2, 0.3])
+    np.testing.assert_allclose(events.column("value").to_numpy(), np.array([50.0, 54.0, 58.0, 62.0]) / 3.6)
+    assert ("sensors.speed: 2 samples of b.csv at or before the last one of the file before it (0.200 s) are left "
+            "out: the files overlap") in capsys.readouterr().out
+
+
 def test_a_file_given_twice_is_refused(tmp_path, capsys):
     path = small_csv(tmp_path)
     assert run_import(tmp_path, '[sensors.speed]\nchannel = "VehSpd"\n', path, tmp_path / "." / path.name) == 2
