@@ -36,6 +36,13 @@ def expand(table: np.ndarray, axes: Sequence[int], ndim: int) -> np.ndarray:
     return moved.reshape(shape)
 
 
+def _unit(vec: np.ndarray) -> np.ndarray:
+    """A soft-evidence likelihood divided by its largest entry: the posterior is the same, and a likelihood
+    of tiny entries (1e-200 each) no longer underflows into evidence of probability zero."""
+    top = float(np.max(vec))
+    return vec / top if top > 0.0 else vec
+
+
 class _Pattern:
     """The compiled form of one query shape: a query node and a set of evidence nodes.
 
@@ -131,12 +138,13 @@ class Engine:
         self._patterns: dict = {}
 
     def _vector(self, name, index, vec):
-        """Likelihood of one evidence item over the node's codes."""
+        """Likelihood of one evidence item over the node's codes (soft evidence scaled to a largest entry of
+        1, :func:`_unit`)."""
         if index is not None:
             return self._hard[name, index]
         if name in self.axis:
-            return vec
-        return self.leaf_tables[name] @ vec
+            return _unit(vec)
+        return self.leaf_tables[name] @ _unit(vec)
 
     def _pattern(self, query: str, items) -> _Pattern:
         key = (query,) + tuple(it[0] for it in items)
@@ -185,7 +193,7 @@ class Engine:
             raise self._zero(rest)
         out = pattern.out @ self.leaf_tables[name]
         if own is not None:
-            out = out * (np.eye(out.shape[0])[own[1]] if own[1] is not None else own[2])
+            out = out * (np.eye(out.shape[0])[own[1]] if own[1] is not None else _unit(own[2]))
             if not out.sum() > 0:
                 raise self._zero(items)
         return out / out.sum()
@@ -209,7 +217,7 @@ class Engine:
             table = cpt.table
             if n in leaf_ev:
                 _, index, vec = leaf_ev[n]
-                table = table * (np.eye(cpt.variable.card)[index] if index is not None else vec)
+                table = table * (np.eye(cpt.variable.card)[index] if index is not None else _unit(vec))
             operands.append(table)
             subscripts.append("".join(letters[q.name] for q in cpt.parents) + letters[n])
         out = np.einsum(",".join(subscripts) + "->" + "".join(letters[n] for n in names), *operands,
@@ -225,4 +233,5 @@ class Engine:
         if not items:
             return 1.0
         pattern = self._pattern(items[0][0] if items[0][0] in self.axis else self.interior[0], items)
-        return float(pattern.run([self._vector(*it) for it in items]))
+        scale = math.prod(float(np.max(vec)) for _, index, vec in items if index is None)
+        return float(pattern.run([self._vector(*it) for it in items])) * scale

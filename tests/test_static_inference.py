@@ -116,6 +116,19 @@ def test_hard_equals_one_hot_soft(paper_net):
     np.testing.assert_allclose(hard, soft, rtol=0, atol=1e-15)
 
 
+def test_soft_evidence_of_tiny_entries_is_not_zero_evidence(paper_net):
+    """A likelihood only matters up to a factor: entries of 1e-200 (a product of many readings' likelihoods)
+    had underflowed into "the evidence has probability zero"."""
+    camera, rcs = np.array([0.05, 0.1, 0.05, 0.6, 0.05, 0.1, 0.05]), np.array([1.0, 1.0, 2.0])
+    plain = {"S_C": camera, "S_RCS1": rcs, "S_FO": np.linspace(1.0, 2.0, 8)}
+    tiny = {k: v * 1e-200 for k, v in plain.items()}
+    for query in ("R", "S_C", "S_RCS1", ["R", "W"], ["W", "S_FO"]):
+        np.testing.assert_allclose(paper_net.query(query, tiny), paper_net.query(query, plain), rtol=1e-12, atol=0)
+    assert paper_net.evidence_probability(tiny) == 0.0   # P(plain) times 1e-600: below every float
+    one = paper_net.evidence_probability({"S_C": camera * 1e-200})
+    assert one == pytest.approx(paper_net.evidence_probability({"S_C": camera}) * 1e-200, rel=1e-12)
+
+
 def test_query_results_are_fresh_arrays(paper_net):
     a = paper_net.query("W", {"S_RCS1": 2})
     a[:] = -1
