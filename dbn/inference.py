@@ -166,6 +166,8 @@ class Engine:
         if isinstance(variables, str):
             self.net.variable(variables)
             return self._query_one(variables, parse_evidence(self.net, evidence))
+        if not isinstance(variables, Sequence):
+            raise ValueError(f"query takes a node's name or a list of names, got {variables!r}")
         names = list(variables)
         if not names:
             raise ValueError("query needs at least one variable")

@@ -67,7 +67,10 @@ class CTMC:
     tick: float = 0.0
 
     def __post_init__(self):
-        q = np.array(self.generator, dtype=np.float64)
+        try:
+            q = np.array(self.generator, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"a generator must be a square matrix of rates, got {self.generator!r:.60}") from None
         if q.ndim != 2 or q.shape[0] != q.shape[1]:
             raise ValueError(f"a generator must be a square matrix, got shape {q.shape}")
         if not np.all(np.isfinite(q)):

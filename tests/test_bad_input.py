@@ -22,6 +22,8 @@ import pytest
     ("S_RCS1", {"W": "dry", "S_RCS1": "3"}, "probability zero"),
     (["R", "R"], {}, "names a variable twice"),
     ([], {}, "at least one variable"),
+    (5, {}, "query takes a node's name or a list of names, got 5"),
+    (None, {}, "query takes a node's name or a list of names, got None"),
     (["R", "nope"], {}, "unknown node 'nope'"),
     ("R", [("W",)], "not a \\(node, value\\) pair"),
 ])

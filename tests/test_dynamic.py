@@ -633,10 +633,12 @@ def test_chain_kernel_agrees_with_expm(generator):
     ([[-1.0, 1.0], [-0.5, 0.5]], "off-diagonal rates must be >= 0"),
     ([[-1.0, 1.0, 0.0]], "square"),
     ([[np.nan, 0.0], [0.0, 0.0]], "finite"),
+    ("abc", "a generator must be a square matrix of rates, got 'abc'"),
+    ([[0.0, "x"], [0.0, 0.0]], "a generator must be a square matrix of rates"),
 ])
 def test_bad_generators(generator, message):
     with pytest.raises(ValueError, match=message):
-        CTMC(np.array(generator))
+        CTMC(generator)
 
 
 def test_bad_relaxation_and_channel():
