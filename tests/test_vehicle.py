@@ -131,8 +131,8 @@ def test_guarded_ukf_repairs_a_broken_covariance(points):
     np.linalg.cholesky(ukf.P)
 
 
-def observe(drive):
-    obs = FrictionObserver()
+def observe(drive, params=None):
+    obs = FrictionObserver(params)
     out = []
     for k, s in enumerate(drive.signals):
         e = obs.step(s[COL["steering"]], s[2:6], s[6:10], s[COL["yaw_rate"]], s[COL["ax"]], s[COL["ay"]])
@@ -172,6 +172,18 @@ def test_braking_far_from_the_limit_is_withheld():
     """Straight braking at 0.3 g uses only 30 % of mu 1.0: the slip hardly depends on mu there (S_mu about
     0.02), and the estimate never gets confident enough to be emitted."""
     assert braking_estimates(1.0) == []
+
+
+def test_a_heavy_car_braking_on_high_friction():
+    """A car the observer was not tuned on (2,400 kg, a high centre of gravity, large wheels) braking at
+    0.4 g on mu_max 1.0: while its torque states trailed the brake step, it emitted 0.38 rising to 0.86,
+    11 % of the estimates within 3 std (``torque_jump`` = 100 does that still)."""
+    suv = VehicleParams(mass=2400.0, lf=1.35, lr=1.55, cg_height=0.72, yaw_inertia=4800.0, wheel_inertia=1.8,
+                        wheel_radius=0.37)
+    drive = simulate(7.0, 20.0, [(0, 1.0)], [Manoeuvre("brake", 3.0, 3.0, 4.0)], params=suv, seed=37)
+    est = np.array([(e.mu, e.std) for _, e in observe(drive, suv) if e is not None])
+    assert len(est) > 100
+    assert np.all(np.abs(est[:, 0] - 1.0) < 0.1) and np.all(np.abs(est[:, 0] - 1.0) <= 3 * est[:, 1])
 
 
 def test_no_confident_estimate_without_information():
