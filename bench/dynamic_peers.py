@@ -11,7 +11,11 @@ once, outside the timing, and handed to each peer:
   is a convolution with a shift-invariant kernel, which cannot express this
   transition, so the prediction is the same matrix product;
 * hmmlearn's compiled forward pass (``_hmmc.forward_scaling``) on the
-  flattened joint as a homogeneous HMM with per-step likelihoods.
+  flattened joint as a homogeneous HMM with per-step likelihoods;
+* JAX: the same forward pass as one ``jax.jit``-compiled ``lax.scan`` in
+  float64 (the algorithm of dynamax's ``hmm_filter``; dynamax itself is not
+  a dependency, as it brings a web framework with it), compiled before the
+  timing as roadbn's kernel is.
 
 roadbn's batch kernel runs the same stream from the same readings; every
 peer's filtered marginals are compared with roadbn's. The model is the road
@@ -90,8 +94,42 @@ def _hmmlearn(prior, kmat, lik):
     return fwd  # scaled forward variables: the filtered joint at each step
 
 
+_JAX: dict = {}
+
+
+def _jax_forward():
+    """The jit-compiled forward pass and jax.numpy, made once (JAX in float64)."""
+    if not _JAX:
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+        import jax.numpy as jnp
+
+        def forward(prior, kmat, lik):
+            def step(p, l):
+                q = (p @ kmat) * l
+                q = q / q.sum()
+                return q, q
+
+            first = prior * lik[0]
+            first = first / first.sum()
+            _, rest = jax.lax.scan(step, first, lik[1:])
+            return jnp.concatenate([first[None], rest])
+
+        _JAX.update(forward=jax.jit(forward), jnp=jnp)
+    return _JAX["forward"], _JAX["jnp"]
+
+
+def _jax(prior, kmat, lik):
+    forward, jnp = _jax_forward()
+    return np.asarray(forward(jnp.asarray(prior), jnp.asarray(kmat), jnp.asarray(lik)).block_until_ready())
+
+
+_jax.warm = _jax   # a first call with the same shapes compiles it, outside the timing
+
+
 PEERS = {"numpy p @ K on the joint": _numpy, "filterpy discrete_bayes": _filterpy,
-         "hmmlearn forward pass": _hmmlearn}
+         "hmmlearn forward pass": _hmmlearn, "JAX jit forward pass (lax.scan)": _jax}
 
 
 def run_peers(model, events: int) -> dict:
@@ -112,6 +150,8 @@ def run_peers(model, events: int) -> dict:
     results = {}
     for name, peer in PEERS.items():
         try:
+            if hasattr(peer, "warm"):
+                peer.warm(prior, kmat, lik)
             t0 = time.perf_counter_ns()
             joints = peer(prior, kmat, lik)
             us = (time.perf_counter_ns() - t0) / events / 1e3
