@@ -211,20 +211,41 @@ def _by_drive(pieces: list) -> dict:
     try:
         table = pa.concat_tables([t for _, t in read], promote_options="permissive")
     except (pa.ArrowInvalid, pa.ArrowTypeError) as err:
-        (first, one), *rest = read
-        for piece, other in rest:
-            for f in other.schema:
-                if f.name in one.schema.names and one.schema.field(f.name).type != f.type:
-                    raise LogError(f"{piece.path}: column '{f.name}' has type {f.type}, but {first.path} has "
-                                   f"{one.schema.field(f.name).type}; the files of one drive, or of drives that "
-                                   "share row groups, need the same column types") from None
-        raise LogError(f"{first.path}: its rows cannot be joined with those of the other files of its drives "
-                       f"({str(err).splitlines()[0]})") from None
+        raise _unjoinable([(p.path, t.schema) for p, t in read], err) from None
     ids = table.column("drive").to_numpy(zero_copy_only=False)
     names, codes = np.unique(ids, return_inverse=True)
     order = np.argsort(codes, kind="stable")
     bounds = np.searchsorted(codes[order], np.arange(len(names) + 1))
     return {str(names[k]): table.take(order[bounds[k]:bounds[k + 1]]) for k in range(len(names))}
+
+
+def _unjoinable(files: list[tuple[str, pa.Schema]], err: Exception) -> LogError:
+    """The error for files of one unit (a drive, or drives that share row groups) whose columns cannot be
+    joined: the first column whose type differs from the first file's, else ``err``."""
+    (first, one), *rest = files
+    for path, other in rest:
+        for f in other:
+            if f.name != "drive" and f.name in one.names and one.field(f.name).type != f.type:
+                return LogError(f"{path}: column '{f.name}' has type {f.type}, but {first} has "
+                                f"{one.field(f.name).type}; the files of one drive, or of drives that share row "
+                                "groups, need the same column types")
+    return LogError(f"{first}: its rows cannot be joined with those of the other files of its drives "
+                    f"({str(err).splitlines()[0]})")
+
+
+def _check_joins(units: list[Unit], schemas: dict) -> None:
+    """Refuse, before any drive is replayed, a unit whose files' columns cannot be joined (the drive column
+    aside: each file's is read as text)."""
+    for u in units:
+        paths = list(dict.fromkeys(p.path for p in u.pieces))
+        if len(paths) < 2:
+            continue
+        files = [(path, schemas[path].remove(schemas[path].get_field_index("drive"))
+                  if "drive" in schemas[path].names else schemas[path]) for path in paths]
+        try:
+            pa.unify_schemas([schema for _, schema in files], promote_options="permissive")
+        except (pa.ArrowInvalid, pa.ArrowTypeError) as err:
+            raise _unjoinable(files, err) from None
 
 
 def drive_folder(out: Path, drive: str) -> Path:
@@ -417,11 +438,18 @@ def _replay_planned(inputs, out: Path, wanted: int, resume: bool, bus, progress:
     """:func:`replay_dataset` once the settings are checked (and the local workers, ``pool``, starting)."""
     from .files import OutputPathError
 
-    found = pieces(inputs, lambda schema, path: _check_schema(schema, path, settings.get("time_unit")))
+    schemas = {}
+
+    def check(schema, path):
+        _check_schema(schema, path, settings.get("time_unit"))
+        schemas[str(path)] = schema
+
+    found = pieces(inputs, check)
     for piece, _ in found:
         if Path(piece.path).is_relative_to(out):
             raise LogError(f"{piece.path}: is inside the output folder {out}; give an output folder outside the inputs")
     units = plan(found)
+    _check_joins(units, schemas)
     _check_names(out, [d for u in units for d in u.drives])
     bus_found = _bus_pieces(bus, units) if bus is not None else []
     try:

@@ -146,9 +146,10 @@ def test_dataset_errors(fleet, tmp_path, capsys):
 
 
 def test_a_file_with_bad_columns_stops_the_fleet_before_any_drive(tmp_path, capsys):
-    """Each file's columns are checked as the replay of that file alone checks them, and a drive id too
-    long for a folder's name is named, before any drive is replayed; files of one drive whose column
-    types cannot be joined are named when their drive is read. Exit code 2 and no traceback."""
+    """Each file's columns are checked as the replay of that file alone checks them, files of one drive
+    whose column types cannot be joined are named (they had been named only when their drive was read,
+    after the drives before it were written), and a drive id too long for a folder's name is named,
+    all before any drive is replayed. Exit code 2 and no traceback."""
     good = {"t": [0.0, 1.0], "sensor": ["speed", "speed"], "value": [1.0, 2.0]}
     (tmp_path / "in").mkdir()
     pq.write_table(pa.table({"drive": ["x", "x"], **good}), tmp_path / "in" / "a.parquet")
@@ -158,9 +159,12 @@ def test_a_file_with_bad_columns_stops_the_fleet_before_any_drive(tmp_path, caps
         f"{tmp_path / 'in' / 'b.parquet'}: column 'value' has type string; it must be float64 (nullable)")
     assert not (tmp_path / "est").exists()
     stamps = pa.array([0, 1], pa.timestamp("s"))
+    pq.write_table(pa.table({"drive": ["w", "w"], **good}), tmp_path / "in" / "0.parquet")  # replayed first
     pq.write_table(pa.table({"drive": ["x", "x"], **good, "t": stamps}), tmp_path / "in" / "b.parquet")
     assert main(["replay", str(tmp_path / "in"), "-o", str(tmp_path / "est"), "--jobs", "1", "-q"]) == 2
     assert "b.parquet: column 't' has type timestamp[ms], but " in capsys.readouterr().err  # (Parquet's unit)
+    assert not (tmp_path / "est").exists()
+    (tmp_path / "in" / "0.parquet").unlink()
     (tmp_path / "in" / "b.parquet").unlink()
     pq.write_table(pa.table({"drive": ["é" * 60] * 2, **good}), tmp_path / "in" / "b.parquet")
     assert main(["replay", str(tmp_path / "in"), "-o", str(tmp_path / "est"), "--jobs", "1", "-q"]) == 2
