@@ -40,7 +40,7 @@ import pyarrow.parquet as pq
 
 from .bus import check_bus_schema
 from .files import OutputError, _alive, progress_bar
-from .replay import LogError, Replayer, _check_schema, drive_column, parquet_options
+from .replay import LogError, Replayer, _check_schema, drive_column, parquet_options, unmatched_bus
 
 log = logging.getLogger(__name__)
 FORMATS = {".parquet": "parquet", ".arrow": "ipc", ".feather": "ipc", ".ipc": "ipc"}
@@ -519,13 +519,8 @@ def _bus_pieces(bus, units: list) -> list:
             piece = Piece(piece.path, piece.fmt, piece.row_group, drives[0], piece.rows)
             ds_ = [drives[0]]
         out.append((piece, ds_))
-    orphans = sorted({d for _, ds_ in out for d in ds_} - set(drives))
-    if orphans and not {d for _, ds_ in out for d in ds_} & set(drives):
-        raise LogError(f"{bus}: none of the bus dataset's drives ({', '.join(orphans[:3])}) is a drive of the "
-                       "events; give the bus rows the events' drive ids")
-    if orphans:
-        log.warning("bus samples of %d drive(s) without events are not replayed: %s", len(orphans),
-                    ", ".join(orphans[:5]))
+    having = {d for _, ds_ in out for d in ds_}
+    unmatched_bus(having - set(drives), bool(having & set(drives)), bus, "the events")
     return out
 
 

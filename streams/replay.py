@@ -940,12 +940,19 @@ def _estimates(log, bus, cfg, schema, make_filter, every, max_gap, time_unit, bu
             shown(done)
     if drive is not None:
         yield from finish()
-    if buses:  # drives with bus samples only: as in a fleet, not replayed
-        if not observed and drive is not None:
-            raise LogError(f"{bus}: none of the bus table's drives ({', '.join(sorted(buses)[:3])}) is a drive of "
-                           f"the log {log}; give the bus rows the log's drive ids")
-        _log.warning("bus samples of %d drive(s) without events are not replayed: %s", len(buses),
-                     ", ".join(sorted(buses)[:5]))
+    unmatched_bus(buses, observed or drive is None, bus, f"the log {log}")
+
+
+def unmatched_bus(drives, matched: bool, bus, events: str) -> None:
+    """Drives with bus samples but no events are not replayed: a warning names them, and where no drive of
+    the bus table (``bus``) is one of ``events`` (``matched`` false), it is refused as another drive's."""
+    names = sorted(drives)
+    if not names:
+        return
+    if not matched:
+        raise LogError(f"{bus}: none of the bus table's drives ({', '.join(names[:3])}) is a drive of {events}; "
+                       "give the bus rows the events' drive ids")
+    _log.warning("bus samples of %d drive(s) without events are not replayed: %s", len(names), ", ".join(names[:5]))
 
 
 def replay_table(events: pa.Table, config: str | Path | Mapping[str, object] | Config | None = None,
