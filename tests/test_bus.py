@@ -144,6 +144,17 @@ def test_bus_drives_without_events_are_named_not_replayed(drive, tmp_path, caplo
         replay(tmp_path / "log.parquet", tmp_path / "est.parquet", bus=tmp_path / "both.parquet", progress=False)
     assert pq.read_table(tmp_path / "est.parquet").column("drive").unique().to_pylist() == ["track"]
     assert "bus samples of 1 drive(s) without events are not replayed: elsewhere" in caplog.text
+    # a fleet's replay, by the same rule
+    from streams.fleet import replay_dataset
+
+    with pytest.raises(LogError, match="none of the bus table's drives \\(elsewhere\\) is a drive of the events"):
+        replay_dataset([tmp_path / "log.parquet"], tmp_path / "fleet", bus=tmp_path / "other.parquet", jobs=1,
+                       progress=False)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="streams"):
+        replay_dataset([tmp_path / "log.parquet"], tmp_path / "fleet", bus=tmp_path / "both.parquet", jobs=1,
+                       progress=False)
+    assert "bus samples of 1 drive(s) without events are not replayed: elsewhere" in caplog.text
 
 
 def test_bad_bus_samples_become_rejected_rows_and_the_observer_goes_on(drive, tmp_path):
