@@ -1023,7 +1023,7 @@ class ForwardFilter:
         bufs = self._ahead_buffers(channel)
         ahead, astate, awork, akmat, _ = bufs
         due, tau, soft = (np.ascontiguousarray(a, dtype=np.float64) for a in (due, tau, soft))
-        values, soft_rows = (np.ascontiguousarray(a, dtype=np.int64) for a in (values, soft_rows))
+        values, soft_rows = _indices(values, "ahead values"), _indices(soft_rows, "ahead soft rows")
         if soft.ndim != 2:
             raise ValueError(f"ahead: soft must be a 2-d array of likelihood rows, got shape {soft.shape}")
         k = due.shape[0]

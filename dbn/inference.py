@@ -166,9 +166,10 @@ class Engine:
         if isinstance(variables, str):
             self.net.variable(variables)
             return self._query_one(variables, parse_evidence(self.net, evidence))
-        if not isinstance(variables, Sequence):
-            raise ValueError(f"query takes a node's name or a list of names, got {variables!r}")
-        names = list(variables)
+        try:
+            names = list(variables)
+        except TypeError:
+            raise ValueError(f"query takes a node's name or a list of names, got {variables!r}") from None
         if not names:
             raise ValueError("query needs at least one variable")
         for n in names:
@@ -235,5 +236,8 @@ class Engine:
         if not items:
             return 1.0
         pattern = self._pattern(items[0][0] if items[0][0] in self.axis else self.interior[0], items)
-        scale = math.prod(float(np.max(vec)) for _, index, vec in items if index is None)
-        return float(pattern.run([self._vector(*it) for it in items])) * scale
+        p = float(pattern.run([self._vector(*it) for it in items]))
+        for _, index, vec in items:   # the soft likelihoods' scales, one at a time: never 0 times inf
+            if index is None and p > 0.0:
+                p *= float(np.max(vec))
+        return p

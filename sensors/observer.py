@@ -405,7 +405,7 @@ def torque_steps(x, P, R, torques, share, floor, jump):
     ``floor``), and a torque that steps: a measured torque further from its state than ``jump`` standard
     deviations (of the state and the measurement together) has stepped within the last bus interval, and
     the torque that acted over the interval is anywhere between the two, so the state moves to their
-    middle with half the difference as its standard deviation, before the prediction. A random walk alone
+    middle and its variance grows by the square of half the difference, before the prediction. A random walk alone
     trails a brake step by several samples, and the wheels' deceleration meanwhile reads as a low mu_max
     that the weak information of braking far from the limit can take seconds to undo."""
     for i in range(4):

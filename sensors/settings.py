@@ -32,9 +32,9 @@ class ObserverSettings:
     q_torque: float = param(10.0, "N m per 10 ms", "random walk of each wheel torque (100 N m per second)", 1e-3, 1e4)
     torque_jump: float = param(2.0, "", "a measured torque further from its state than this many standard deviations "
                                "(of the two together) has stepped within the bus interval: the state moves to the "
-                               "middle, with half the gap as its standard deviation (a brake or throttle step). "
-                               "2: noise alone crosses it on 5 % of the samples, where it moves the state by about "
-                               "one noise std; a brake step of 0.5 g is 30 of them", 0.0, 100.0)
+                               "middle, and its variance grows by the square of half the gap (a brake or throttle "
+                               "step). 2: noise alone crosses it on 5 % of the samples, where it moves the state "
+                               "by about one noise std; a brake step of 0.5 g is 30 of them", 0.0, 100.0)
     r_omega: float = param(0.03, "rad/s", "noise of the wheel-speed signals", 1e-4, 10.0)
     r_yaw: float = param(0.002, "rad/s", "noise of the yaw-rate signal", 1e-5, 1.0)
     r_accel: float = param(0.3, "m/s^2", "noise of a_x and a_y: the sensors' 0.05 plus the model's remaining error "

@@ -362,9 +362,10 @@ def run_unit(unit: Unit, bus_pieces: list, out: str) -> list:
     return done
 
 
-def _resumable(out: Path, done: set, schema: pa.Schema) -> set:
-    """The drives of ``done`` to skip on resuming into ``out``: a drive whose file is no Parquet file it can
-    read is replayed again (with a warning naming it); a folder computed with other settings is refused."""
+def _resumable(out: Path, done: set, schema: pa.Schema, inputs: set) -> set:
+    """The drives of ``done`` to skip on resuming into ``out``: a drive of the ``inputs`` whose file is no
+    Parquet file roadbn can read is replayed again, one of the others left as it is, either with a warning
+    naming it; a folder computed with other settings is refused."""
     want = schema.remove(schema.get_field_index("drive"))
     keep = set()
     for drive in sorted(done):
@@ -372,8 +373,9 @@ def _resumable(out: Path, done: set, schema: pa.Schema) -> set:
         try:
             have = pq.read_schema(path)
         except (pa.ArrowException, OSError) as err:
-            log.warning("%s: not a Parquet file roadbn can read (%s): drive %r is replayed again", path,
-                        str(err).splitlines()[0] if str(err) else type(err).__name__, drive)
+            log.warning("%s: not a Parquet file roadbn can read (%s): drive %r %s", path,
+                        str(err).splitlines()[0] if str(err) else type(err).__name__, drive,
+                        "is replayed again" if drive in inputs else "is not in the inputs and is left as it is")
             continue
         meta = have.metadata or {}
         if not have.equals(want) or any(meta.get(k) != schema.metadata[k]
@@ -458,7 +460,7 @@ def _replay_planned(inputs, out: Path, wanted: int, resume: bool, bus, progress:
         done = done_drives(out) if resume else set()
     except OSError as err:
         raise OutputPathError(f"{out}: cannot be used as the output folder ({err.strerror or err})") from None
-    done = _resumable(out, done, schema)
+    done = _resumable(out, done, schema, {d for u in units for d in u.drives})
     todo = []
     for u in units:
         left = [d for d in u.drives if d not in done]

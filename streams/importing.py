@@ -601,17 +601,21 @@ class _CanLog(_Source):
                              np.array([m.channel + 1 if isinstance(m.channel, int) else 0 for m in msgs], np.int64))
 
 
-#: An ASC line that holds a CAN frame: a time, a channel (or CANFD), and a direction somewhere after.
-_ASC_FRAME = re.compile(r"\s*\d[\w.]*\s+(\d+|CANFD)\s.*\b(Rx|Tx)\b")
+#: An ASC line in the shape of the CAN frames python-can reads: a time (possibly damaged), then a channel, an
+#: identifier and a direction (classic CAN), or CANFD, a channel and a direction. J1939 transport-protocol and
+#: statistics lines, which python-can skips on purpose, have other shapes.
+_ASC_FRAME = re.compile(r"\s*\S+\s+(\d+\s+[0-9A-Fa-f]+x?\s+(Rx|Tx)\b|CANFD\s+\d+\s+(Rx|Tx)\b)")
 
 
 class _Lines:
-    """A text file's lines, counted as a reader takes them (which line python-can is at)."""
+    """A text file's lines, counted as a reader takes them: which line python-can is at, and the first line
+    shaped like a frame since the last frame it returned (``waiting``, 0 for none)."""
 
     def __init__(self, fh):
         self.fh = fh
         self.number = 0      # of the line handed out last
-        self.frames = []     # the numbers of the lines that look like CAN frames
+        self.waiting = 0
+        self.waiting_count = 0
 
     def __iter__(self):
         return self
@@ -620,7 +624,9 @@ class _Lines:
         line = next(self.fh)
         self.number += 1
         if _ASC_FRAME.match(line):
-            self.frames.append(self.number)
+            self.waiting_count += 1
+            if not self.waiting:
+                self.waiting = self.number
         return line
 
     def close(self) -> None:
@@ -631,14 +637,25 @@ def _asc_messages(path: Path, can) -> list:
     """The frames of an ASC file, read with python-can; ``ImportFileError`` naming the line of a frame that
     python-can cannot read, skips, or reads with fewer data bytes than its length says."""
     lines = _Lines(open(path, errors="replace"))
-    msgs, read = [], []
+    msgs = []
+
+    def skipped(number):
+        return ImportFileError(f"{path}: line {number}: a CAN frame that python-can skips: the line is damaged, "
+                               "or, for the file's first frame, the header lacks its closing 'internal events "
+                               "logged' line; repair the file")
+
     try:
         for msg in can.ASCReader(lines, relative_timestamp=True):
-            if not (msg.is_error_frame or msg.is_remote_frame or msg.is_fd) and len(msg.data) != msg.dlc:
-                raise ImportFileError(f"{path}: line {lines.number}: a CAN frame of length {msg.dlc} with "
+            # every line shaped like a frame before this one's was skipped
+            if lines.waiting_count > 1 or (lines.waiting and lines.waiting != lines.number):
+                raise skipped(lines.waiting)
+            lines.waiting = lines.waiting_count = 0
+            # classic CAN: a length code of 9..15 means 8 bytes; CAN FD's length is the data's
+            length = msg.dlc if msg.is_fd else min(msg.dlc, 8)
+            if not (msg.is_error_frame or msg.is_remote_frame) and len(msg.data) != length:
+                raise ImportFileError(f"{path}: line {lines.number}: a CAN frame of length {length} with "
                                       f"{len(msg.data)} data bytes; repair or remove the line")
             msgs.append(msg)
-            read.append(lines.number)
     except ImportFileError:
         raise
     except (ValueError, IndexError) as err:
@@ -647,11 +664,8 @@ def _asc_messages(path: Path, can) -> list:
                               f"remove the line") from None
     finally:
         lines.close()
-    skipped = sorted(set(lines.frames) - set(read))
-    if skipped:
-        raise ImportFileError(f"{path}: line {skipped[0]}: not a CAN frame python-can can read "
-                              f"({len(skipped)} such line{'s' if len(skipped) > 1 else ''}); repair or remove "
-                              f"{'them' if len(skipped) > 1 else 'it'}")
+    if lines.waiting:
+        raise skipped(lines.waiting)
     return msgs
 
 
@@ -699,17 +713,24 @@ class Imported:
 def _samples(sources: list[_Source], offsets: list[float], channel: str, key: str, can,
              bus: int | None = None, notes: list[str] | None = None) -> tuple:
     """(times, values) of ``channel`` (on CAN channel ``bus``, if given) over every file, placed by the
-    files' start times, in time order. Where files overlap, a later file's samples at or before the last
-    sample of the files before it are left out (a logger that records a buffer again; two copies of
-    one stretch would count its evidence twice), and counted in ``notes``."""
-    ts, vs = [], []
-    end = -math.inf
+    files' start times, in time order. Where files overlap, a later-starting file's samples at or
+    before the last sample of the files before it are left out (a logger that records a buffer again;
+    two copies of one stretch would count its evidence twice), and counted in ``notes``. A sample
+    without a finite time is an error naming the file."""
+    parts = []
     for src, off in zip(sources, offsets):
         try:
             t, v = src.channel(channel, can, bus)
         except (_Missing, ImportFileError) as err:
             raise ImportFileError(f"map key {key}: channel {channel!r}: {err}") from None
         t, v = np.asarray(t, np.float64) + off, np.asarray(v)
+        if not np.all(np.isfinite(t)):
+            raise ImportFileError(f"map key {key}: channel {channel!r}: {int((~np.isfinite(t)).sum()):,} samples "
+                                  f"of {src.path} have no finite time")
+        parts.append((float(t.min()) if len(t) else math.inf, src, t, v))
+    ts, vs = [], []
+    end = -math.inf
+    for _, src, t, v in sorted(parts, key=lambda part: part[0]):   # stable: files of one start keep their order
         later = t > end
         if not later.all():
             if notes is not None:
@@ -760,7 +781,8 @@ def _camera(entry: Entry, sources, offsets, can, notes) -> tuple:
     if entry.scores is not None:
         cols = []
         for j, ch in enumerate(entry.scores):
-            ts, v = _samples(sources, offsets, ch, f"{entry.key}.scores[{j}]", can, entry.can_channel)
+            ts, v = _samples(sources, offsets, ch, f"{entry.key}.scores[{j}]", can, entry.can_channel,
+                             notes if t is None else None)   # overlaps noted once, for the frames' first channel
             if t is None:
                 t = ts
             elif len(ts) != len(t) or not np.array_equal(ts, t):

@@ -819,6 +819,8 @@ def test_batch_indices_must_be_whole_numbers():
     assert not f.started
     out, _, status = f.run([0.0, 0.1], [0.0, 1.0], [float(camera)] * 2, [1.0, 1.0])   # whole floats are indices
     assert np.all(np.isfinite(out)) and f.started
+    with pytest.raises(ValueError, match="ahead values must be whole numbers \\(indices\\), got 1.7"):
+        f.message_ahead("camera", [5.0], [0.1], [1.7], np.zeros((1, 7)), [-1])
 
 
 def test_kernels_are_cached_on_disk():

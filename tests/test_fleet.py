@@ -108,6 +108,12 @@ def test_resume_replays_a_drive_whose_file_is_damaged(fleet, tmp_path, caplog):
     assert "drive=w1/part-0.parquet: not a Parquet file roadbn can read" in caplog.text
     assert "drive 'w1' is replayed again" in caplog.text
     assert_same_rows(read_drive(out, "w1"), replay_table(drives["w1"]).drop_columns(["drive"]))
+    # a damaged drive that is not among the inputs is named, not said to be replayed
+    (out / "drive=w1" / "part-0.parquet").write_bytes(b"PAR1 cut short")
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="streams"):
+        replay_dataset([logs / "r1.parquet"], out, jobs=1, resume=True, progress=False)
+    assert "drive 'w1' is not in the inputs and is left as it is" in caplog.text
 
 
 def test_a_killed_replay_leaves_whole_drives_and_resumes(tmp_path):

@@ -475,6 +475,17 @@ def test_overlapping_split_files_give_each_stretch_once(tmp_path, capsys):
             "out: the files overlap") in capsys.readouterr().out
 
 
+def test_split_files_are_placed_by_their_first_sample(tmp_path, capsys):
+    """CSV files have no start time: given out of order (a shell's drive_10 before drive_2), the files
+    that come first in time had been taken for overlaps and left out whole."""
+    pcsv.write_csv(pa.table({"t": [0.0, 0.1, 0.2], "VehSpd": [50.0, 54.0, 58.0]}), tmp_path / "a.csv")
+    pcsv.write_csv(pa.table({"t": [0.3, 0.4, 0.5], "VehSpd": [62.0, 66.0, 70.0]}), tmp_path / "b.csv")
+    assert run_import(tmp_path, '[sensors.speed]\nchannel = "VehSpd"\n', tmp_path / "b.csv", tmp_path / "a.csv") == 0
+    np.testing.assert_allclose(pq.read_table(tmp_path / "ev.parquet").column("t").to_numpy(),
+                               [0.0, 0.1, 0.2, 0.3, 0.4, 0.5])
+    assert "overlap" not in capsys.readouterr().out
+
+
 def test_a_file_given_twice_is_refused(tmp_path, capsys):
     path = small_csv(tmp_path)
     assert run_import(tmp_path, '[sensors.speed]\nchannel = "VehSpd"\n', path, tmp_path / "." / path.name) == 2
@@ -575,12 +586,26 @@ def test_a_damaged_asc_line_is_named(can_drive, tmp_path, capsys):
             (" ".join(fields[:-1] + ["GG"]), "not a CAN frame python-can can read (invalid literal for int() "
                                             "with base 16: 'GG')"),
             (" ".join(fields[:-2]), f"a CAN frame of length {fields[5]} with {int(fields[5]) - 2} data bytes"),
-            ("0.0x" + lines[at].strip()[4:], "not a CAN frame python-can can read (1 such line)")):
+            ("0.0x" + lines[at].strip()[4:], "a CAN frame that python-can skips: the line is damaged")):
         (tmp_path / "bad.asc").write_text("\n".join(lines[:at] + [damage] + lines[at + 1:]) + "\n")
         assert run_import(tmp_path, CAN_MAP, tmp_path / "bad.asc") == 2
         err = capsys.readouterr().err
         assert f"bad.asc: line {at + 1}: {message}" in err and len(err.splitlines()) == 1, err
         assert not (tmp_path / "ev.parquet").exists()
+    # what python-can skips on purpose (a J1939 transport-protocol line), a classic length code of 9 (8 bytes),
+    # and a CAN FD frame read whole are no errors; a CAN FD frame cut short is one
+    j1939 = "   0.010500 1  J1939TP FEE3p 6 0 0 - Rx d 23 A0 0F A6 60 3B D1 40 1F DE 80 25 DF C0 2B E1 00 4B FF"
+    fd = "   0.010600 CANFD   1 Rx        7f1                                   1 0 8  8 01 02 03 04 05 06 07 08"
+    for extra, message in ((j1939, None), (fd, None), (fd[:-12], "a CAN frame of length 8 with 4 data bytes"),
+                           ("   0.010700 1  7f2             Rx   d 9 01 02 03 04 05 06 07 08", None)):
+        (tmp_path / "more.asc").write_text("\n".join(lines[:at] + [extra] + lines[at:]) + "\n")
+        code = run_import(tmp_path, 'dbc = "vehicle.dbc"\n[sensors.speed]\nchannel = "Esp.VehSpd"\nunit = "km/h"\n',
+                          tmp_path / "more.asc")
+        err = capsys.readouterr().err
+        if message is None:
+            assert code == 0, (extra, err)
+        else:
+            assert code == 2 and f"more.asc: line {at + 1}: {message}" in err, (extra, err)
 
 
 def test_multiplexed_signals_are_sampled_only_in_their_frames(tmp_path):

@@ -127,6 +127,15 @@ def test_soft_evidence_of_tiny_entries_is_not_zero_evidence(paper_net):
     assert paper_net.evidence_probability(tiny) == 0.0   # P(plain) times 1e-600: below every float
     one = paper_net.evidence_probability({"S_C": camera * 1e-200})
     assert one == pytest.approx(paper_net.evidence_probability({"S_C": camera}) * 1e-200, rel=1e-12)
+    # evidence of probability zero stays 0 whatever the scales (0 times a product of 1e400 had been nan)
+    huge = {"T": 0, "W": "snow", "S_C": camera * 1e200, "S_FO": np.ones(8) * 1e200}   # snow above 5 degC
+    assert paper_net.evidence_probability(huge) == 0.0
+
+
+def test_a_query_takes_any_iterable_of_names(paper_net):
+    want = paper_net.query(["R", "W"], {"S_RCS1": 2})
+    for names in (np.array(["R", "W"]), {"R": 0, "W": 0}.keys(), (n for n in ("R", "W"))):
+        np.testing.assert_array_equal(paper_net.query(names, {"S_RCS1": 2}), want)
 
 
 def test_query_results_are_fresh_arrays(paper_net):
