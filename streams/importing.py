@@ -17,9 +17,9 @@ Time: every sample keeps its own timestamp, in seconds since the start of
 the recording (the MDF header's start time, the BLF header's, the ASC
 trigger block's; a CSV's time column as it is). Several files of one drive
 (a split recording) are placed by their start times and imported together;
-where they overlap, a later file's samples up to the last one of the files
-before it are left out (and counted in the notes). The events come out in
-time order. The bus table has one row per sample of its clock column
+where they overlap, the samples of a file that starts later, up to the last
+one of the files before it, are left out (and counted in the notes). The
+events come out in time order. The bus table has one row per sample of its clock column
 (``[bus] clock``, by default the bus column with the most samples); every
 other column holds its latest sample at or before that time (as a control
 unit's task reads the bus), and is null where that sample is older than

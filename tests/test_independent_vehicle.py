@@ -72,7 +72,7 @@ def test_a_wrong_cornering_stiffness_withholds_the_cornering_estimates():
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "on mu_max 1.0 the estimates are honest but low: step steer and sine steer settle at 0.88-0.97, "
+    "on mu_max 1.0 the estimates are honest but low: step steer and sine steer settle at 0.88-0.93, "
     "0.12-0.15 low at worst, within 3 of their claimed std of 0.08-0.1. At half the friction the data "
     "hardly bound mu_max from above: started from 0.4 or 1.0 instead of 0.7 (all +- 0.3) the sine steer "
     "ends at 0.83 or 0.92, twice the spread the claimed std implies"))
