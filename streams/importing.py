@@ -19,11 +19,11 @@ trigger block's; a CSV's time column as it is). Several files of one drive
 (a split recording) are placed by their start times and imported together;
 where they overlap, the samples of a file that starts later, up to the last
 one of the files before it, are left out (and counted in the notes). The
-events come out in time order. The bus table has one row per sample of its clock column
-(``[bus] clock``, by default the bus column with the most samples); every
-other column holds its latest sample at or before that time (as a control
-unit's task reads the bus), and is null where that sample is older than
-``[bus] max_hold`` seconds, so that replay rejects the row.
+events come out in time order. The bus table has one row per sample of its
+clock column (``[bus] clock``, by default the bus column with the most
+samples); every other column holds its latest sample at or before that time
+(as a control unit's task reads the bus), and is null where that sample is
+older than ``[bus] max_hold`` seconds, so that replay rejects the row.
 
 Errors, all found before anything is written (:class:`ImportFileError`): an
 unknown map key, a unit that is not of the right kind, a channel or signal
