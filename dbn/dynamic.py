@@ -664,6 +664,11 @@ def _scaled(soft: np.ndarray, used: np.ndarray) -> np.ndarray:
     return soft
 
 
+def is_belief(belief: np.ndarray) -> bool:
+    """Whether ``belief`` is one a filter can hold: finite, non-negative and summing to 1."""
+    return bool(np.all(np.isfinite(belief)) and np.all(belief >= 0) and abs(belief.sum() - 1.0) < 1e-9)
+
+
 def _indices(values, name: str) -> np.ndarray:
     """``values`` as a contiguous int64 array; ``ValueError`` for what is not a whole number that fits (a float
     index such as 1.7 had been cut to 1)."""
@@ -693,8 +698,7 @@ class ForwardFilter:
         if self.state.shape != (self.compiled.state_size,):
             raise ValueError(f"a filter state for this model has {self.compiled.state_size} entries, "
                              f"got {self.state.shape}")
-        belief = self.state[self.compiled.belief]
-        if not (np.all(np.isfinite(belief)) and np.all(belief >= 0) and abs(belief.sum() - 1.0) < 1e-9):
+        if not is_belief(self.state[self.compiled.belief]):
             raise ValueError("a filter state's belief must be finite, non-negative and sum to 1 (a state that a "
                              "filter of this model had)")
         self._work, self._kmat, self._scratch = self.compiled.buffers()

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from .files import (PENDING_SIGNAL, Interrupted, OutputError, OutputPathError, atomic_file, check_output,
-                    raise_if_interrupted, same_file, write_table, write_table_atomic)
+                    raise_if_interrupted, repeated, write_table, write_table_atomic)
 from .plots import MissingExtra
 
 if TYPE_CHECKING:
@@ -273,10 +273,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     truth = _check_output(args.truth, ".parquet")
     bus = _check_output(args.bus, ".parquet")
     named = [(flag, p) for flag, p in (("-o", out), ("--truth", truth), ("--bus", bus)) if p is not None]
-    for i, (flag, p) in enumerate(named):
-        for other_flag, other in named[:i]:
-            if same_file(p, other):
-                raise UsageError(f"{flag} {p}: is also {other_flag}; give each output its own file")
+    twice = repeated([p for _, p in named])
+    if twice is not None:
+        (flag, p), (other_flag, _) = named[twice[0]], named[twice[1]]
+        raise UsageError(f"{flag} {p}: is also {other_flag}; give each output its own file")
     recording = Path(args.recording) if args.recording else None
     if recording is not None and recording.exists() and not recording.is_dir():
         raise UsageError(f"--recording {recording}: is a file; give a folder")

@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 import re
 import tempfile
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -62,6 +62,16 @@ def _umask() -> int:
 def same_file(a: Path, b: Path) -> bool:
     """Whether two paths name one file: the same path, or links to one file."""
     return a.resolve() == b.resolve() or (a.exists() and b.exists() and os.path.samefile(a, b))
+
+
+def repeated(paths: Sequence[Path]) -> tuple[int, int] | None:
+    """(i, j), j < i, for the first path that names the same file as one before it (:func:`same_file`), or
+    None."""
+    for i, p in enumerate(paths):
+        for j, q in enumerate(paths[:i]):
+            if same_file(p, q):
+                return i, j
+    return None
 
 
 def check_output(path: str | Path, suffixes: tuple[str, ...], inputs: Iterable[str | Path] = ()) -> Path:

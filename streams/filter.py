@@ -49,7 +49,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 import dbn
-from dbn.dynamic import STATUS_TEXT
+from dbn.dynamic import STATUS_TEXT, is_belief
 from sensors import AcousticSensor, AirTemperature, Camera, Speed, readings
 
 from ._schedule import HOLD, MAX_WAIT, NOTE_AT_ONCE, NOTE_DEFERRED, PREDICT, REFUSED, SPEED
@@ -1210,7 +1210,7 @@ def _posteriors(t: np.ndarray, num: np.ndarray, status: list, steps: np.ndarray 
 
 
 def _check_belief(belief: np.ndarray, what: str):
-    if not (np.all(np.isfinite(belief)) and np.all(belief >= 0) and abs(belief.sum() - 1.0) < 1e-9):
+    if not is_belief(belief):
         raise ValueError(f"RoadFilter snapshot: the belief in {what} is not finite, non-negative and "
                          "normalised")
 

@@ -615,7 +615,6 @@ class _Lines:
         self.fh = fh
         self.number = 0      # of the line handed out last
         self.waiting = 0
-        self.waiting_count = 0
 
     def __iter__(self):
         return self
@@ -623,10 +622,8 @@ class _Lines:
     def __next__(self) -> str:
         line = next(self.fh)
         self.number += 1
-        if _ASC_FRAME.match(line):
-            self.waiting_count += 1
-            if not self.waiting:
-                self.waiting = self.number
+        if not self.waiting and _ASC_FRAME.match(line):
+            self.waiting = self.number
         return line
 
     def close(self) -> None:
@@ -646,10 +643,10 @@ def _asc_messages(path: Path, can) -> list:
 
     try:
         for msg in can.ASCReader(lines, relative_timestamp=True):
-            # every line shaped like a frame before this one's was skipped
-            if lines.waiting_count > 1 or (lines.waiting and lines.waiting != lines.number):
+            # a line shaped like a frame before this one's was skipped
+            if lines.waiting and lines.waiting != lines.number:
                 raise skipped(lines.waiting)
-            lines.waiting = lines.waiting_count = 0
+            lines.waiting = 0
             # classic CAN: a length code of 9..15 means 8 bytes; CAN FD's length is the data's
             length = msg.dlc if msg.is_fd else min(msg.dlc, 8)
             if not (msg.is_error_frame or msg.is_remote_frame) and len(msg.data) != length:
@@ -844,15 +841,15 @@ def import_files(paths: Iterable[str | Path], imap: ImportMap, drive: str | None
     """Read the measurement files ``paths`` (one drive, maybe split over several files) through ``imap``;
     ``progress`` shows a bar over the map's entries on a terminal."""
     from .config import load_config
-    from .files import progress_bar, same_file
+    from .files import progress_bar, repeated
 
     paths = [Path(p) for p in paths]
     if not paths:
         raise ImportFileError("no measurement file given")
-    for i, p in enumerate(paths):  # a file given twice would give every sample twice
-        for q in paths[:i]:
-            if same_file(p, q):
-                raise ImportFileError(f"{p}: given twice (also as {q}); give each file of the drive once")
+    twice = repeated(paths)   # a file given twice would give every sample twice
+    if twice is not None:
+        raise ImportFileError(f"{paths[twice[0]]}: given twice (also as {paths[twice[1]]}); give each file of the "
+                              "drive once")
     config = load_config(config)
     drive_id = drive or paths[0].stem
     sources = []

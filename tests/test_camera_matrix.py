@@ -56,3 +56,19 @@ def test_class_order_and_missing_file(tmp_path):
     bad.write_text("1,2,x\n")
     with pytest.raises(ValueError, match="not a number"):
         dbn.load_confusion_matrix(bad)
+
+
+def test_bad_matrix_files(tmp_path):
+    """A folder, a file that is not text and units that are no string are one-line errors; a
+    spreadsheet's byte-order mark is read past."""
+    (tmp_path / "dir.csv").mkdir()
+    with pytest.raises(ValueError, match="is a folder; give a JSON or CSV file"):
+        dbn.load_confusion_matrix(tmp_path / "dir.csv")
+    (tmp_path / "bin.csv").write_bytes(b"\xff\xfe\x00\x81")
+    with pytest.raises(ValueError, match="not a text file"):
+        dbn.load_confusion_matrix(tmp_path / "bin.csv")
+    (tmp_path / "units.json").write_text(json.dumps({"units": ["percent"], "matrix": np.eye(7).tolist()}))
+    with pytest.raises(ValueError, match="units must be 'probability', 'percent' or 'counts'"):
+        dbn.load_confusion_matrix(tmp_path / "units.json")
+    (tmp_path / "bom.csv").write_text("\ufeff" + "\n".join(",".join(map(str, r)) for r in np.eye(7)), encoding="utf-8")
+    np.testing.assert_array_equal(dbn.load_confusion_matrix(tmp_path / "bom.csv"), np.eye(7))

@@ -136,3 +136,15 @@ def test_dynamic_beats_the_static_network_on_every_scenario(name, tmp_path):
     assert m["dynamic"]["acc_W"] > m["static"]["acc_W"] - 0.015, m
     assert m["lag5"]["acc_W"] > m["static"]["acc_W"] + 0.01, m
     assert m["lag5"]["ece_W"] < m["static"]["ece_W"], m
+
+
+def test_simulate_refuses_one_file_for_two_outputs_and_a_bad_seed(tmp_path, capsys):
+    """-o s.parquet --truth s.parquet had written the truth over the event log and exited 0."""
+    out = str(tmp_path / "s.parquet")
+    assert main(["simulate", "--scenario", "rain", "-o", out, "--truth", out]) == 2
+    assert f"--truth {out}: is also -o; give each output its own file" in capsys.readouterr().err
+    assert not (tmp_path / "s.parquet").exists()
+    for seed, message in (("x", "'x' is not a whole number"), ("-1", "-1 must be within 0..2^63-1")):
+        with pytest.raises(SystemExit):
+            main(["simulate", "--scenario", "rain", "-o", out, "--seed", seed])
+        assert message in capsys.readouterr().err
