@@ -136,8 +136,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     import pyarrow as pa
 
-    from .replay import LogError, replay
+    from .replay import LogError, lean_process, replay
 
+    lean_process()
     # the command owns its process: Arrow's default pool keeps the buffers of batches already written,
     # the system allocator hands them back (peak memory about 10 % lower, bench/README.md)
     pa.set_memory_pool(pa.system_memory_pool())

@@ -40,7 +40,7 @@ import pyarrow.parquet as pq
 
 from .bus import check_bus_schema
 from .files import OutputError, _alive, progress_bar
-from .replay import LogError, Replayer, _check_schema, drive_column, parquet_options, unmatched_bus
+from .replay import LogError, Replayer, _check_schema, drive_column, lean_process, parquet_options, unmatched_bus
 
 log = logging.getLogger(__name__)
 FORMATS = {".parquet": "parquet", ".arrow": "ipc", ".feather": "ipc", ".ipc": "ipc"}
@@ -328,6 +328,7 @@ def _digest(settings: dict) -> tuple:
 
 def _init_worker(settings: dict) -> None:
     """A worker's Replayer, built once (the model is then cached in the process)."""
+    lean_process()
     _WORKER["replayer"] = Replayer(**settings)
     _WORKER["settings"], _WORKER["digest"] = settings, _digest(settings)
 

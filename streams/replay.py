@@ -46,6 +46,40 @@ from .filter import SENSORS, RoadFilter, mu_intervals, mu_means
 
 _log = logging.getLogger(__name__)
 
+
+class _NotInstalled:
+    """An import finder that reports the modules ``names`` (and their submodules) as not installed."""
+
+    def __init__(self, names: tuple[str, ...]):
+        self.names = names
+
+    def find_spec(self, name, path=None, target=None):
+        if any(name == n or name.startswith(n + ".") for n in self.names):
+            raise ModuleNotFoundError(f"{name} is left out while the replay process starts", name=name)
+        return None
+
+
+def lean_process() -> None:
+    """Keeps two libraries that a replay never uses out of its process, for the command line and its
+    workers (not for a Python program that imports roadbn: it may use them).
+
+    pyarrow imports pandas when it first converts data, to look for pandas types (30 MB of memory and
+    0.16 s), and numba's first kernel imports scipy.linalg to offer BLAS to compiled code (16 MB and
+    0.2 s), which roadbn's kernels do not call. Each library asks once and remembers the answer, so
+    the two are reported as not installed only while they ask; later imports of them (pandas for
+    ``to_pandas``, scipy.linalg for the model's dense views) work as usual. Does nothing for a library
+    that has already asked."""
+    import importlib
+    import sys
+
+    finder = _NotInstalled(("pandas", "scipy.linalg"))
+    sys.meta_path.insert(0, finder)
+    try:
+        pa.scalar(None)  # pyarrow's question
+        importlib.import_module("numba.np.arraymath")  # numba's (numba.np.linalg.ensure_blas)
+    finally:
+        sys.meta_path.remove(finder)
+
 if TYPE_CHECKING:
     from .baseline import CameraOnly, StaticBaseline
     from .config import Config
@@ -63,9 +97,7 @@ COLUMN_GROUPS = {"R": PROB_COLUMNS[0:3], "W": PROB_COLUMNS[3:6], "T": PROB_COLUM
 #: The rows' statuses, dictionary-encoded in this order; ``detail`` says more.
 STATUSES = ("ok", "deferred", "applied_at_once", "reordered", "rejected")
 STATUS_TYPE = pa.dictionary(pa.int8(), pa.string())
-_STATUS_DICTIONARY = pa.array(STATUSES, pa.string())
 _CODES = {c: i for i, c in enumerate(STATUSES)}
-_SENSOR_NAMES = pa.array(SENSORS, pa.string())
 #: The estimate table's version, in its schema metadata with the roadbn version and the configuration's digest.
 SCHEMA_VERSION = "2"
 
@@ -128,7 +160,7 @@ def _split_statuses(status) -> tuple[pa.Array, pa.Array]:
         for i in special.tolist():
             code, detail[i] = split_status(status[i])
             codes[i] = _CODES[code]
-        return pa.array(codes, pa.int8()), pa.array(detail, pa.string())
+        return _numbers(codes, np.int8), pa.array(detail, pa.string())
     text = pa.array(status, pa.string())
     none = pa.scalar(None, pa.string())
     detail = pc.if_else(pc.equal(text, "ok"), none, text)
@@ -142,7 +174,7 @@ def _split_statuses(status) -> tuple[pa.Array, pa.Array]:
             rest = pc.if_else(pc.equal(rest, "ok"), none, rest)
         detail = pc.if_else(at, rest, detail)
         codes[at.to_numpy(zero_copy_only=False)] = _CODES[code]
-    return pa.array(codes, pa.int8()), detail
+    return _numbers(codes, np.int8), detail
 
 
 ESTIMATE_SCHEMA = estimate_schema()
@@ -653,14 +685,27 @@ def estimate_batch(drive: str, t: Sequence[float] | np.ndarray, sensors: list, s
     return pa.record_batch(cols, schema=schema)
 
 
-_ARROW_FLOATS = {np.dtype(np.float64): pa.float64(), np.dtype(np.float32): pa.float32()}
+_ARROW_NUMBERS = {np.dtype(np.float64): pa.float64(), np.dtype(np.float32): pa.float32(), np.dtype(np.int8): pa.int8()}
 
 
 def _numbers(x, dtype) -> pa.Array:
-    """A float column as an Arrow array over the numpy buffer itself (``pa.array`` takes 7 times as long
+    """A number column as an Arrow array over the numpy buffer itself (``pa.array`` takes 7 times as long
     on a short batch's column, and imports pandas)."""
     x = np.ascontiguousarray(x, dtype=dtype)
-    return pa.Array.from_buffers(_ARROW_FLOATS[x.dtype], len(x), [None, pa.py_buffer(x)])
+    return pa.Array.from_buffers(_ARROW_NUMBERS[x.dtype], len(x), [None, pa.py_buffer(x)])
+
+
+def _strings(values: Sequence[str]) -> pa.Array:
+    """Python strings as an Arrow string array, built from its buffers: ``pa.array`` asks pyarrow whether
+    pandas is installed, and that imports it (30 MB), which a module's import must not do
+    (:func:`lean_process`)."""
+    encoded = [v.encode() for v in values]
+    offsets = np.cumsum([0] + [len(e) for e in encoded], dtype=np.int32)
+    return pa.StringArray.from_buffers(len(encoded), pa.py_buffer(offsets), pa.py_buffer(b"".join(encoded)))
+
+
+_STATUS_DICTIONARY = _strings(STATUSES)
+_SENSOR_NAMES = _strings(SENSORS)
 
 
 _DTYPES: dict = {}  # id of a schema -> (the schema, its posterior columns' numpy types)
