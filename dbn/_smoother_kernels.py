@@ -19,8 +19,8 @@ import math
 
 import numpy as np
 
-from ._filter_kernels import (CH_W, FLOOR, I_BELIEF, I_CH, I_LCUR, I_N, I_NCH, I_NOPS, I_OPS, OK, OP_RELAX, OP_W,
-                              REJECT_ZERO, S_CH, S_LOGEV, S_S, S_STARTED, S_T, apply_matrix, apply_matrix4,
+from ._filter_kernels import (AX_W, CH_W, FLOOR, I_AX, I_BELIEF, I_CH, I_LCUR, I_N, I_NAX, I_NCH, I_NOPS, I_OPS, OK,
+                              OP_RELAX, OP_W, REJECT_ZERO, S_CH, S_LOGEV, S_S, S_STARTED, S_T, apply_matrix, apply_matrix4,
                               chain_kernels, copy_into, channel_likelihood, marginals, op_hazard, op_time, step, sum8,
                               update)
 from ._numba import jit
@@ -404,11 +404,20 @@ def max8(v):
     return max(max(max(t0, t1), max(t2, t3)), max(max(t4, t5), max(t6, t7)))
 
 
+#: The least total of a weighed belief whose marginals are taken before it is normalised: far above the
+#: subnormal numbers, where the sums of the marginals would lose digits.
+TINY = 1e-250
+
+
 @jit
 def weigh(mi, mf, state, beta, code, run, out, temp, work):
     """``out`` <- the marginals of the belief in ``state`` weighed by the ahead model's message ``beta``
     (``code[j]``: the ahead model's state of the full state's entry j, consecutive over each ``run``
-    entries; ``temp``: a full state array)."""
+    entries; ``temp``: a full state array).
+
+    The weighed belief is not normalised before its marginals are taken: a state axis's marginal is a
+    sum of its entries, so each is divided by their total afterwards, and a transient's marginal is
+    normalised by ``marginals`` itself; the two passes of a normalisation are saved."""
     n = mi[I_N]
     b0 = mi[I_BELIEF]
     copy_into(temp[:b0], state[:b0])
@@ -418,16 +427,25 @@ def weigh(mi, mf, state, beta, code, run, out, temp, work):
         b = beta[code[q]:code[q] + run]
         for i in range(run):
             g[q + i] = p[q + i] * b[i]
-    z = sum8(g)
-    if not z > 0.0:  # a message that the belief cannot meet (flushed to zero): the filter's own belief
-        for j in range(n):
-            g[j] = state[b0 + j]
-        z = 1.0
-    inv = 1.0 / z
-    for j in range(n):
-        v = g[j] * inv
-        g[j] = v if v >= FLOOR else 0.0
     marginals(mi, mf, temp, out, work)
+    first = mi[I_AX]
+    z = 0.0
+    for x in range(mi[first]):
+        z += out[mi[first + 3] + x]
+    if not z > TINY:  # a message that the belief barely meets: normalised first, as the filter's update does
+        if not z > 0.0:  # or cannot meet (flushed to zero): the filter's own belief
+            marginals(mi, mf, state, out, work)
+            return
+        inv = 1.0 / sum8(g)
+        for j in range(n):
+            g[j] *= inv
+        marginals(mi, mf, temp, out, work)
+        return
+    inv = 1.0 / z
+    for a in range(mi[I_NAX]):
+        r = first + a * AX_W
+        for x in range(mi[r]):
+            out[mi[r + 3] + x] *= inv
 
 
 @jit

@@ -346,6 +346,36 @@ def test_readings_ahead_equal_the_dense_model(options, speed):
         filt.marginal_row_ahead("camera", due[::-1].copy(), tau, values, soft, rows)
 
 
+
+def test_a_message_ahead_of_any_scale_weighs_the_belief_alike():
+    """The weighed belief's marginals do not depend on the message's scale, down to a message that the
+    belief barely meets (normalised before its marginals, below ``TINY``); a message that it cannot meet
+    leaves the filter's own marginals."""
+    from dbn import _smoother_kernels as S
+
+    model = dbn.road_model()
+    rng = np.random.default_rng(SEED)
+    filt = model.filter()
+    for t, s, ch, value, scores in random_stream(rng, model, 25):
+        filt.step(t, s, ch, value, scores)
+    ahead, _, _, _, temp = filt._ahead_buffers("camera")
+    beta = rng.random(ahead.model.size) + 0.01
+    c = model.compiled
+
+    def weighed(b):
+        out = np.empty(c.n_out)
+        S.weigh(c.mi, c.mf, filt.state, b, ahead.code, ahead.run, out, temp, filt._work)
+        return out
+
+    want = weighed(beta)
+    post = filt.belief * beta[ahead.code]
+    for v, sl in c.out_slices.items():
+        np.testing.assert_allclose(want[sl], model.marginal(v, post / post.sum()), rtol=0, atol=1e-13, err_msg=v)
+    for scale in (1e-120, 1e-260, 1e-300):
+        np.testing.assert_allclose(weighed(beta * scale), want, rtol=0, atol=1e-13, err_msg=scale)
+    np.testing.assert_allclose(weighed(np.zeros_like(beta)), filt.marginal_row(), rtol=0, atol=0)
+
+
 def test_batch_kernel_with_readings_ahead_equals_single_rows():
     """``run`` with readings waiting after each event (the tail of their message kept from event to event
     while it stands): every row as ``marginal_row_ahead`` gives it after that event, and the filter's
