@@ -359,6 +359,36 @@ class _Event:
     scores: object
 
 
+class _FrameArrays:
+    """A list of deferred frames (``_Dynamic.frames``) as arrays, converted as far as they are asked for:
+    such a list only grows at its end (``_Dynamic.push``), so what is converted stays right for as long as
+    the list is the same object."""
+
+    def __init__(self, frames: list, width: int):
+        self.frames, self.done = frames, 0
+        self.due, self.tau = np.empty(64), np.empty(64)
+        self.values, self.soft = np.empty(64, np.int64), np.zeros((64, width))
+
+    def upto(self, lo: int, hi: int) -> tuple:
+        """Frames lo..hi-1: (due odometers, expected times, states (-1: a likelihood), likelihood rows scaled
+        to at most 1 as the filter's step scales them), views that later conversions leave as they are."""
+        if hi > self.done:
+            if hi > len(self.due):  # new arrays: the views handed out keep the old ones
+                size = max(hi, 2 * len(self.due))
+                self.due, self.tau = np.resize(self.due, size), np.resize(self.tau, size)
+                self.values = np.resize(self.values, size)
+                self.soft = np.concatenate([self.soft, np.zeros((size - len(self.soft), self.soft.shape[1]))])
+            for j in range(self.done, hi):
+                self.due[j], self.tau[j], state, lik = self.frames[j]
+                if lik is None:
+                    self.values[j] = state
+                else:
+                    self.values[j] = -1
+                    self.soft[j, :len(lik)] = lik / np.max(lik)
+            self.done = hi
+        return self.due[lo:hi], self.tau[lo:hi], self.values[lo:hi], self.soft[lo:hi]
+
+
 @dataclass
 class _Dynamic:
     """Everything an event changes besides the network's state: odometer and deferred frames.
@@ -480,6 +510,7 @@ class RoadFilter:
         self.frames_ahead = cfg.frames_ahead if camera is not None and self.look_ahead > 0 else 0
         self._dyn = _Dynamic()
         self._waiting = None  # the latest frames asked for by _frames_waiting, as arrays, and their key
+        self._frame_arrays: _FrameArrays | None = None  # the deferred frames' list as arrays, as far as asked for
         self._history: deque = deque()  # (event, filter state before it, dynamic state before it)
         self._spare: list = []  # arrays of dropped saved states, for the next ones
         # while the filter's state has not changed: the array saved of it last, and its marginals
@@ -592,12 +623,11 @@ class RoadFilter:
         made = self._waiting
         if made is not None and made[5][0] is key[0] and made[5][1:] == key[1:]:
             return made
-        due, tau, states, liks = zip(*dyn.frames[dyn.head:dyn.head + k])
-        values = np.array([-1 if lik is not None else st for st, lik in zip(states, liks)], np.int64)
-        soft = np.zeros((k, self.model.compiled.kmax_obs))
-        for j in np.flatnonzero(values < 0).tolist():
-            soft[j, :len(liks[j])] = liks[j] / np.max(liks[j])  # at most 1, as the filter's step scales it
-        self._waiting = (np.array(due), np.array(tau), values, soft, np.where(values < 0, np.arange(k), -1), key)
+        arrays = self._frame_arrays
+        if arrays is None or arrays.frames is not dyn.frames:
+            arrays = self._frame_arrays = _FrameArrays(dyn.frames, self.model.compiled.kmax_obs)
+        due, tau, values, soft = arrays.upto(dyn.head, dyn.head + k)
+        self._waiting = (due, tau, values, soft, np.where(values < 0, np.arange(k), -1), key)
         return self._waiting
 
     def _count(self, status: str):
