@@ -117,14 +117,21 @@ def render_readme(doc: dict) -> str:
                              f"{r['smooth_lag5_ratio']:.1f} | {r['smooth_peak_mb_beyond_rows']:.1f} | "
                              f"{r['smooth_checkpoints_mb_per_hour']:.1f} |")
             lines.append("")
-        g = d.get("grid_peers")
-        if g:
-            lines += ["### Peers on the flattened joint", "",
-                      f"Stream: {g['stream']} (same sensor mix, on the road model with continuous clocks, "
-                      "`slow_tick = 0`, so that the N x N transition is one matrix; "
-                      "every reading's likelihood over the N states is computed once, outside the timing, "
-                      "for all). Peers compute the filtered joint; the differences are over every "
-                      "persistent variable's marginal at every event.", "",
+        for key, title, about in (
+                ("grid_peers", "Peers on the flattened joint, default model",
+                 "the default road model, whose steps take {matrices} N x N matrices (a step that passes a tick "
+                 "of the slow clock has its own)"),
+                ("grid_peers_continuous", "Peers on the flattened joint, continuous clocks",
+                 "the road model with continuous clocks (`slow_tick = 0`): one N x N matrix for every step, which "
+                 "a homogeneous HMM such as hmmlearn's can hold, and every ticked chain moves at every step")):
+            g = d.get(key)
+            if not g:
+                continue
+            lines += [f"### {title}", "",
+                      f"Stream: {g['stream']} (the same sensor mix), on {about.format(matrices=g['matrices'])}. "
+                      "Every reading's likelihood over the N states and every step's matrix are computed once, "
+                      "outside the timing, for all. Peers compute the filtered joint; the differences are over "
+                      "every persistent variable's marginal at every event.", "",
                       "| filter | µs/event | ratio to roadbn | max abs diff to roadbn |", "|---|---:|---:|---:|",
                       f"| roadbn batch kernel | {g['roadbn_us_per_event']:.2f} | 1 | 0 |"]
             for name, r in g["results"].items():
@@ -133,20 +140,23 @@ def render_readme(doc: dict) -> str:
                 else:
                     lines.append(f"| {name} | {r['us_per_event']:.1f} | {r['ratio_to_roadbn']:.0f} | "
                                  f"{r['max_abs_diff_to_roadbn']:.1e} |")
-            for name, u in d.get("unrolled", {}).items():
-                if "missing" in u:
-                    lines.append(f"| {name} | {u['missing']} | | |")
-                    continue
-                ok = [r for r in u["runs"] if "failed" not in r]
-                if ok:
-                    r = ok[0]
-                    lines.append(f"| {name}, {r['slices']} slices, one inference | {r['seconds'] * 1e6:.1f} | "
-                                 f"{r['seconds'] * 1e6 / g['roadbn_us_per_event']:.0f} | "
-                                 f"{r['max_abs_diff_to_roadbn']:.1e} |")
+            if key == "grid_peers_continuous":  # the unrolled networks take one kernel per slice
+                for name, u in d.get("unrolled", {}).items():
+                    if "missing" in u:
+                        lines.append(f"| {name} | {u['missing']} | | |")
+                        continue
+                    ok = [r for r in u["runs"] if "failed" not in r]
+                    if ok:
+                        r = ok[0]
+                        lines.append(f"| {name}, {r['slices']} slices, one inference | {r['seconds'] * 1e6:.1f} "
+                                     f"| {r['seconds'] * 1e6 / g['roadbn_us_per_event']:.0f} | "
+                                     f"{r['max_abs_diff_to_roadbn']:.1e} |")
             fastest = min((r["ratio_to_roadbn"] for r in g["results"].values() if "ratio_to_roadbn" in r),
                           default=None)
             if fastest is not None:
-                lines += ["", f"Target: at least 100x faster than the fastest peer; measured {fastest:.0f}x.", ""]
+                target = ("Target: at least 100x faster than the fastest peer; measured" if key == "grid_peers"
+                          else "The fastest peer:")
+                lines += ["", f"{target} {fastest:.0f}x.", ""]
             for name, u in d.get("unrolled", {}).items():
                 if "runs" not in u:
                     continue
@@ -272,8 +282,9 @@ def check(doc: dict) -> list[str]:
     problems = []
     tables = [(suite, doc["suites"].get(suite, {}).get("results", {}), peers)
               for suite, peers in EXACT_PEERS.items()]
-    grid = doc["suites"].get("dynamic", {}).get("grid_peers", {}).get("results", {})
-    tables.append(("dynamic grid", grid, list(grid)))  # every peer on the grid is exact
+    for key in ("grid_peers", "grid_peers_continuous"):
+        grid = doc["suites"].get("dynamic", {}).get(key, {}).get("results", {})
+        tables.append((f"dynamic {key}", grid, list(grid)))  # every peer on the grid is exact
     for name, u in doc["suites"].get("dynamic", {}).get("unrolled", {}).items():
         runs = {f"{name}, {r['slices']} slices": r for r in u.get("runs", []) if "failed" not in r}
         tables.append(("dynamic unrolled", runs, list(runs)))

@@ -243,7 +243,8 @@ def run(quick: bool) -> dict:
         "target_us": 3.0,
         "machine_rate": machine_rate(model.size),
         "breakdown_us": breakdown(model, share, 2000 if quick else 20000),
-        "grid_peers": run_peers(dbn.road_model(slow_tick=0.0), 100 if quick else 500),
+        "grid_peers": run_peers(model, 100 if quick else 500),
+        "grid_peers_continuous": run_peers(dbn.road_model(slow_tick=0.0), 100 if quick else 500),
         "unrolled": unrolled_engines(quick),
         "variants": variants(quick),
     }

@@ -1,27 +1,28 @@
 """Peers of the dynamic filter, each on the flattened joint of the same model.
 
-They run on a stream on a fixed 10 ms grid (one reading per tick, the
-test-track mix of sensors, 15 m/s), so that the N x N transition is one
-matrix for every peer and each can be exact; the likelihood of every reading
-over the N states (with the model's outlier floor and tempering) is computed
-once, outside the timing, and handed to each peer:
+They run on a stream on a fixed 10 ms grid (one reading per grid point, the
+test-track mix of sensors, 15 m/s), so that the N x N transition of a step
+is one of a few matrices, each computed once, and each peer can be exact: on
+the default model, a step that passes a tick of the slow clock (one in 50)
+has its own matrix; with continuous clocks (``slow_tick = 0``) every step has
+the same one. The likelihood of every reading over the N states (with the
+model's outlier floor and tempering) is computed once, outside the timing,
+and handed to each peer with the matrices and which one each step takes:
 
 * numpy: ``p = (p @ K) * l`` and normalise;
 * filterpy ``discrete_bayes``: its ``update`` for the reading; its ``predict``
   is a convolution with a shift-invariant kernel, which cannot express this
   transition, so the prediction is the same matrix product;
 * hmmlearn's compiled forward pass (``_hmmc.forward_scaling``) on the
-  flattened joint as a homogeneous HMM with per-step likelihoods;
+  flattened joint as a homogeneous HMM with per-step likelihoods: one matrix
+  for every step, so on the model with continuous clocks only;
 * JAX: the same forward pass as one ``jax.jit``-compiled ``lax.scan`` in
   float64 (the algorithm of dynamax's ``hmm_filter``; dynamax itself is not
-  a dependency, as it brings a web framework with it), compiled before the
-  timing as roadbn's kernel is.
+  a dependency, as it brings a web framework with it), each step's matrix
+  picked by ``lax.switch``, compiled before the timing as roadbn's kernel is.
 
 roadbn's batch kernel runs the same stream from the same readings; every
-peer's filtered marginals are compared with roadbn's. The model is the road
-model with continuous clocks (``slow_tick = 0``): with ticks, the transition of
-a step that crosses a tick is another matrix, which a homogeneous HMM cannot
-hold.
+peer's filtered marginals are compared with roadbn's.
 """
 from __future__ import annotations
 
@@ -61,36 +62,58 @@ def likelihoods(model, times, odometer, channels, values) -> np.ndarray:
     return out
 
 
+def step_matrices(model, times, odometer) -> tuple[list, np.ndarray]:
+    """The distinct N x N transitions of the stream's steps, and which one each event's step takes (event
+    e's from event e - 1; the first event takes none): steps alike but for the ticks of the slow clock
+    that they pass have the same matrix."""
+    ticks = sorted({tr.tick for tr in model.transitions.values() if tr.tick > 0})
+    matrices, which, seen = [], np.zeros(len(times), np.int64), {}
+    for e in range(1, len(times)):
+        t0, t1 = times[e - 1], times[e]
+        key = tuple(int(np.floor(t1 / k) - np.floor(t0 / k)) for k in ticks)
+        if key not in seen:
+            seen[key] = len(matrices)
+            matrices.append(np.ascontiguousarray(model.dense_transition(DT, SPEED * DT, at=(t0, t1))))
+        which[e] = seen[key]
+    return matrices, which
+
+
+class Unsupported(Exception):
+    """A peer that cannot express the stream's model."""
+
+
 def _marginals(model, joints: np.ndarray) -> np.ndarray:
     """Per event, the marginals of the persistent variables, side by side."""
     return np.array([np.concatenate([model.marginal(v, p) for v in model.persistent]) for p in joints])
 
 
-def _numpy(prior, kmat, lik):
+def _numpy(prior, kmats, which, lik):
     joints = np.empty_like(lik)
     p = prior
     for e in range(lik.shape[0]):
-        p = (p @ kmat if e else p) * lik[e]
+        p = (p @ kmats[which[e]] if e else p) * lik[e]
         p = p / p.sum()
         joints[e] = p
     return joints
 
 
-def _filterpy(prior, kmat, lik):
+def _filterpy(prior, kmats, which, lik):
     from filterpy.discrete_bayes import update
 
     joints = np.empty_like(lik)
     p = prior
     for e in range(lik.shape[0]):
-        p = update(lik[e], p @ kmat if e else p)
+        p = update(lik[e], p @ kmats[which[e]] if e else p)
         joints[e] = p
     return joints
 
 
-def _hmmlearn(prior, kmat, lik):
+def _hmmlearn(prior, kmats, which, lik):
     from hmmlearn import _hmmc
 
-    _, fwd, _ = _hmmc.forward_scaling(prior, kmat, lik)
+    if len(kmats) > 1:
+        raise Unsupported("a homogeneous HMM: one matrix for every step, not one for a step past a tick")
+    _, fwd, _ = _hmmc.forward_scaling(prior, kmats[0], lik)
     return fwd  # scaled forward variables: the filtered joint at each step
 
 
@@ -105,24 +128,28 @@ def _jax_forward():
         jax.config.update("jax_enable_x64", True)
         import jax.numpy as jnp
 
-        def forward(prior, kmat, lik):
-            def step(p, l):
-                q = (p @ kmat) * l
+        def forward(prior, kmats, which, lik):
+            branches = [lambda p, k=k: p @ k for k in kmats]
+
+            def step(p, reading):
+                l, w = reading
+                q = jax.lax.switch(w, branches, p) * l
                 q = q / q.sum()
                 return q, q
 
             first = prior * lik[0]
             first = first / first.sum()
-            _, rest = jax.lax.scan(step, first, lik[1:])
+            _, rest = jax.lax.scan(step, first, (lik[1:], which[1:]))
             return jnp.concatenate([first[None], rest])
 
         _JAX.update(forward=jax.jit(forward), jnp=jnp)
     return _JAX["forward"], _JAX["jnp"]
 
 
-def _jax(prior, kmat, lik):
+def _jax(prior, kmats, which, lik):
     forward, jnp = _jax_forward()
-    return np.asarray(forward(jnp.asarray(prior), jnp.asarray(kmat), jnp.asarray(lik)).block_until_ready())
+    return np.asarray(forward(jnp.asarray(prior), tuple(jnp.asarray(k) for k in kmats), jnp.asarray(which),
+                              jnp.asarray(lik)).block_until_ready())
 
 
 _jax.warm = _jax   # a first call with the same shapes compiles it, outside the timing
@@ -136,7 +163,7 @@ def run_peers(model, events: int) -> dict:
     """Time per event of roadbn and of each peer on one grid stream, and their disagreement."""
     times, odo, channels, values = grid_stream(model, events)
     lik = likelihoods(model, times, odo, channels, values)
-    kmat = np.ascontiguousarray(model.dense_transition(DT, SPEED * DT))
+    kmats, which = step_matrices(model, times, odo)
     prior = model.prior()
     index = model.compiled.channel_index
     ch_idx = np.array([index[c] if c is not None else -1 for c in channels], dtype=np.int64)
@@ -151,14 +178,17 @@ def run_peers(model, events: int) -> dict:
     for name, peer in PEERS.items():
         try:
             if hasattr(peer, "warm"):
-                peer.warm(prior, kmat, lik)
+                peer.warm(prior, kmats, which, lik)
             t0 = time.perf_counter_ns()
-            joints = peer(prior, kmat, lik)
+            joints = peer(prior, kmats, which, lik)
             us = (time.perf_counter_ns() - t0) / events / 1e3
         except ImportError as err:
             results[name] = {"missing": f"not installed ({err})"}
             continue
+        except Unsupported as err:
+            results[name] = {"missing": f"cannot: {err}"}
+            continue
         results[name] = {"us_per_event": us, "ratio_to_roadbn": us / roadbn_us,
                          "max_abs_diff_to_roadbn": float(np.abs(_marginals(model, joints) - ours).max())}
-    return {"stream": f"{events} events on a {DT * 1e3:.0f} ms grid, one reading per tick",
-            "roadbn_us_per_event": roadbn_us, "results": results}
+    return {"stream": f"{events} events on a {DT * 1e3:.0f} ms grid, one reading per grid point",
+            "model": repr(model), "matrices": len(kmats), "roadbn_us_per_event": roadbn_us, "results": results}
