@@ -157,7 +157,7 @@ def render_readme(doc: dict) -> str:
                 target = ("Target: at least 100x faster than the fastest peer; measured" if key == "grid_peers"
                           else "The fastest peer:")
                 lines += ["", f"{target} {fastest:.0f}x.", ""]
-            for name, u in d.get("unrolled", {}).items():
+            for name, u in d.get("unrolled", {}).items() if key == "grid_peers_continuous" else ():
                 if "runs" not in u:
                     continue
                 if name.startswith("pyAgrum"):

@@ -20,9 +20,9 @@ import math
 import numpy as np
 
 from ._filter_kernels import (AX_W, CH_W, FLOOR, I_AX, I_BELIEF, I_CH, I_LCUR, I_N, I_NAX, I_NCH, I_NOPS, I_OPS, OK,
-                              OP_RELAX, OP_W, REJECT_ZERO, S_CH, S_LOGEV, S_S, S_STARTED, S_T, apply_matrix, apply_matrix4,
-                              chain_kernels, copy_into, channel_likelihood, marginals, op_hazard, op_time, step, sum8,
-                              update)
+                              OP_RELAX, OP_W, REJECT_ZERO, S_CH, S_LOGEV, S_S, S_STARTED, S_T, apply_matrix,
+                              apply_matrix4, chain_kernels, copy_into, channel_likelihood, marginals, op_hazard,
+                              op_time, step, sum8, update)
 from ._numba import jit
 
 

@@ -46,6 +46,10 @@ from .filter import SENSORS, RoadFilter, mu_intervals, mu_means
 
 _log = logging.getLogger(__name__)
 
+if TYPE_CHECKING:
+    from .baseline import CameraOnly, StaticBaseline
+    from .config import Config
+
 
 class _NotInstalled:
     """An import finder that reports the modules ``names`` (and their submodules) as not installed."""
@@ -80,9 +84,6 @@ def lean_process() -> None:
     finally:
         sys.meta_path.remove(finder)
 
-if TYPE_CHECKING:
-    from .baseline import CameraOnly, StaticBaseline
-    from .config import Config
 
 STATES = {"R": ("asphalt", "concrete", "cobblestone"), "W": ("dry", "wet", "snow"),
           "T": ("1", "2", "3", "4"), "P": ("yes", "no")}

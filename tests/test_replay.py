@@ -231,7 +231,8 @@ else:  # a fleet worker's start, then a drive
 left_out = [m for m in ("pandas", "scipy.linalg") if m in sys.modules]
 import pandas, scipy.linalg  # still there for whoever asks later
 from dbn import road_model
-print(left_out, pq.read_table(sys.argv[2]).to_pandas().shape[0], road_model().dense_transition(0.1, 1.0, at=(0.0, 0.1)).shape)
+dense = road_model().dense_transition(0.1, 1.0, at=(0.0, 0.1))
+print(left_out, pq.read_table(sys.argv[2]).to_pandas().shape[0], dense.shape)
 """
 
 
