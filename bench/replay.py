@@ -165,7 +165,10 @@ def run(quick: bool) -> dict:
         for n in sizes:
             logs[n] = tmp / f"log-{n}.parquet"
             make_log(logs[n], n)
-        warm = first_estimate(env, cold=False)  # also fills the cache the replays use
+        # one replay first, untimed: every kernel of replay's path compiled into the cache (after an edit of a
+        # kernel file they all compile afresh), so that the timed runs measure a warm cache
+        _reap(_spawn([sys.executable, "-c", REPLAY, str(logs[sizes[0]]), "-o", str(tmp / "warm.parquet")], env))
+        warm = first_estimate(env, cold=False)
         cold = first_estimate(env, cold=True)
         rows = replay_runs(logs, tmp, env)
         where = split(logs[sizes[min(1, len(sizes) - 1)]], tmp, 1 if quick else 3)
