@@ -368,7 +368,8 @@ def ahead_head(mi, state, ami, amf, astate, c, due, tau, obs, rows, soft, lo, ta
     """``astate``'s belief <- the message at ``state``'s slice of readings lo.. (``tail``: their
     :func:`ahead_tail` message at reading lo's slice): reading lo's factor, tempered against channel
     ``c``'s latest reading in ``state`` (of the model of ``mi``), then the transition back to the
-    state's slice."""
+    state's slice. Not rescaled: its entries are at most 1 and at least a product of at most
+    ``AHEAD_SCALE`` factors, and its users (:func:`weigh`, ``message_ahead``) take it at any scale."""
     ba = ami[I_BELIEF]
     beta = astate[ba:ba + ami[I_N]]
     copy_into(beta, tail)
@@ -380,7 +381,6 @@ def ahead_head(mi, state, ami, amf, astate, c, due, tau, obs, rows, soft, lo, ta
                     obs[lo], soft[row] if row >= 0 else soft[0], awork, beta)
     if te > now_t or due[lo] > now_s:  # (a reading due before the state's odometer is taken at it)
         predict_t(ami, amf, beta, now_t, te, max(due[lo] - now_s, 0.0), awork, akmat)
-    _rescale(beta)
 
 
 @jit
