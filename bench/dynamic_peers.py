@@ -30,6 +30,8 @@ import time
 
 import numpy as np
 
+from dbn.transitions import ticked
+
 from .streams_mix import RATES, SPEED
 
 DT = 0.01
@@ -70,7 +72,7 @@ def step_matrices(model, times, odometer) -> tuple[list, np.ndarray]:
     matrices, which, seen = [], np.zeros(len(times), np.int64), {}
     for e in range(1, len(times)):
         t0, t1 = times[e - 1], times[e]
-        key = tuple(int(np.floor(t1 / k) - np.floor(t0 / k)) for k in ticks)
+        key = tuple(ticked(k, t0, t1) for k in ticks)
         if key not in seen:
             seen[key] = len(matrices)
             matrices.append(np.ascontiguousarray(model.dense_transition(DT, SPEED * DT, at=(t0, t1))))

@@ -2,13 +2,13 @@
 
 ``cache=True`` writes compiled machine code next to the sources (or into
 ``NUMBA_CACHE_DIR``), so that a second process starts without compiling.
-numba stamps a cached kernel with its own file's contents only, but a kernel's
-machine code holds the kernels it calls from other files (the smoother's and
-the benchmarks' hold the filter's): after such a callee changed, a stale
-caller would run with the old code and state layout. So roadbn's kernels are
-cached with a stamp of every file in :data:`KERNEL_FILES` together
-(:func:`kernels_digest`): when any of them changes, every roadbn kernel is
-compiled afresh, once.
+numba stamps a cached kernel with its own file only (its contents; its time
+and size in older releases), but a kernel's machine code holds the kernels it
+calls from other files (the smoother's and the benchmarks' hold the filter's):
+after such a callee changed, a stale caller would run with the old code and
+state layout. So roadbn's kernels are cached with a stamp of every file in
+:data:`KERNEL_FILES` together (:func:`kernels_digest`): when any of them
+changes, every roadbn kernel is compiled afresh, once.
 """
 from __future__ import annotations
 

@@ -407,6 +407,9 @@ def max8(v):
 #: The least total of a weighed belief whose marginals are taken before it is normalised: far above the
 #: subnormal numbers, where the sums of the marginals would lose digits.
 TINY = 1e-250
+#: 2^600 (about 4e180): a message whose weighed total is below TINY, times it, is far from both ends of the
+#: floating-point range.
+UP = 2.0 ** 600
 
 
 @jit
@@ -432,10 +435,14 @@ def weigh(mi, mf, state, beta, code, run, out, temp, work):
     z = 0.0
     for x in range(mi[first]):
         z += out[mi[first + 3] + x]
-    if not z > TINY:  # a message that the belief barely meets: normalised first, as the filter's update does
+    if not z > TINY:  # a message that the belief barely meets: normalised first
         if not z > 0.0:  # or cannot meet (flushed to zero): the filter's own belief
             marginals(mi, mf, state, out, work)
             return
+        for q in range(0, n, run):  # weighed again by the message times a power of two (exact), so that no
+            b = beta[code[q]:code[q] + run]  # product underflows and the total has a finite inverse
+            for i in range(run):
+                g[q + i] = p[q + i] * (b[i] * UP)
         inv = 1.0 / sum8(g)
         for j in range(n):
             g[j] *= inv

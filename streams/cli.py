@@ -138,7 +138,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     from .replay import LogError, lean_process, replay
 
-    lean_process()
+    if args.own_process:  # the program itself, not main() called by another Python program
+        lean_process()
     # the command owns its process: Arrow's default pool keeps the buffers of batches already written,
     # the system allocator hands them back (peak memory about 10 % lower, bench/README.md)
     pa.set_memory_pool(pa.system_memory_pool())
@@ -587,9 +588,12 @@ def _logging(level: int) -> None:
     logger.setLevel(level)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def main(argv: Sequence[str] | None = None, own_process: bool = False) -> int:
+    """The command line ``argv`` (default: the program's); its exit code. ``own_process``: the process is
+    the program's own (:func:`run`), which ``roadbn replay`` then keeps lean (``streams.replay.lean_process``)."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.own_process = own_process
     _logging(logging.ERROR if args.quiet else logging.INFO if args.verbose else logging.WARNING)
     handlers = {}
     PENDING_SIGNAL.clear()
@@ -623,7 +627,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def run() -> None:
     """The program's entry point: :func:`main`, then its exit code. After a signal the process ends
     at once with that code (its clean-up has run), so that nothing later can turn it into another."""
-    code = main()
+    code = main(own_process=True)
     if code > 128:
         sys.stdout.flush()
         sys.stderr.flush()

@@ -623,12 +623,17 @@ class RoadFilter:
         made = self._waiting
         if made is not None and made[5][0] is key[0] and made[5][1:] == key[1:]:
             return made
-        arrays = self._frame_arrays
-        if arrays is None or arrays.frames is not dyn.frames:
-            arrays = self._frame_arrays = _FrameArrays(dyn.frames, self.model.compiled.kmax_obs)
-        due, tau, values, soft = arrays.upto(dyn.head, dyn.head + k)
+        due, tau, values, soft = self._frames_as_arrays(dyn.head, dyn.head + k)
         self._waiting = (due, tau, values, soft, np.where(values < 0, np.arange(k), -1), key)
         return self._waiting
+
+    def _frames_as_arrays(self, lo: int, hi: int) -> tuple:
+        """The deferred frames lo..hi-1 of the filter's list as arrays (:meth:`_FrameArrays.upto`)."""
+        frames = self._dyn.frames
+        arrays = self._frame_arrays
+        if arrays is None or arrays.frames is not frames:
+            arrays = self._frame_arrays = _FrameArrays(frames, self.model.compiled.kmax_obs)
+        return arrays.upto(lo, hi)
 
     def _count(self, status: str):
         st = self.status
@@ -991,20 +996,17 @@ class RoadFilter:
         compiled = self.model.compiled
         n = len(times)
         dyn = self._dyn
-        frames = dyn.frames[dyn.head:dyn.tail]
-        cap = len(frames) + n
+        waiting = dyn.tail - dyn.head
+        cap = waiting + n
         q_due, q_tau, q_obs, q_row = np.empty(cap), np.empty(cap), np.empty(cap, np.int64), np.empty(cap, np.int64)
-        # soft rows: a zero row, the readings', then the waiting frames' (their likelihoods as given)
-        q_liks = []
-        for j, (due, tau, state, lik) in enumerate(frames):
-            q_due[j] = due
-            q_tau[j] = tau
-            q_obs[j] = state if lik is None else -1
-            q_row[j] = -1 if lik is None else 1 + readings.soft.shape[0] + len(q_liks)
-            if lik is not None:
-                q_liks.append(np.pad(np.asarray(lik, np.float64), (0, compiled.kmax_obs - len(lik))))
-        soft = np.concatenate([np.zeros((1, compiled.kmax_obs)), readings.soft,
-                               np.reshape(q_liks, (len(q_liks), compiled.kmax_obs))])
+        # soft rows: a zero row, the readings', then the waiting frames'
+        q_liks = np.zeros((0, compiled.kmax_obs))
+        if waiting:
+            q_due[:waiting], q_tau[:waiting], q_obs[:waiting], liks = self._frames_as_arrays(dyn.head, dyn.tail)
+            soft_frames = q_obs[:waiting] < 0
+            q_row[:waiting] = np.where(soft_frames, readings.soft.shape[0] + np.cumsum(soft_frames), -1)
+            q_liks = liks[soft_frames]
+        soft = np.concatenate([np.zeros((1, compiled.kmax_obs)), readings.soft, q_liks])
         row = np.where(readings.row >= 0, readings.row + 1, -1)
         state = np.array([dyn.last_t, dyn.odo_t, dyn.odo_s, dyn.speed])
         k_t, k_s = np.empty(cap + n), np.empty(cap + n)
@@ -1012,7 +1014,7 @@ class RoadFilter:
         own, note, due_of = np.empty(n, np.int64), np.empty(n, np.int8), np.empty(n)
         nk, head, tail = schedule(np.asarray(times, np.float64), readings.chan, readings.obs, readings.value, row,
                                   compiled.channel_index.get("camera", -9), float(self.look_ahead), state,
-                                  q_due, q_tau, q_obs, q_row, len(frames), k_t, k_s, k_c, k_v, k_row, k_lo, k_hi,
+                                  q_due, q_tau, q_obs, q_row, waiting, k_t, k_s, k_c, k_v, k_row, k_lo, k_hi,
                                   own, note, due_of)
         before = _row(self.current())
         refused = readings.chan == REFUSED

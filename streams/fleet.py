@@ -328,9 +328,15 @@ def _digest(settings: dict) -> tuple:
 
 def _init_worker(settings: dict) -> None:
     """A worker's Replayer, built once (the model is then cached in the process)."""
-    lean_process()
     _WORKER["replayer"] = Replayer(**settings)
     _WORKER["settings"], _WORKER["digest"] = settings, _digest(settings)
+
+
+def _init_pool_worker(settings: dict) -> None:
+    """:func:`_init_worker` in a process of the local pool, which is the replay's own: kept lean
+    (``streams.replay.lean_process``), which a Ray worker or the caller's process is not."""
+    lean_process()
+    _init_worker(settings)
 
 
 def _ready() -> None:
@@ -340,7 +346,7 @@ def _ready() -> None:
 def _start_pool(jobs: int, settings: dict) -> ProcessPoolExecutor:
     """``jobs`` worker processes, started now (each with its Replayer), so that they start while the
     inputs are planned."""
-    pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker,
+    pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_init_pool_worker,
                                initargs=(settings,))
     for _ in range(jobs):  # one task per worker: with none idle yet, each submit starts one
         pool.submit(_ready)

@@ -64,15 +64,17 @@ class _NotInstalled:
 
 
 def lean_process() -> None:
-    """Keeps two libraries that a replay never uses out of its process, for the command line and its
-    workers (not for a Python program that imports roadbn: it may use them).
+    """Keeps two libraries that a replay does not need out of a process that is the replay's own: the
+    ``roadbn replay`` program and its local pool's workers (not a Python program that calls roadbn, nor a
+    Ray worker, whose other work may need them).
 
     pyarrow imports pandas when it first converts data, to look for pandas types (30 MB of memory and
     0.16 s), and numba's first kernel imports scipy.linalg to offer BLAS to compiled code (16 MB and
-    0.2 s), which roadbn's kernels do not call. Each library asks once and remembers the answer, so
-    the two are reported as not installed only while they ask; later imports of them (pandas for
-    ``to_pandas``, scipy.linalg for the model's dense views) work as usual. Does nothing for a library
-    that has already asked."""
+    0.2 s). Each library asks once and keeps the answer for the process's life: pyarrow then treats
+    no object as a pandas one, and numba's ``np.convolve`` and ``np.correlate`` take their loops
+    without BLAS; roadbn uses neither. The modules are reported as not installed only while the two
+    ask, so later imports of them work (the friction observer's kernels, with a bus table, import
+    scipy.linalg for LAPACK). Does nothing for a library that has already asked."""
     import importlib
     import sys
 

@@ -371,8 +371,21 @@ def test_a_message_ahead_of_any_scale_weighs_the_belief_alike():
     post = filt.belief * beta[ahead.code]
     for v, sl in c.out_slices.items():
         np.testing.assert_allclose(want[sl], model.marginal(v, post / post.sum()), rtol=0, atol=1e-13, err_msg=v)
-    for scale in (1e-120, 1e-260, 1e-300):
-        np.testing.assert_allclose(weighed(beta * scale), want, rtol=0, atol=1e-13, err_msg=scale)
+    # the last two: a subnormal message, as exact as its own digits are (some 11 and 3)
+    for scale, atol in ((1e-120, 1e-13), (1e-260, 1e-13), (1e-300, 1e-13), (1e-310, 1e-9), (1e-320, 1e-2)):
+        np.testing.assert_allclose(weighed(beta * scale), want, rtol=0, atol=atol, err_msg=scale)
+    # a belief that is zero on half the ahead model's states, and a message whose largest entries fall
+    # there, the rest subnormal
+    b0 = c.mi[K.I_BELIEF]
+    p = filt.state[b0:b0 + model.size]
+    p[ahead.code % 2 == 0] = 0.0
+    p /= p.sum()
+    odd = np.where(np.arange(len(beta)) % 2 == 0, 1.0, beta * 1e-315)
+    post = filt.belief * odd[ahead.code]
+    got = weighed(odd)
+    assert np.all(np.isfinite(got))
+    for v, sl in c.out_slices.items():
+        np.testing.assert_allclose(got[sl], model.marginal(v, post / post.sum()), rtol=0, atol=1e-6, err_msg=v)
     np.testing.assert_allclose(weighed(np.zeros_like(beta)), filt.marginal_row(), rtol=0, atol=0)
 
 

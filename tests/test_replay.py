@@ -221,27 +221,36 @@ def test_statuses_split_into_code_and_detail(text, status, detail):
 LEAN = """
 import sys
 import pyarrow.parquet as pq
-if sys.argv[3] == "command":
+if sys.argv[3] == "command":  # the program's own process, as streams.cli.run has it
+    from streams.cli import main
+    assert main(["replay", "-q", sys.argv[1], "-o", sys.argv[2]], own_process=True) == 0
+elif sys.argv[3] == "worker":  # a local pool's worker at its start, then a drive
+    from streams.fleet import _init_pool_worker, _WORKER
+    _init_pool_worker({})
+    pq.write_table(_WORKER["replayer"](pq.read_table(sys.argv[1])), sys.argv[2])
+else:  # main() called by a Python program, whose process is not the replay's own
     from streams.cli import main
     assert main(["replay", "-q", sys.argv[1], "-o", sys.argv[2]]) == 0
-else:  # a fleet worker's start, then a drive
-    from streams.fleet import _init_worker, _WORKER
-    _init_worker({})
-    pq.write_table(_WORKER["replayer"](pq.read_table(sys.argv[1])), sys.argv[2])
 left_out = [m for m in ("pandas", "scipy.linalg") if m in sys.modules]
 import pandas, scipy.linalg  # still there for whoever asks later
 from dbn import road_model
 dense = road_model().dense_transition(0.1, 1.0, at=(0.0, 0.1))
-print(left_out, pq.read_table(sys.argv[2]).to_pandas().shape[0], dense.shape)
+print(",".join(left_out) or "-", pq.read_table(sys.argv[2]).to_pandas().shape[0], dense.shape)
 """
 
 
-@pytest.mark.parametrize("process", ["command", "worker"])
-def test_a_replay_process_leaves_out_pandas_and_scipy_linalg(tmp_path, process):
-    """``roadbn replay`` and its workers do not import pandas (pyarrow's check for its types) nor
-    scipy.linalg (numba's for BLAS), which cost a replay process 46 MB; both can still be imported."""
+@pytest.mark.parametrize("process, lean", [("command", True), ("worker", True), ("caller", False)])
+def test_a_replay_process_leaves_out_pandas_and_scipy_linalg(tmp_path, process, lean):
+    """The ``roadbn replay`` program and its local workers do not import pandas (pyarrow's check for its
+    types) nor scipy.linalg (numba's for BLAS), which cost a replay process 46 MB; both can still be
+    imported, and the rows are those of a replay in a process that has them. A Python program that calls
+    ``main`` keeps both."""
     import subprocess
     import sys
+
+    pytest.importorskip("pandas")  # the reference replay's process has pandas
+
+    from streams.replay import replay as replay_here
 
     log = write_log(tmp_path / "log.parquet", make_log(np.random.default_rng(SEED)))
     out = tmp_path / "est.parquet"
@@ -249,9 +258,9 @@ def test_a_replay_process_leaves_out_pandas_and_scipy_linalg(tmp_path, process):
                           text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     left_out, rows, _ = proc.stdout.splitlines()[-1].split(maxsplit=2)
-    assert left_out == "[]"
+    assert left_out == ("-" if lean else "pandas,scipy.linalg")
     assert int(rows) == pq.read_metadata(out).num_rows == 401
-    assert main(["replay", "-q", str(log), "-o", str(tmp_path / "here.parquet")]) == 0
+    replay_here(log, tmp_path / "here.parquet", progress=False)
     there, here = pq.read_table(out), pq.read_table(tmp_path / "here.parquet")
     assert there.drop_columns(["log_evidence"]).equals(here.drop_columns(["log_evidence"]))
     np.testing.assert_array_equal(there["log_evidence"], here["log_evidence"])  # NaN where rejected
