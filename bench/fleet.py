@@ -26,7 +26,8 @@ import pyarrow.parquet as pq
 
 from .replay import laps
 
-FLEET = ("import resource, sys; from streams.cli import main; code = main(['replay', '--quiet'] + sys.argv[1:]); "
+FLEET = ("import resource, sys; from streams.cli import main; "
+         "code = main(['replay', '--quiet'] + sys.argv[1:], own_process=True); "
          "own = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0].split()[1]; "
          "print(own, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss); sys.exit(code)")
 

@@ -28,7 +28,9 @@ import pyarrow.parquet as pq
 
 from streams.scenarios import simulate_scenario
 
-REPLAY = ("import sys; from streams.cli import main; code = main(['replay', '--quiet'] + sys.argv[1:]); "
+# the program as `roadbn replay` runs it (streams.cli.run: main in the program's own process)
+REPLAY = ("import sys; from streams.cli import main; "
+          "code = main(['replay', '--quiet'] + sys.argv[1:], own_process=True); "
           "print([l for l in open('/proc/self/status') if l.startswith('VmHWM')][0].split()[1]); "
           "sys.exit(code)")
 FIRST_ESTIMATE = ("import time; t0 = time.perf_counter(); from streams import RoadFilter; "
