@@ -138,7 +138,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     from .replay import LogError, lean_process, replay
 
-    if args.own_process:  # the program itself, not main() called by another Python program
+    # the program itself (not main() called by a Python program), replaying with its own workers (not Ray's)
+    if args.own_process and args.engine == "local":
         lean_process()
     # the command owns its process: Arrow's default pool keeps the buffers of batches already written,
     # the system allocator hands them back (peak memory about 10 % lower, bench/README.md)
