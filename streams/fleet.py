@@ -409,9 +409,8 @@ def replay_dataset(inputs: Sequence[str | Path], out: str | Path, jobs: int | No
         raise LogError("--address is the Ray cluster's: give it with --engine ray")
     if jobs is not None and jobs < 1:
         raise LogError(f"--jobs must be at least 1, got {jobs}")
-    for item in map(str, inputs):  # before the output's checks: an input that names nothing is the error
-        if glob.has_magic(item) and not glob.glob(item, recursive=True):
-            raise LogError(f"{item}: no file matches")
+    items = list(inputs)
+    files = expand(items)  # before the output's checks: an input that names nothing is the error
     out = Path(out).resolve()
     if out.exists() and not out.is_dir():
         raise LogError(f"{out}: is a file; several inputs or a folder of them replay into a folder")
@@ -423,16 +422,15 @@ def replay_dataset(inputs: Sequence[str | Path], out: str | Path, jobs: int | No
     except ConfigError as err:
         raise LogError(str(err)) from None
     schema = Replayer(**settings).schema  # the settings are checked before anything is read or written
-    for item in inputs:
+    for item in items:
         folder = Path(item).resolve()
         if folder.is_dir() and out.is_relative_to(folder):
             raise LogError(f"{out}: the output folder is inside the input folder {folder} (the next run would read "
                            "the estimates as events); give an output folder outside the inputs")
-    inputs = expand(inputs)  # a missing input is named before any worker starts
     wanted = jobs or os.cpu_count() or 1
     pool = _start_pool(wanted, settings) if engine == "local" and wanted > 1 else None
     try:
-        counts = _replay_planned(inputs, out, wanted, resume, bus, progress, engine, address, settings, schema, pool)
+        counts = _replay_planned(files, out, wanted, resume, bus, progress, engine, address, settings, schema, pool)
     except BaseException:  # a bad input is reported at once, not after the workers have started
         if pool is not None:
             pool.shutdown(wait=False, cancel_futures=True)

@@ -362,3 +362,13 @@ def test_version_and_verbosity(fleet, tmp_path, capsys):
     assert "roadbn: 1 drives replayed into" in err
     assert main(["replay", str(logs / "r1.parquet"), "-o", str(tmp_path / "est2"), "--jobs", "1", "-q"]) == 0
     assert capsys.readouterr().err == ""
+
+
+def test_inputs_given_as_a_generator_are_all_replayed(fleet, tmp_path):
+    """``replay_dataset`` reads its inputs once: a generator of paths replays every drive (it had been used
+    up by the first check, and nothing was replayed)."""
+    _, logs, drives = fleet
+    counts = replay_dataset((p for p in [logs / "r1.parquet", logs / "w1.parquet"]), tmp_path / "est", jobs=1,
+                            progress=False)
+    assert counts["drives"] == 2
+    assert_same_rows(read_drive(tmp_path / "est", "w1"), replay_table(drives["w1"]).drop_columns(["drive"]))
