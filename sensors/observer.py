@@ -400,6 +400,12 @@ def finite(x, P) -> bool:
 
 
 @jit(fast=True)
+def torque_std(torque, share, floor):
+    """A wheel torque signal's noise: ``share`` of its value plus ``floor`` [N m]."""
+    return share * abs(torque) + floor
+
+
+@jit(fast=True)
 def torque_steps(x, P, R, torques, share, floor, jump):
     """The torque measurements' variances into R's first four diagonal entries (``share`` of the value plus
     ``floor``), and a torque that steps: a measured torque further from its state than ``jump`` standard
@@ -409,7 +415,7 @@ def torque_steps(x, P, R, torques, share, floor, jump):
     trails a brake step by several samples, and the wheels' deceleration meanwhile reads as a low mu_max
     that the weak information of braking far from the limit can take seconds to undo."""
     for i in range(4):
-        std = share * abs(torques[i]) + floor
+        std = torque_std(torques[i], share, floor)
         R[i, i] = std * std
         gap = torques[i] - x[8 + i]
         if gap * gap > jump * jump * (std * std + P[8 + i, 8 + i]):
@@ -561,9 +567,6 @@ class FrictionObserver:
         measure(np.ascontiguousarray(sigmas), u, self._p, out, sens, self.settings.body_accelerometer, self._acc[6:])
         return np.concatenate([out, sigmas[:, 6:7]], axis=1) if speed else out
 
-    def _torque_std(self, torques):
-        return self.settings.r_torque_share * np.abs(torques) + self.settings.r_torque_floor
-
     def _start(self, omegas, yaw_rate, torques):
         """The state from a sample: speed from the rear wheels, mu_max at its prior (or the calibration's);
         a calibration's restart keeps its stiffness factor and that factor's variance."""
@@ -571,7 +574,8 @@ class FrictionObserver:
         v0 = float(np.mean(omegas[2:])) * self.params.wheel_radius
         mu, mu_std = (s.mu0, s.mu0_std) if self.calibrate is None else (self.calibrate, 1e-3)
         x = np.array([yaw_rate, 0.0, *omegas, v0, mu, *torques])
-        var = np.concatenate([[0.02, 0.01, 0.1, 0.1, 0.1, 0.1, 0.3, mu_std], self._torque_std(torques)]) ** 2
+        var = np.array([0.02, 0.01, 0.1, 0.1, 0.1, 0.1, 0.3, mu_std,
+                        *(torque_std(t, s.r_torque_share, s.r_torque_floor) for t in torques)]) ** 2
         if self.calibrate is not None:
             factor, factor_var = (1.0, CALIBRATION_STD ** 2) if self.started is None else \
                 (self.ukf.x[12], self.ukf.P[12, 12])

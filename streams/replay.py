@@ -65,8 +65,8 @@ class _NotInstalled:
 
 def lean_process() -> None:
     """Keeps two libraries that a replay does not need out of a process that is the replay's own: the
-    ``roadbn replay`` program with its local workers, and those workers (not a Python program that calls
-    roadbn, nor Ray's driver and workers, whose other work may need them).
+    ``roadbn replay`` program (with the local engine) and its pool's workers; not a Python program that
+    calls roadbn, nor Ray's driver and workers, whose other work may need them.
 
     pyarrow imports pandas when it first converts data, to look for pandas types (30 MB of memory and
     0.16 s), and numba's first kernel imports scipy.linalg to offer BLAS to compiled code (16 MB and
