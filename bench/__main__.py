@@ -131,7 +131,8 @@ def render_readme(doc: dict) -> str:
                       f"Stream: {g['stream']} (the same sensor mix), on {about.format(matrices=g['matrices'])}. "
                       "Every reading's likelihood over the N states and every step's matrix are computed once, "
                       "outside the timing, for all. Peers compute the filtered joint; the differences are over "
-                      "every persistent variable's marginal at every event.", "",
+                      "every persistent variable's marginal at every event. Times: the median of "
+                      f"{g.get('repeats', 1)} runs of the whole stream each.", "",
                       "| filter | µs/event | ratio to roadbn | max abs diff to roadbn |", "|---|---:|---:|---:|",
                       f"| roadbn batch kernel | {g['roadbn_us_per_event']:.2f} | 1 | 0 |"]
             for name, r in g["results"].items():

@@ -22,7 +22,9 @@ and handed to each peer with the matrices and which one each step takes:
   picked by ``lax.switch``, compiled before the timing as roadbn's kernel is.
 
 roadbn's batch kernel runs the same stream from the same readings; every
-peer's filtered marginals are compared with roadbn's.
+peer's filtered marginals are compared with roadbn's. Each time is the median
+of ``REPEATS`` runs of the whole stream, roadbn's (a fresh filter each run)
+as every peer's.
 """
 from __future__ import annotations
 
@@ -35,6 +37,8 @@ from dbn.transitions import ticked
 from .streams_mix import RATES, SPEED
 
 DT = 0.01
+#: Runs of the whole stream per filter; the median is quoted.
+REPEATS = 5
 
 
 def grid_stream(model, events: int, seed: int = 3):
@@ -161,6 +165,16 @@ PEERS = {"numpy p @ K on the joint": _numpy, "filterpy discrete_bayes": _filterp
          "hmmlearn forward pass": _hmmlearn, "JAX jit forward pass (lax.scan)": _jax}
 
 
+def _median_us(run, events: int) -> tuple[float, object]:
+    """The median over ``REPEATS`` calls of ``run()`` in µs per event, and the last call's result."""
+    samples = []
+    for _ in range(REPEATS):
+        t0 = time.perf_counter_ns()
+        result = run()
+        samples.append((time.perf_counter_ns() - t0) / events / 1e3)
+    return float(np.median(samples)), result
+
+
 def run_peers(model, events: int) -> dict:
     """Time per event of roadbn and of each peer on one grid stream, and their disagreement."""
     times, odo, channels, values = grid_stream(model, events)
@@ -170,10 +184,7 @@ def run_peers(model, events: int) -> dict:
     index = model.compiled.channel_index
     ch_idx = np.array([index[c] if c is not None else -1 for c in channels], dtype=np.int64)
     model.filter().run(times[:5], odo[:5], ch_idx[:5], values[:5])  # compiled before timing
-    f = model.filter()
-    t0 = time.perf_counter_ns()
-    out, _, _ = f.run(times, odo, ch_idx, values)
-    roadbn_us = (time.perf_counter_ns() - t0) / events / 1e3
+    roadbn_us, (out, _, _) = _median_us(lambda: model.filter().run(times, odo, ch_idx, values), events)
     sl = model.compiled.out_slices
     ours = np.concatenate([out[:, sl[v]] for v in model.persistent], axis=1)
     results = {}
@@ -181,9 +192,7 @@ def run_peers(model, events: int) -> dict:
         try:
             if hasattr(peer, "warm"):
                 peer.warm(prior, kmats, which, lik)
-            t0 = time.perf_counter_ns()
-            joints = peer(prior, kmats, which, lik)
-            us = (time.perf_counter_ns() - t0) / events / 1e3
+            us, joints = _median_us(lambda: peer(prior, kmats, which, lik), events)
         except ImportError as err:
             results[name] = {"missing": f"not installed ({err})"}
             continue
@@ -193,4 +202,4 @@ def run_peers(model, events: int) -> dict:
         results[name] = {"us_per_event": us, "ratio_to_roadbn": us / roadbn_us,
                          "max_abs_diff_to_roadbn": float(np.abs(_marginals(model, joints) - ours).max())}
     return {"stream": f"{events} events on a {DT * 1e3:.0f} ms grid, one reading per grid point",
-            "model": repr(model), "matrices": len(kmats), "roadbn_us_per_event": roadbn_us, "results": results}
+            "model": repr(model), "matrices": len(kmats), "repeats": REPEATS, "roadbn_us_per_event": roadbn_us, "results": results}

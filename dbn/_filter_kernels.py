@@ -601,14 +601,7 @@ def update(mi, mf, state, c, obs, soft, t, work):
         factors = ratio
     else:
         factors = lik
-    run = mi[r + 6]
-    rc = mi[r + 7]
-    for q in range(n // run):
-        f = factors[mi[rc + q]]
-        seg = p[q * run:(q + 1) * run]
-        for i in range(run):
-            seg[i] *= f
-    z = sum8(p)
+    z = scale_runs(p, factors, mi, mi[r + 7], mi[r + 6])
     inv = 1.0 / z
     if not (z > 0.0 and inv < np.inf):  # zero, subnormal or not finite now; step() restores the state it saved
         return -np.inf
@@ -629,38 +622,61 @@ def update(mi, mf, state, c, obs, soft, t, work):
     return math.log(z)
 
 
-@jit
+@jit(sums=True)
 def sum8(v):
-    """The sum of ``v`` in eight chains of additions (which vectorise), joined as a tree."""
-    m = v.shape[0]
-    m8 = m - m % 8
-    s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = 0.0
-    for i in range(0, m8, 8):
-        s0 += v[i]
-        s1 += v[i + 1]
-        s2 += v[i + 2]
-        s3 += v[i + 3]
-        s4 += v[i + 4]
-        s5 += v[i + 5]
-        s6 += v[i + 6]
-        s7 += v[i + 7]
-    for i in range(m8, m):
-        s0 += v[i]
-    return ((s0 + s4) + (s1 + s5)) + ((s2 + s6) + (s3 + s7))
+    """The sum of ``v`` (non-negative entries), added in the machine's vector lanes (``_numba.SUMS``)."""
+    s = 0.0
+    for i in range(v.shape[0]):
+        s += v[i]
+    return s
 
 
-@jit
+@jit(sums=True)
 def fold_parts(v, parts, sums, rest):
-    """``v`` as ``parts`` contiguous parts: each part's sum into ``sums``, their elementwise sum into ``rest``."""
+    """``v`` (non-negative entries) as ``parts`` contiguous parts: each part's sum into ``sums``, their
+    elementwise sum into ``rest`` (apart from ``v``), in one pass."""
     size = v.shape[0] // parts
+    for i in range(size):
+        rest[i] = 0.0
     for q in range(parts):
-        part = v[q * size:(q + 1) * size]
-        sums[q] = sum8(part)
-        if q == 0:
-            copy_into(rest, part)
-        else:
-            for i in range(size):
-                rest[i] += part[i]
+        b = q * size
+        s = 0.0
+        for i in range(size):
+            a = v[b + i]
+            rest[i] += a
+            s += a
+        sums[q] = s
+
+
+@jit(sums=True)
+def scale_runs(p, factors, mi, rc, run):
+    """p[q run + i] *= factors[mi[rc + q]] for every run q (non-negative entries and factors); returns the
+    sum of the new p."""
+    z = 0.0
+    for q in range(p.shape[0] // run):
+        f = factors[mi[rc + q]]
+        seg = p[q * run:(q + 1) * run]
+        s = 0.0  # a sum per run: one across the runs' loop does not vectorise
+        for i in range(run):
+            v = seg[i] * f
+            seg[i] = v
+            s += v
+        z += s
+    return z
+
+
+@jit(sums=True)
+def axis_marginal(joint, k, inner, out):
+    """The marginal of the axis of ``k`` states and ``inner`` entries per state that ``joint`` (C order,
+    non-negative) ends in, into ``out``."""
+    for x in range(k):
+        out[x] = 0.0
+    for b in range(0, joint.shape[0], k * inner):
+        for x in range(k):
+            s = 0.0
+            for i in range(b + x * inner, b + (x + 1) * inner):
+                s += joint[i]
+            out[x] += s
 
 
 @jit
@@ -696,8 +712,10 @@ def marginals(mi, mf, state, out, work):
     for a in range(g):
         nparts *= mi[mi[I_AX] + a * AX_W]
     joint = work[free + 2 * half:free + 2 * half + nparts]
+    nb = 0  # the buffer the next fold writes into: never the one it reads
     if g > 0:
-        nxt = bufs[1][:n // nparts]
+        nxt = bufs[nb][:n // nparts]
+        nb = 1
         fold_parts(p, nparts, joint, nxt)
         inner = nparts
         for a in range(g):
@@ -705,10 +723,7 @@ def marginals(mi, mf, state, out, work):
             k = mi[r]
             off = mi[r + 3]
             inner //= k
-            for x in range(k):
-                out[off + x] = 0.0
-            for q in range(nparts):
-                out[off + (q // inner) % k] += joint[q]
+            axis_marginal(joint, k, inner, out[off:off + k])
         cur = nxt
     for a in range(g, mi[I_NAX]):
         r = mi[I_AX] + a * AX_W
@@ -717,7 +732,8 @@ def marginals(mi, mf, state, out, work):
         k = mi[r]
         off = mi[r + 3]
         rest = cur.shape[0] // k
-        nxt = bufs[a % 2][:rest]
+        nxt = bufs[nb][:rest]
+        nb = 1 - nb
         fold_parts(cur, k, out[off:off + k], nxt)
         if a == sa:  # the parts summed down to the trailing block too: the block sums
             for x in range(k):
@@ -734,13 +750,8 @@ def marginals(mi, mf, state, out, work):
         r = mi[I_AX] + a * AX_W
         if mi[r + 4] == 1:
             continue
-        k = mi[r]
-        inner = mi[r + 2]
         off = mi[r + 3]
-        for x in range(k):
-            out[off + x] = 0.0
-        for j in range(blk):
-            out[off + (j // inner) % k] += tb[j]
+        axis_marginal(tb, mi[r], mi[r + 2], out[off:off + mi[r]])
     for v_ in range(mi[I_NTR]):
         tr = mi[I_TR] + v_ * TR_W
         kv = mi[tr]
@@ -769,23 +780,25 @@ def marginals(mi, mf, state, out, work):
         else:
             for j in range(ka * blk):
                 bcfg[mi[bcode + j]] += sums[j]
+        mv = out[off:off + kv]
+        lv = state[lc:lc + kv]
         for v in range(kv):
-            out[off + v] = 0.0
-        total = 0.0
+            mv[v] = 0.0
         for cfg in range(ncfg):
             if bcfg[cfg] == 0.0:
                 continue
+            cr = mf[cv + cfg * kv:cv + (cfg + 1) * kv]
             g = 0.0
             for v in range(kv):
-                g += mf[cv + cfg * kv + v] * state[lc + v]
+                g += cr[v] * lv[v]
             if g > 0.0:
+                f = bcfg[cfg] / g
                 for v in range(kv):
-                    w = bcfg[cfg] * mf[cv + cfg * kv + v] * state[lc + v] / g
-                    out[off + v] += w
-                    total += w
+                    mv[v] += f * (cr[v] * lv[v])
+        total = sum8(mv)
         if total > 0.0:
             for v in range(kv):
-                out[off + v] /= total
+                mv[v] /= total
 
 
 @jit

@@ -27,6 +27,12 @@ JIT_OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
 #: sign of zero; never the assumption that no value is NaN or infinite (the observer checks for
 #: them). Their results move in the last digits only; the probability kernels stay exact IEEE.
 FAST_MATH = {"afn", "contract", "reassoc", "arcp", "nsz"}
+#: The licence of the probability kernels' sums (:func:`jit` ``sums``): reassociation alone, so that a
+#: sum is added in the machine's vector lanes. Every addition stays IEEE, and the terms are non-negative
+#: (probabilities, likelihoods), so no order cancels: in any order a sum of n terms is within (n - 1) u
+#: of its exact value relatively (u = 2^-53; 1.9e-13 at n = 1,728). The order, so the last digits, may
+#: differ between machines of different vector widths.
+SUMS = {"reassoc"}
 #: Every file that defines kernels with :func:`jit` (relative to the project's root; a file that is not
 #: installed, such as the benchmarks', is passed over).
 KERNEL_FILES = ("dbn/_numba.py", "dbn/_filter_kernels.py", "dbn/_smoother_kernels.py", "dbn/_static_kernels.py",
@@ -34,9 +40,11 @@ KERNEL_FILES = ("dbn/_numba.py", "dbn/_filter_kernels.py", "dbn/_smoother_kernel
 _ROOT = Path(__file__).resolve().parent.parent
 
 
-def jit(fn: Callable[..., Any] | None = None, *, fast: bool = False) -> Callable[..., Any]:
-    """Compile ``fn`` in nopython mode with the project's options (``fast``: with :data:`FAST_MATH`)."""
-    options = {**JIT_OPTIONS, "fastmath": FAST_MATH} if fast else JIT_OPTIONS
+def jit(fn: Callable[..., Any] | None = None, *, fast: bool = False, sums: bool = False) -> Callable[..., Any]:
+    """Compile ``fn`` in nopython mode with the project's options (``fast``: with :data:`FAST_MATH`;
+    ``sums``: with :data:`SUMS`, for a kernel whose only arithmetic is summing non-negative terms)."""
+    options = {**JIT_OPTIONS, "fastmath": FAST_MATH} if fast else {**JIT_OPTIONS, "fastmath": SUMS} if sums \
+        else JIT_OPTIONS
     if fn is None:
         return lambda f: numba.njit(**options)(f)
     return numba.njit(**options)(fn)
