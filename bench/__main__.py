@@ -83,9 +83,10 @@ def render_readme(doc: dict) -> str:
                   f"Why: an event applies its transitions, each a pass over the whole state, then the "
                   f"update and the marginals; that is the {a['per_event']:,} multiply-adds above, done at "
                   f"{a['per_event'] / (k * 1e3):.1f} multiply-adds per ns. The update passes over the state "
-                  "three times (the reading's factor, the sum, the normalisation) and the marginals twice "
-                  "(the outermost axes' parts summed, and added up into the joint over the others); each "
-                  "transition is a pass of its own: fusing them into fewer sweeps is what is left.", ""]
+                  "twice (the reading's factor with the sum, then the normalisation) and the marginals once "
+                  "(each part of the outermost axes summed while the parts are added up into the joint over "
+                  "the others), their sums in the machine's vector lanes; each transition is a pass of its "
+                  "own: fusing them into fewer sweeps is what is left.", ""]
         mr = d.get("machine_rate")
         if mr:
             limit = a["per_event"] / mr["multiply_adds_per_ns"] / 1e3
