@@ -479,6 +479,17 @@ def op_hazard(mi, mf, r, t0, t1, ds):
 
 
 @jit
+def stay_move(h):
+    """A relaxation's weights over a step of hazard h >= 0: exp(-h) and 1 - exp(-h), both to within two
+    rounding errors relatively, from one exponential (the one below 1/2 computed, the other 1 minus it)."""
+    if h < 0.6931471805599453:  # ln 2
+        move = -math.expm1(-h)
+        return 1.0 - move, move
+    stay = math.exp(-h)
+    return stay, 1.0 - stay
+
+
+@jit
 def transition(mi, mf, op, p, t0, t1, ds, work, kmat):
     """Apply transition ``op`` for the step from time ``t0`` to ``t1`` over ``ds`` metres to ``p`` in place."""
     r = mi[I_OPS] + op * OP_W
@@ -486,8 +497,9 @@ def transition(mi, mf, op, p, t0, t1, ds, work, kmat):
         h = op_hazard(mi, mf, r, t0, t1, ds)
         if h == 0.0:
             return
-        relax(p, mi[r + 2], mi[r + 1], mi[r + 3], math.exp(-h), -math.expm1(-h), mf, mi[r + 6], mi[r + 4], mi,
-              mi[r + 5], mi[r + 7], work)
+        stay, move = stay_move(h)
+        relax(p, mi[r + 2], mi[r + 1], mi[r + 3], stay, move, mf, mi[r + 6], mi[r + 4], mi, mi[r + 5], mi[r + 7],
+              work)
         return
     tt = op_time(mi, mf, r, t0, t1) if mi[r + 8] == 0 else ds
     if tt <= 0.0:

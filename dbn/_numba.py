@@ -42,7 +42,8 @@ _ROOT = Path(__file__).resolve().parent.parent
 
 def jit(fn: Callable[..., Any] | None = None, *, fast: bool = False, sums: bool = False) -> Callable[..., Any]:
     """Compile ``fn`` in nopython mode with the project's options (``fast``: with :data:`FAST_MATH`;
-    ``sums``: with :data:`SUMS`, for a kernel whose only arithmetic is summing non-negative terms)."""
+    ``sums``: with :data:`SUMS`, for a kernel that sums non-negative terms, each term from at most one
+    multiplication, so that only the sums can be reassociated)."""
     options = {**JIT_OPTIONS, "fastmath": FAST_MATH} if fast else {**JIT_OPTIONS, "fastmath": SUMS} if sums \
         else JIT_OPTIONS
     if fn is None:

@@ -22,7 +22,7 @@ import numpy as np
 from ._filter_kernels import (AX_W, CH_W, FLOOR, I_AX, I_BELIEF, I_CH, I_LCUR, I_N, I_NAX, I_NCH, I_NOPS, I_OPS, OK,
                               OP_RELAX, OP_W, REJECT_ZERO, S_CH, S_LOGEV, S_S, S_STARTED, S_T, apply_matrix,
                               apply_matrix4, chain_kernels, copy_into, channel_likelihood, marginals, op_hazard,
-                              op_time, step, sum8, update)
+                              op_time, stay_move, step, sum8, update)
 from ._numba import jit
 
 
@@ -173,7 +173,8 @@ def predict_t(mi, mf, p, t0, t1, ds, work, kmat):
             h = op_hazard(mi, mf, r, t0, t1, ds)
             if h == 0.0:
                 continue
-            relax_t(p, mi[r + 2], mi[r + 1], mi[r + 3], math.exp(-h), -math.expm1(-h), mf, mi[r + 6], mi[r + 4],
+            stay, move = stay_move(h)
+            relax_t(p, mi[r + 2], mi[r + 1], mi[r + 3], stay, move, mf, mi[r + 6], mi[r + 4],
                     mi[r + 7], work)
             continue
         tt = op_time(mi, mf, r, t0, t1) if mi[r + 8] == 0 else ds
@@ -181,6 +182,17 @@ def predict_t(mi, mf, p, t0, t1, ds, work, kmat):
             continue
         chain_kernels(mi, mf, r, tt, kmat)
         apply_chain_t(mi, r, p, work, kmat)
+
+
+@jit(sums=True)
+def product_sum(a, b, out):
+    """``out`` <- a b entrywise (non-negative entries); returns the sum of ``out``."""
+    z = 0.0
+    for j in range(out.shape[0]):
+        v = a[j] * b[j]
+        out[j] = v
+        z += v
+    return z
 
 
 @jit
@@ -230,11 +242,7 @@ def smooth_span(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, 
         if status[e] != OK:
             continue
         if e < mid:
-            z = 0.0
-            for j in range(n):
-                v = alpha[e - lo, j] * beta[j]
-                g[j] = v
-                z += v
+            z = product_sum(alpha[e - lo], beta, g)
             if not z > 0.0:  # the future is impossible under a flushed message: fall back on the filter's
                 for j in range(n):
                     g[j] = alpha[e - lo, j]
