@@ -22,7 +22,7 @@ import numpy as np
 from ._filter_kernels import (AX_W, CH_W, FLOOR, I_AX, I_BELIEF, I_CH, I_LCUR, I_N, I_NAX, I_NCH, I_NOPS, I_OPS, OK,
                               OP_RELAX, OP_W, REJECT_ZERO, S_CH, S_LOGEV, S_S, S_STARTED, S_T, apply_matrix,
                               apply_matrix4, chain_kernels, copy_into, channel_likelihood, marginals, op_hazard,
-                              op_time, stay_move, step, sum8, update)
+                              op_time, scale_runs, stay_move, step, sum8, update)
 from ._numba import jit
 
 
@@ -40,6 +40,12 @@ def relax_t(p, outer, k, inner, stay, move, mf, tab, ncfg, full, m):
             relax3_t(p, outer, inner, stay, move, mf[full:full + n] if ncfg > 1 else mf[tab:tab + 3], ncfg > 1)
         return
     if inner < 8:
+        if k == 2 and ncfg == 1:
+            relax_short2_t(p, outer, inner, stay, move * mf[tab], move * mf[tab + 1])
+            return
+        if k == 3 and ncfg == 1:
+            relax_short3_t(p, outer, inner, stay, move * mf[tab], move * mf[tab + 1], move * mf[tab + 2])
+            return
         for o in range(outer):
             for i in range(inner):
                 dot = 0.0
@@ -69,6 +75,42 @@ def relax_t(p, outer, k, inner, stay, move, mf, tab, ncfg, full, m):
             row = p[(o * k + x) * inner:(o * k + x + 1) * inner]
             for i in range(inner):
                 row[i] = stay * row[i] + move * mv[i]
+
+
+@jit
+def relax_short2_t(p, outer, inner, stay, c0, c1):
+    """``relax_t`` for two states, one target (``move`` times it in c0, c1) and a short inner run."""
+    if inner == 1:
+        for o in range(outer):
+            a0 = p[2 * o]
+            a1 = p[2 * o + 1]
+            dot = c0 * a0 + c1 * a1
+            p[2 * o] = stay * a0 + dot
+            p[2 * o + 1] = stay * a1 + dot
+        return
+    for o in range(outer):
+        base = o * 2 * inner
+        for i in range(inner):
+            a0 = p[base + i]
+            a1 = p[base + inner + i]
+            dot = c0 * a0 + c1 * a1
+            p[base + i] = stay * a0 + dot
+            p[base + inner + i] = stay * a1 + dot
+
+
+@jit
+def relax_short3_t(p, outer, inner, stay, c0, c1, c2):
+    """``relax_short2_t`` for three states."""
+    for o in range(outer):
+        base = o * 3 * inner
+        for i in range(inner):
+            a0 = p[base + i]
+            a1 = p[base + inner + i]
+            a2 = p[base + 2 * inner + i]
+            dot = c0 * a0 + c1 * a1 + c2 * a2
+            p[base + i] = stay * a0 + dot
+            p[base + inner + i] = stay * a1 + dot
+            p[base + 2 * inner + i] = stay * a2 + dot
 
 
 @jit
@@ -300,12 +342,7 @@ def _factor(ami, amf, astate, obs, soft, t, lik, beta):
     from 0, so that the ``AHEAD_SCALE`` readings between two rescalings cannot underflow."""
     channel_likelihood(ami, amf, astate, 0, obs, soft, t, lik)
     r = ami[I_CH]
-    run = ami[r + 6]
-    rc = ami[r + 7]
-    for q in range(beta.shape[0] // run):
-        f = lik[ami[rc + q]]
-        for i in range(q * run, (q + 1) * run):
-            beta[i] *= f
+    scale_runs(beta, lik, ami, ami[r + 7], ami[r + 6])
 
 
 @jit

@@ -198,3 +198,32 @@ def test_smoothing_arguments_are_checked(tmp_path, drive, capsys):
     assert main(["replay", str(tmp_path / "log.parquet"), "-o", str(tmp_path / "e.parquet"), "--smooth", "soon"]) != 0
     assert "--smooth must be 'drive' or a lag of at least 1e-06 seconds, got 'soon'" in capsys.readouterr().err
     assert not (tmp_path / "e.parquet").exists()
+
+
+@pytest.mark.parametrize("k", [2, 3, 4])
+@pytest.mark.parametrize("outer, inner", [(5, 1), (3, 3), (2, 8), (1, 19)])
+@pytest.mark.parametrize("ncfg", [1, 3])
+def test_relaxation_kernels_are_the_dense_kernel_and_its_transpose(k, outer, inner, ncfg):
+    # p[o, x, i] -> stay p[o, x, i] + move C[cfg(o, i), x] sum_x' p[o, x', i], and its transpose, on every
+    # path (short and long inner runs, two to four states, one target or one per configuration)
+    from dbn import _smoother_kernels as S
+    rng = np.random.default_rng(SEED + 7 * k + inner)
+    table = rng.dirichlet(np.ones(k), ncfg)
+    cfg = rng.integers(0, ncfg, (outer, inner))
+    full = np.transpose(table[cfg], (0, 2, 1))              # C[cfg(o, i), x] laid out like the state
+    mf = np.concatenate([table.ravel(), full.ravel()])
+    mi = cfg.ravel().astype(np.int64)
+    stay, move = K.stay_move(0.3)
+    dense = np.zeros((outer, inner, k, k))                  # per column: K[x, x'] from x to x'
+    for o in range(outer):
+        for i in range(inner):
+            dense[o, i] = stay * np.eye(k) + move * np.outer(np.ones(k), table[cfg[o, i]])
+    p = rng.random((outer, k, inner))
+    want = np.einsum("oxi,oixy->oyi", p, dense)
+    got = p.ravel().copy()
+    K.relax(got, outer, k, inner, stay, move, mf, 0, ncfg, mi, 0, ncfg * k, np.empty(inner))
+    np.testing.assert_allclose(got.reshape(p.shape), want, rtol=1e-14, atol=0)
+    want_t = np.einsum("oixy,oyi->oxi", dense, p)
+    got_t = p.ravel().copy()
+    S.relax_t(got_t, outer, k, inner, stay, move, mf, 0, ncfg, ncfg * k, np.empty(inner))
+    np.testing.assert_allclose(got_t.reshape(p.shape), want_t, rtol=1e-14, atol=0)
