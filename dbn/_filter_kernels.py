@@ -401,36 +401,53 @@ def apply_matrix4(p, outer, inner, kmat, base, mi, codes, trans):
             p[j + 3 * inner] = a0 * k03 + a1 * k13 + a2 * k23 + a3 * k33
 
 
+#: Kernels kept per chain: those of its last two distinct steps (one tick and two, say, which alternate
+#: in a message ahead), each ``1 + configurations x k`` rows of ``kmat``: a row whose first entry is the
+#: step (0: none), then the kernels. The stamp row of the first also holds, in its second entry, the
+#: slot used last.
+CHAIN_SLOTS = 2
+
+
 @jit
 def chain_kernels(mi, mf, r, tt, kmat):
-    """The chain's kernels expm(Q_cfg tt) for every parent configuration, into its kmat rows.
+    """The chain's kernels expm(Q_cfg tt) for every parent configuration, in kmat rows from the one
+    returned on (configuration cfg's at that row + cfg k).
 
-    They are kept with the clock value they were computed for, so that a
-    repeated step (a sensor's fixed sample time) costs no exponential."""
+    The kernels of the last ``CHAIN_SLOTS`` distinct steps are kept, so that a repeated step (a
+    sensor's fixed sample time, a tick) costs no exponential; a new step replaces the slot used least
+    recently."""
     k = mi[r + 1]
+    ncfg = mi[r + 4]
     base = mi[r + 6]
-    if kmat[base, 0] == tt:
-        return
+    width = 1 + ncfg * k
+    for slot in range(CHAIN_SLOTS):
+        at = base + slot * width
+        if kmat[at, 0] == tt:
+            kmat[base, 1] = slot
+            return at + 1
+    slot = (int(kmat[base, 1]) + 1) % CHAIN_SLOTS
+    at = base + slot * width
     gen = mi[r + 7]
     q = kmat[k:2 * k, :k]
-    for cfg in range(mi[r + 4]):
+    for cfg in range(ncfg):
         for a in range(k):
             for b in range(k):
                 q[a, b] = mf[gen + (cfg * k + a) * k + b]
-        at = base + 1 + cfg * k
-        expm_small(q, k, tt, kmat[at:at + k, :k], kmat[2 * k:3 * k, :k], kmat[3 * k:4 * k, :k])
-    kmat[base, 0] = tt
+        row = at + 1 + cfg * k
+        expm_small(q, k, tt, kmat[row:row + k, :k], kmat[2 * k:3 * k, :k], kmat[3 * k:4 * k, :k])
+    kmat[at, 0] = tt
+    kmat[base, 1] = slot
+    return at + 1
 
 
 @jit
-def apply_chain(mi, r, p, work, kmat):
-    """p[o, :, i] <- p[o, :, i] @ K_cfg(o, i), with the kernels of ``chain_kernels``."""
+def apply_chain(mi, r, p, work, kmat, base):
+    """p[o, :, i] <- p[o, :, i] @ K_cfg(o, i), with the kernels of ``chain_kernels`` at ``base``."""
     k = mi[r + 1]
     outer = mi[r + 2]
     inner = mi[r + 3]
     ncfg = mi[r + 4]
     codes = mi[r + 5]
-    base = mi[r + 6] + 1
     if ncfg == 1:
         apply_matrix(p, outer, k, inner, kmat[base:base + k, :k], work)
     elif mi[r + 9] == 1:
@@ -504,8 +521,7 @@ def transition(mi, mf, op, p, t0, t1, ds, work, kmat):
     tt = op_time(mi, mf, r, t0, t1) if mi[r + 8] == 0 else ds
     if tt <= 0.0:
         return
-    chain_kernels(mi, mf, r, tt, kmat)
-    apply_chain(mi, r, p, work, kmat)
+    apply_chain(mi, r, p, work, kmat, chain_kernels(mi, mf, r, tt, kmat))
 
 
 @jit

@@ -176,14 +176,13 @@ def relax3_t(p, outer, inner, stay, move, target, per_entry):
 
 
 @jit
-def apply_chain_t(mi, r, p, work, kmat):
+def apply_chain_t(mi, r, p, work, kmat, base):
     """The transpose of ``apply_chain``: p[o, :, i] <- K_cfg(o, i) p[o, :, i]."""
     k = mi[r + 1]
     outer = mi[r + 2]
     inner = mi[r + 3]
     ncfg = mi[r + 4]
     codes = mi[r + 5]
-    base = mi[r + 6] + 1
     if k == 4 and (ncfg == 1 or mi[r + 9] == 1):
         apply_matrix4(p, outer, inner, kmat, base, mi, codes if ncfg > 1 else -1, True)
     elif ncfg == 1:
@@ -222,8 +221,7 @@ def predict_t(mi, mf, p, t0, t1, ds, work, kmat):
         tt = op_time(mi, mf, r, t0, t1) if mi[r + 8] == 0 else ds
         if tt <= 0.0:
             continue
-        chain_kernels(mi, mf, r, tt, kmat)
-        apply_chain_t(mi, r, p, work, kmat)
+        apply_chain_t(mi, r, p, work, kmat, chain_kernels(mi, mf, r, tt, kmat))
 
 
 @jit(sums=True)

@@ -508,7 +508,7 @@ class Compiled:
                         row[9] = int(per_outer)
                 row[4] = len(gens)
                 row[6] = kmat_rows
-                kmat_rows += 1 + len(gens) * k
+                kmat_rows += K.CHAIN_SLOTS * (1 + len(gens) * k)
                 row[7] = put_f(gens)
                 row[8] = 0 if tr.clock == "time" else 1
             ops.append(row)

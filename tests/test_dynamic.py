@@ -671,6 +671,22 @@ def test_chain_kernel_agrees_with_expm(generator):
             np.testing.assert_allclose(f.belief, want, rtol=0, atol=1e-12, err_msg=f"t={t}")
 
 
+def test_chain_kernels_kept_for_alternating_steps_are_the_right_ones():
+    # two steps' kernels are kept per chain; a third replaces the one used least recently
+    generator = CTMC.birth_death(4, 2.0).generator
+    var = Variable("Z", [f"z{i}" for i in range(4)])
+    model = DynamicNetwork(BayesNet([CPT(var, (), np.full(4, 0.25))]), {"Z": CTMC(generator)}, [])
+    f = model.filter()
+    f.state[f.compiled.belief] = np.eye(4)[0]
+    f.step(0.0, 0.0)
+    want, t = np.eye(4)[0], 0.0
+    for dt in (0.25, 0.75, 0.25, 1.5, 0.75, 0.25, 1.5, 1.5, 0.75):  # exact in binary: the kept steps recur
+        t += dt
+        f.step(t, 0.0)
+        want = want @ scipy.linalg.expm(generator * dt)
+        np.testing.assert_allclose(f.belief, want, rtol=0, atol=1e-14, err_msg=f"t={t}")
+
+
 @pytest.mark.parametrize("generator, message", [
     ([[-1.0, 1.0], [1.0, -0.9]], "row 1 sums to"),
     ([[-1.0, 1.0], [-0.5, 0.5]], "off-diagonal rates must be >= 0"),
