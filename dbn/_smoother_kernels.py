@@ -469,10 +469,12 @@ def weigh(mi, mf, state, beta, code, run, out, temp, work):
     copy_into(temp[:b0], state[:b0])
     g = temp[b0:b0 + n]
     p = state[b0:b0 + n]
-    for q in range(0, n, run):
+    for q in range(0, n, run):  # through views of each run, so that the loop vectorises
         b = beta[code[q]:code[q] + run]
+        gq = g[q:q + run]
+        pq = p[q:q + run]
         for i in range(run):
-            g[q + i] = p[q + i] * b[i]
+            gq[i] = pq[i] * b[i]
     marginals(mi, mf, temp, out, work)
     first = mi[I_AX]
     z = 0.0
@@ -484,8 +486,10 @@ def weigh(mi, mf, state, beta, code, run, out, temp, work):
             return
         for q in range(0, n, run):  # weighed again by the message times a power of two (exact), so that no
             b = beta[code[q]:code[q] + run]  # product underflows and the total has a finite inverse
+            gq = g[q:q + run]
+            pq = p[q:q + run]
             for i in range(run):
-                g[q + i] = p[q + i] * (b[i] * UP)
+                gq[i] = pq[i] * (b[i] * UP)
         inv = 1.0 / sum8(g)
         for j in range(n):
             g[j] *= inv
