@@ -92,7 +92,9 @@ def render_readme(doc: dict) -> str:
             limit = a["per_event"] / mr["multiply_adds_per_ns"] / 1e3
             lines += [f"The limit: plain vectorised passes over a state of {a['state_size']:,} doubles "
                       f"(y = a y + b x, in L1) run at {mr['multiply_adds_per_ns']:.1f} multiply-adds per ns on "
-                      f"one core of this machine, so the event's arithmetic needs at least {limit:.2f} µs; "
+                      "one core of this machine (the median of blocks of passes timed right after each of the "
+                      "kernel's chunks, so that both met the same load), so the event's arithmetic needs at "
+                      f"least {limit:.2f} µs; "
                       f"the kernel takes {k / limit:.1f}x that (target 1.3x).", ""]
         bd = d.get("breakdown_us")
         if bd:

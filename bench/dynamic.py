@@ -5,8 +5,9 @@ The arithmetic of one event is counted from the compiled model: each
 transition of a k-state axis reads the whole state (a relaxation costs 3
 multiply-adds per entry, a general chain k), an update 2, the marginals 1.
 What a core can do with it is measured by plain vectorisable passes over a
-state of the same size (``machine_rate``); the arithmetic at that rate is the
-physical limit the kernel is compared with.
+state of the same size, right after each timed chunk of the kernel
+(``machine_rate``); the arithmetic at their median rate is the physical limit
+the kernel's median is compared with.
 """
 from __future__ import annotations
 
@@ -64,16 +65,25 @@ def _passes(y, x, a, b, reps):
             y[i] = a * y[i] + b * x[i]
 
 
-def machine_rate(n: int, reps: int = 20000) -> dict:
-    """What a core does with a state of n doubles: multiply-adds per ns in plain vectorisable passes."""
+def pass_ns(n: int, reps: int = 2000, tries: int = 3) -> float:
+    """ns per plain vectorisable pass over a state of n doubles (2 multiply-adds per entry): the best of
+    ``tries`` blocks of ``reps`` passes."""
     y, x = np.full(n, 1.0 / n), np.full(n, 1.0 / n)
     _passes(y, x, 0.5, 0.5, 10)
     best = np.inf
-    for _ in range(7):
+    for _ in range(tries):
         t0 = time.perf_counter_ns()
         _passes(y, x, 0.5, 0.5, reps)
         best = min(best, (time.perf_counter_ns() - t0) / reps)
-    return {"multiply_adds_per_ns": 2 * n / best, "ns_per_pass": best}
+    return best
+
+
+def machine_rate(n: int, samples: list[float]) -> dict:
+    """What a core does with a state of n doubles, from :func:`pass_ns` samples taken right after each
+    timed chunk of the kernel (so that the two share the machine's load): multiply-adds per ns at
+    their median."""
+    ns = float(np.median(samples))
+    return {"multiply_adds_per_ns": 2 * n / ns, "ns_per_pass": ns, "samples": len(samples)}
 
 
 @jit
@@ -191,7 +201,7 @@ def run(quick: bool) -> dict:
         f.run(t + offset * span_t, s + offset * span_s, c, v)
         offset += 1
     chunk = 20_000 if quick else 100_000
-    samples, readings_only = [], []
+    samples, readings_only, passes = [], [], []
     for _ in range(5 if quick else 15):
         lo = int(np.random.default_rng(offset).integers(0, max(1, len(t) - chunk)))
         sl = slice(lo, lo + chunk)
@@ -199,6 +209,7 @@ def run(quick: bool) -> dict:
         t0 = time.perf_counter_ns()
         f.run(tt, ss, c[sl], v[sl])
         samples.append((time.perf_counter_ns() - t0) / (sl.stop - sl.start))
+        passes.append(pass_ns(model.size))
         offset += 1
         # the same events as RoadFilter takes them: a speed sample (channel -1 here) takes no step
         tt, ss, has = t[sl] + offset * span_t, s[sl] + offset * span_s, c[sl] >= 0
@@ -241,7 +252,7 @@ def run(quick: bool) -> dict:
                                            "max_abs_diff_to_roadbn": worst},
         },
         "target_us": 3.0,
-        "machine_rate": machine_rate(model.size),
+        "machine_rate": machine_rate(model.size, passes),
         "breakdown_us": breakdown(model, share, 2000 if quick else 20000),
         "grid_peers": run_peers(model, 100 if quick else 500),
         "grid_peers_continuous": run_peers(dbn.road_model(slow_tick=0.0), 100 if quick else 500),
