@@ -407,6 +407,19 @@ def ahead_tail(state, ami, amf, astate, due, tau, obs, rows, soft, lo, hi, store
 
 
 @jit
+def tail_stands(state, due, tau, a, past):
+    """Whether a tail that :func:`ahead_tail` computed for readings from ``a`` on (still the same
+    readings) is what it would compute now, at ``state``'s time and odometer. It is while no odometer of
+    theirs has been overtaken (odometers only grow, so none had been when it was computed either), and
+    either no time of theirs has been (nor had been then), or every time of theirs already had been when
+    it was computed (``past``): each slice then sat at the state's time, and a tail holds only the
+    differences between its slices' times, all zero whatever that time is. The second is the case of a
+    vehicle that slowed down or stopped: its frames' expected times have passed while it has not yet
+    reached the road they show."""
+    return state[S_S] <= due[a] and (past or state[S_T] <= tau[a])
+
+
+@jit
 def ahead_head(mi, state, ami, amf, astate, c, due, tau, obs, rows, soft, lo, tail, awork, akmat):
     """``astate``'s belief <- the message at ``state``'s slice of readings lo.. (``tail``: their
     :func:`ahead_tail` message at reading lo's slice): reading lo's factor, tempered against channel
@@ -512,6 +525,7 @@ def run_ahead(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, wo
     event waits for, at most)."""
     c_lo = 0
     c_hi = -1  # no tail kept
+    c_past = False
     ba = ami[I_BELIEF]
     for e in range(times.shape[0]):
         row = soft_rows[e]
@@ -525,12 +539,10 @@ def run_ahead(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, wo
         if b <= a:
             marginals(mi, mf, state, out[e], work)
             continue
-        # a kept tail serves while its readings do and no time or odometer of theirs has yet been
-        # overtaken (both only grow, so it was computed before that too, and is what ahead_tail would
-        # compute now)
-        if not (b == c_hi and a >= c_lo and state[S_T] <= tau[a] and state[S_S] <= due[a]):
+        if not (b == c_hi and a >= c_lo and tail_stands(state, due, tau, a, c_past)):
             ahead_tail(state, ami, amf, astate, due, tau, q_obs, q_rows, soft, a, b, store, awork, akmat)
             c_lo, c_hi = a, b
+            c_past = tau[b - 1] <= state[S_T]
         ahead_head(mi, state, ami, amf, astate, c, due, tau, q_obs, q_rows, soft, a, store[a - c_lo], awork, akmat)
         weigh(mi, mf, state, astate[ba:ba + ami[I_N]], code, run, out[e], temp, work)
 

@@ -1040,12 +1040,13 @@ class ForwardFilter:
         readings = (due, tau, values, soft_rows, soft)
         kept = self._kept_tail
         if (key is not None and kept is not None and kept[0] == channel and kept[1] is key[0] and kept[3] == key[2]
-                and key[1] >= kept[2] and self.state[K.S_T] <= tau[0] and self.state[K.S_S] <= due[0]):
+                and key[1] >= kept[2] and S.tail_stands(self.state, due, tau, 0, kept[5])):
             store = kept[4][key[1] - kept[2]:]
         else:
             store = np.empty((k, sub.model.size))
             S.ahead_tail(self.state, sub.mi, sub.mf, astate, *readings, 0, k, store, awork, akmat)
-            self._kept_tail = None if key is None else (channel, key[0], key[1], key[2], store)
+            self._kept_tail = None if key is None else (channel, key[0], key[1], key[2], store,
+                                                        bool(tau[-1] <= self.state[K.S_T]))
         S.ahead_head(self.compiled.mi, self.state, sub.mi, sub.mf, astate, ahead.full_channel, *readings, 0, store[0],
                      awork, akmat)
         return astate[sub.belief], bufs

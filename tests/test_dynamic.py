@@ -389,10 +389,13 @@ def test_a_message_ahead_of_any_scale_weighs_the_belief_alike():
     np.testing.assert_allclose(weighed(np.zeros_like(beta)), filt.marginal_row(), rtol=0, atol=0)
 
 
-def test_batch_kernel_with_readings_ahead_equals_single_rows():
+@pytest.mark.parametrize("taken", ["anytime", "before"])
+def test_batch_kernel_with_readings_ahead_equals_single_rows(taken):
     """``run`` with readings waiting after each event (the tail of their message kept from event to event
     while it stands): every row as ``marginal_row_ahead`` gives it after that event, and the filter's
-    state as without them."""
+    state as without them; readings due at any time, or all at times before the events that wait for
+    them (the frames of a vehicle that stopped before the road they show: their tail stands until a new
+    one comes)."""
     model = dbn.road_model()
     rng = np.random.default_rng(SEED + 5)
     events = [e for e in random_stream(rng, model, 160, soft_share=0.0) if e[2] != "camera"]
@@ -400,7 +403,7 @@ def test_batch_kernel_with_readings_ahead_equals_single_rows():
     n = len(events)
     times, odo = np.array([e[0] for e in events]), np.array([e[1] for e in events])
     queue = np.sort(odo.max() * rng.random(60)) + 1.0
-    tau = np.sort(times.max() * rng.random(60)) + 0.5
+    tau = np.sort(times.max() * rng.random(60)) + 0.5 if taken == "anytime" else np.sort(rng.random(60)) * times[0]
     q_values = rng.integers(0, 7, 60)
     q_rows = np.full(60, -1)
     lo = np.searchsorted(queue, odo, side="right")
