@@ -374,9 +374,10 @@ def _reading_factor(ami, amf, astate, t, odo, t_prev, odo_prev, obs, soft, awork
 
 
 @jit
-def ahead_tail(state, ami, amf, astate, due, tau, obs, rows, soft, lo, hi, store, awork, akmat):
-    """``store[j - lo]`` <- for j in [lo, hi): the message at reading j's slice of readings j+1..hi-1,
-    which fall due at later slices than ``state``'s.
+def ahead_tail(state, ami, amf, astate, due, tau, obs, rows, soft, lo, hi, top, store, awork, akmat):
+    """``store[j - lo]`` <- for j in [lo, top) (``top`` at most hi - 1: all of [lo, hi)): the message at
+    reading j's slice of readings j+1..hi-1, which fall due at later slices than ``state``'s; the rows
+    from ``top`` on are kept as they are and the new ones computed from row ``top``'s.
 
     Reading j's slice is at odometer ``max(due[j], s)`` and time ``max(tau[j], t)``, s and t the state's
     odometer and time (``due`` and ``tau`` nondecreasing); ``obs``, ``rows`` and
@@ -384,15 +385,20 @@ def ahead_tail(state, ami, amf, astate, due, tau, obs, rows, soft, lo, hi, store
     ``amf``; ``astate`` a state array of it to work in, ``awork``, ``akmat`` its buffers), the last
     reading first: its factor as the filter's ``update`` applies it (tempered against the reading
     before it), then the transition back to that reading's slice, transposed. ``store[j - lo]`` does
-    not depend on the state's time and odometer where ``tau[j]`` and ``due[j]`` are at least them.
+    not depend on the state's time and odometer where ``tau[j]`` and ``due[j]`` are at least them
+    (:func:`tail_top`), and a row computed from a kept one is the one computed from scratch.
     """
     ba = ami[I_BELIEF]
     beta = astate[ba:ba + ami[I_N]]
-    beta[:] = 1.0
-    copy_into(store[hi - 1 - lo], beta)
+    if top >= hi - 1:
+        top = hi - 1
+        beta[:] = 1.0
+        copy_into(store[hi - 1 - lo], beta)
+    else:
+        copy_into(beta, store[top - lo])
     now_t = state[S_T]
     now_s = state[S_S]
-    for e in range(hi - 1, lo, -1):
+    for e in range(top, lo, -1):
         te = max(tau[e], now_t)
         tp = max(tau[e - 1], now_t)
         de = max(due[e], now_s)
@@ -407,16 +413,27 @@ def ahead_tail(state, ami, amf, astate, due, tau, obs, rows, soft, lo, hi, store
 
 
 @jit
-def tail_stands(state, due, tau, a, past):
-    """Whether a tail that :func:`ahead_tail` computed for readings from ``a`` on (still the same
-    readings) is what it would compute now, at ``state``'s time and odometer. It is while no odometer of
-    theirs has been overtaken (odometers only grow, so none had been when it was computed either), and
-    either no time of theirs has been (nor had been then), or every time of theirs already had been when
-    it was computed (``past``): each slice then sat at the state's time, and a tail holds only the
-    differences between its slices' times, all zero whatever that time is. The second is the case of a
-    vehicle that slowed down or stopped: its frames' expected times have passed while it has not yet
-    reached the road they show."""
-    return state[S_S] <= due[a] and (past or state[S_T] <= tau[a])
+def tail_top(state, due, tau, a, b, past):
+    """For a tail that :func:`ahead_tail` computed for readings from at most ``a`` to ``b`` (still the
+    same readings; ``past``: every time of theirs had been passed when it was computed): the first
+    reading from ``a`` on whose row is what :func:`ahead_tail` would compute now, at ``state``'s time
+    and odometer, from which on all are; ``b`` if none is.
+
+    A row depends on the state's odometer and time only through the readings whose odometer or time
+    the state has overtaken: their slices sit at the state's. No odometer of the readings from ``a`` on
+    has been (else every row is refused, ``b``); the rows of readings whose times have not been passed
+    stand (nor had they been passed when computed: time only grows). If every time had already been
+    passed when the tail was computed, every row stands: each slice sat at the state's time, and a tail
+    holds only the differences between its slices' times, all zero whatever that time is (a vehicle
+    that slowed down or stopped short of the road its frames show)."""
+    if state[S_S] > due[a]:
+        return b
+    if past:
+        return a
+    m = a
+    while m < b and tau[m] < state[S_T]:
+        m += 1
+    return m
 
 
 @jit
@@ -437,6 +454,16 @@ def ahead_head(mi, state, ami, amf, astate, c, due, tau, obs, rows, soft, lo, ta
                     obs[lo], soft[row] if row >= 0 else soft[0], awork, beta)
     if te > now_t or due[lo] > now_s:  # (a reading due before the state's odometer is taken at it)
         predict_t(ami, amf, beta, now_t, te, max(due[lo] - now_s, 0.0), awork, akmat)
+
+
+@jit
+def ahead_row(mi, mf, state, ami, amf, astate, c, due, tau, obs, rows, soft, lo, tail, awork, akmat, code, run, out,
+              temp, work):
+    """``out`` <- the marginals of ``state``'s belief given also readings lo.. ahead (``tail``: their
+    :func:`ahead_tail` message at reading lo's slice): :func:`ahead_head`, then :func:`weigh`."""
+    ahead_head(mi, state, ami, amf, astate, c, due, tau, obs, rows, soft, lo, tail, awork, akmat)
+    ba = ami[I_BELIEF]
+    weigh(mi, mf, state, astate[ba:ba + ami[I_N]], code, run, out, temp, work)
 
 
 @jit
@@ -526,7 +553,6 @@ def run_ahead(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, wo
     c_lo = 0
     c_hi = -1  # no tail kept
     c_past = False
-    ba = ami[I_BELIEF]
     for e in range(times.shape[0]):
         row = soft_rows[e]
         vec = soft[row] if row >= 0 else soft[0]
@@ -539,12 +565,17 @@ def run_ahead(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, wo
         if b <= a:
             marginals(mi, mf, state, out[e], work)
             continue
-        if not (b == c_hi and a >= c_lo and tail_stands(state, due, tau, a, c_past)):
-            ahead_tail(state, ami, amf, astate, due, tau, q_obs, q_rows, soft, a, b, store, awork, akmat)
+        top = tail_top(state, due, tau, a, b, c_past) if b == c_hi and a >= c_lo else b
+        if top < b:  # rows from top on stand; those before it are computed again from top's
+            if top > a:
+                ahead_tail(state, ami, amf, astate, due, tau, q_obs, q_rows, soft, a, b, top, store[a - c_lo:], awork,
+                           akmat)
+        else:
+            ahead_tail(state, ami, amf, astate, due, tau, q_obs, q_rows, soft, a, b, b - 1, store, awork, akmat)
             c_lo, c_hi = a, b
             c_past = tau[b - 1] <= state[S_T]
-        ahead_head(mi, state, ami, amf, astate, c, due, tau, q_obs, q_rows, soft, a, store[a - c_lo], awork, akmat)
-        weigh(mi, mf, state, astate[ba:ba + ami[I_N]], code, run, out[e], temp, work)
+        ahead_row(mi, mf, state, ami, amf, astate, c, due, tau, q_obs, q_rows, soft, a, store[a - c_lo], awork, akmat,
+                  code, run, out[e], temp, work)
 
 
 @jit

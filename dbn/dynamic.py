@@ -1006,10 +1006,12 @@ class ForwardFilter:
         """
         if len(due) == 0:
             return self.marginal_row()
-        beta, (ahead, _, _, _, temp) = self._message(channel, due, tau, values, soft, soft_rows, key)
+        (ahead, astate, awork, akmat, temp), readings, tail = self._tail(channel, due, tau, values, soft, soft_rows,
+                                                                         key)
+        sub = ahead.model.compiled
         out = np.empty(self.compiled.n_out)
-        S.weigh(self.compiled.mi, self.compiled.mf, self.state, beta, ahead.code, ahead.run, out, temp,
-                self._work)
+        S.ahead_row(self.compiled.mi, self.compiled.mf, self.state, sub.mi, sub.mf, astate, ahead.full_channel,
+                    *readings, 0, tail, awork, akmat, ahead.code, ahead.run, out, temp, self._work)
         return out
 
     def message_ahead(self, channel: str, due: np.ndarray, tau: np.ndarray, values: np.ndarray, soft: np.ndarray,
@@ -1018,12 +1020,18 @@ class ForwardFilter:
         scaled to at most 1): the backward message that they send to the filter's slice."""
         if len(due) == 0:
             return np.ones(self.model.size)
-        beta, (ahead, *_) = self._message(channel, due, tau, values, soft, soft_rows, key)
+        (ahead, astate, awork, akmat, _), readings, tail = self._tail(channel, due, tau, values, soft, soft_rows, key)
+        sub = ahead.model.compiled
+        S.ahead_head(self.compiled.mi, self.state, sub.mi, sub.mf, astate, ahead.full_channel, *readings, 0, tail,
+                     awork, akmat)
+        beta = astate[sub.belief]
         return beta[ahead.code] / beta.max()
 
-    def _message(self, channel, due, tau, values, soft, soft_rows, key) -> tuple:
-        """The readings' message on the ahead model (a view of its work state), and the buffers; checked
-        (``ValueError`` naming the first reading unfit)."""
+    def _tail(self, channel, due, tau, values, soft, soft_rows, key) -> tuple:
+        """The buffers of ``channel``'s ahead model, the readings as the kernels take them, and their tail
+        message at the first one's slice (:func:`dbn._smoother_kernels.ahead_tail`, or the one kept for
+        ``key`` while it stands). Readings are checked (``ValueError`` naming the first unfit) unless
+        they are those of the kept tail's key, which were checked then and have not changed since."""
         bufs = self._ahead_buffers(channel)
         ahead, astate, awork, akmat, _ = bufs
         due, tau, soft = (np.ascontiguousarray(a, dtype=np.float64) for a in (due, tau, soft))
@@ -1031,25 +1039,27 @@ class ForwardFilter:
         if soft.ndim != 2:
             raise ValueError(f"ahead: soft must be a 2-d array of likelihood rows, got shape {soft.shape}")
         k = due.shape[0]
+        kept = self._kept_tail
+        same = (key is not None and kept is not None and kept[0] == channel and kept[1] is key[0]
+                and kept[3] == key[2] and key[1] >= kept[2])
         card = ahead.model.slice.variables[ahead.channel.node].card
-        bad = S.ahead_problem(due, tau, values, soft_rows, soft, card, 0, k, True) \
-            if tau.shape == values.shape == soft_rows.shape == (k,) else 1
+        bad = 1 if not tau.shape == values.shape == soft_rows.shape == (k,) \
+            else 0 if same else S.ahead_problem(due, tau, values, soft_rows, soft, card, 0, k, True)
         if bad:
             raise _unfit(bad, card, " (entries in [0, 1], not all zero); one time, value and soft row per odometer")
-        sub = ahead.model.compiled
         readings = (due, tau, values, soft_rows, soft)
-        kept = self._kept_tail
-        if (key is not None and kept is not None and kept[0] == channel and kept[1] is key[0] and kept[3] == key[2]
-                and key[1] >= kept[2] and S.tail_stands(self.state, due, tau, 0, kept[5])):
+        sub = ahead.model.compiled
+        top = S.tail_top(self.state, due, tau, 0, k, kept[5]) if same else k
+        if top < k:  # rows from top on stand; those before it are computed again from top's
             store = kept[4][key[1] - kept[2]:]
-        else:
-            store = np.empty((k, sub.model.size))
-            S.ahead_tail(self.state, sub.mi, sub.mf, astate, *readings, 0, k, store, awork, akmat)
-            self._kept_tail = None if key is None else (channel, key[0], key[1], key[2], store,
-                                                        bool(tau[-1] <= self.state[K.S_T]))
-        S.ahead_head(self.compiled.mi, self.state, sub.mi, sub.mf, astate, ahead.full_channel, *readings, 0, store[0],
-                     awork, akmat)
-        return astate[sub.belief], bufs
+            if top > 0:
+                S.ahead_tail(self.state, sub.mi, sub.mf, astate, *readings, 0, k, top, store, awork, akmat)
+            return bufs, readings, store[0]
+        store = np.empty((k, sub.model.size))
+        S.ahead_tail(self.state, sub.mi, sub.mf, astate, *readings, 0, k, k - 1, store, awork, akmat)
+        self._kept_tail = None if key is None else (channel, key[0], key[1], key[2], store,
+                                                    bool(tau[-1] <= self.state[K.S_T]))
+        return bufs, readings, store[0]
 
     def copy(self) -> "ForwardFilter":
         return ForwardFilter(self.model, self.state)

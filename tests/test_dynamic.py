@@ -408,12 +408,16 @@ def test_batch_kernel_with_readings_ahead_equals_single_rows(taken):
     q_rows = np.full(60, -1)
     lo = np.searchsorted(queue, odo, side="right")
     hi = np.minimum(lo + np.repeat(rng.integers(0, 6, n // 4 + 1), 4)[:n], 60)  # the same readings for a while
-    single = model.filter()
+    single, keyed = model.filter(), model.filter()
     rows = []
     for e, (t, s, ch, value, _) in enumerate(events):
         single.step(t, s, ch, value)
-        rows.append(single.marginal_row_ahead("camera", queue[lo[e]:hi[e]], tau[lo[e]:hi[e]],
-                                              q_values[lo[e]:hi[e]], np.zeros((1, 8)), q_rows[lo[e]:hi[e]]))
+        keyed.step(t, s, ch, value)
+        readings = ("camera", queue[lo[e]:hi[e]], tau[lo[e]:hi[e]], q_values[lo[e]:hi[e]], np.zeros((1, 8)),
+                    q_rows[lo[e]:hi[e]])
+        rows.append(single.marginal_row_ahead(*readings))
+        # the streaming API's way: the tail kept from call to call while it stands
+        np.testing.assert_array_equal(keyed.marginal_row_ahead(*readings, key=(queue, lo[e], hi[e])), rows[-1])
     batch = model.filter()
     out, _, status = batch.run(times, odo, [index[e[2]] if e[2] else -1 for e in events],
                                [e[3] if e[3] is not None else -1 for e in events],
