@@ -410,8 +410,8 @@ CHAIN_SLOTS = 2
 
 @jit
 def chain_kernels(mi, mf, r, tt, kmat):
-    """The chain's kernels expm(Q_cfg tt) for every parent configuration, in kmat rows from the one
-    returned on (configuration cfg's at that row + cfg k).
+    """The chain's kernels expm(Q_cfg tt) for every parent configuration, in ``kmat``; returns the row
+    where the first configuration's begins (configuration cfg's begins cfg k rows later).
 
     The kernels of the last ``CHAIN_SLOTS`` distinct steps are kept, so that a repeated step (a
     sensor's fixed sample time, a tick) costs no exponential; a new step replaces the slot used least

@@ -547,9 +547,9 @@ def run_ahead(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, wo
               want, ami, amf, astate, code, run, c, due, tau, q_obs, q_rows, lo, hi, store, temp, awork, akmat):
     """The batch kernel (``run``), where after event e the readings lo[e]..hi[e]-1 of channel ``c``
     wait for later slices: its marginals are those given them too (:func:`ahead_tail`,
-    :func:`ahead_head`, :func:`weigh`). The tail messages are kept while the last reading stays the
-    same and the state's time has not passed the first one's (``store``: a row for each reading an
-    event waits for, at most)."""
+    :func:`ahead_row`). The tail messages are kept while the last reading stays the same, and computed
+    again only from the first of them that still stands (:func:`tail_top`; ``store``: a row for each
+    reading an event waits for, at most)."""
     c_lo = 0
     c_hi = -1  # no tail kept
     c_past = False

@@ -707,7 +707,8 @@ class ForwardFilter:
         self._soft = np.zeros(self.compiled.kmax_obs)     # the unused likelihood of a hard reading
         self._soft_in = np.zeros(self.compiled.kmax_obs)  # a likelihood vector, scaled to at most 1
         self._ahead_bufs: dict = {}  # channel -> its ahead model and buffers (_ahead_buffers)
-        self._kept_tail = None  # (channel, owner, first, end, store): the latest _message's kept tail
+        # (channel, owner, first, end, store, whether every reading's time had passed): _tail's kept tail
+        self._kept_tail = None
 
     @property
     def started(self) -> bool:
