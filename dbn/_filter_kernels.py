@@ -375,8 +375,9 @@ def apply_matrix(p, outer, k, inner, kmat, tmp):
 def apply_matrix4(p, outer, inner, kmat, base, mi, codes, trans):
     """``apply_matrix`` for four states, each column read and written once, the kernel in registers: the
     one at rows ``base``.. of ``kmat`` (``codes < 0``), or outer index o's at ``base + 4 mi[codes + o]``,
-    loaded once per outer index (no views, so that short inner runs cost no call or slice each); with
-    ``trans`` its transpose, p[o, :, i] <- K p[o, :, i] (the smoother's)."""
+    loaded once per outer index; a long inner run through views of its rows (so that the loop
+    vectorises), a short one without (so that it costs no slices); with ``trans`` its transpose,
+    p[o, :, i] <- K p[o, :, i] (the smoother's)."""
     for o in range(outer):
         at = base if codes < 0 else base + mi[codes + o] * 4
         if trans:
@@ -390,6 +391,21 @@ def apply_matrix4(p, outer, inner, kmat, base, mi, codes, trans):
             k20, k21, k22, k23 = kmat[at + 2, 0], kmat[at + 2, 1], kmat[at + 2, 2], kmat[at + 2, 3]
             k30, k31, k32, k33 = kmat[at + 3, 0], kmat[at + 3, 1], kmat[at + 3, 2], kmat[at + 3, 3]
         j0 = o * 4 * inner
+        if inner >= 8:  # through views of the four rows, so that the loop vectorises
+            r0 = p[j0:j0 + inner]
+            r1 = p[j0 + inner:j0 + 2 * inner]
+            r2 = p[j0 + 2 * inner:j0 + 3 * inner]
+            r3 = p[j0 + 3 * inner:j0 + 4 * inner]
+            for i in range(inner):
+                a0 = r0[i]
+                a1 = r1[i]
+                a2 = r2[i]
+                a3 = r3[i]
+                r0[i] = a0 * k00 + a1 * k10 + a2 * k20 + a3 * k30
+                r1[i] = a0 * k01 + a1 * k11 + a2 * k21 + a3 * k31
+                r2[i] = a0 * k02 + a1 * k12 + a2 * k22 + a3 * k32
+                r3[i] = a0 * k03 + a1 * k13 + a2 * k23 + a3 * k33
+            continue
         for j in range(j0, j0 + inner):
             a0 = p[j]
             a1 = p[j + inner]
