@@ -92,8 +92,8 @@ def render_readme(doc: dict) -> str:
             limit = a["per_event"] / mr["multiply_adds_per_ns"] / 1e3
             lines += [f"The limit: plain vectorised passes over a state of {a['state_size']:,} doubles "
                       f"(y = a y + b x, in L1) run at {mr['multiply_adds_per_ns']:.1f} multiply-adds per ns on "
-                      "one core of this machine (the median of blocks of passes timed right after each of the "
-                      "kernel's chunks, so that both met the same load), so the event's arithmetic needs at "
+                      "one core of this machine (the median of blocks of 20,000 passes, each timed right after one "
+                      "of the kernel's chunks, so that both met the same load), so the event's arithmetic needs at "
                       f"least {limit:.2f} µs; "
                       f"the kernel takes {k / limit:.1f}x that (target 1.3x).", ""]
         bd = d.get("breakdown_us")

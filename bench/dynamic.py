@@ -65,17 +65,15 @@ def _passes(y, x, a, b, reps):
             y[i] = a * y[i] + b * x[i]
 
 
-def pass_ns(n: int, reps: int = 2000, tries: int = 3) -> float:
-    """ns per plain vectorisable pass over a state of n doubles (2 multiply-adds per entry): the best of
-    ``tries`` blocks of ``reps`` passes."""
+def pass_ns(n: int, reps: int = 20000) -> float:
+    """ns per plain vectorisable pass over a state of n doubles (2 multiply-adds per entry), over one block
+    of ``reps`` passes (a few ms: long enough to meet the machine's load as the kernel's chunks do, not
+    the best of short ones, which would pick its quiet moments)."""
     y, x = np.full(n, 1.0 / n), np.full(n, 1.0 / n)
     _passes(y, x, 0.5, 0.5, 10)
-    best = np.inf
-    for _ in range(tries):
-        t0 = time.perf_counter_ns()
-        _passes(y, x, 0.5, 0.5, reps)
-        best = min(best, (time.perf_counter_ns() - t0) / reps)
-    return best
+    t0 = time.perf_counter_ns()
+    _passes(y, x, 0.5, 0.5, reps)
+    return (time.perf_counter_ns() - t0) / reps
 
 
 def machine_rate(n: int, samples: list[float]) -> dict:
