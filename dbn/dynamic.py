@@ -707,7 +707,8 @@ class ForwardFilter:
         self._soft = np.zeros(self.compiled.kmax_obs)     # the unused likelihood of a hard reading
         self._soft_in = np.zeros(self.compiled.kmax_obs)  # a likelihood vector, scaled to at most 1
         self._ahead_bufs: dict = {}  # channel -> its ahead model and buffers (_ahead_buffers)
-        # (channel, owner, first, end, store, whether every reading's time had passed): _tail's kept tail
+        # (channel, owner, first, end, store, whether every reading's time had passed, and the time and
+        # odometer it was last computed at): _tail's kept tail
         self._kept_tail = None
 
     @property
@@ -1041,8 +1042,11 @@ class ForwardFilter:
             raise ValueError(f"ahead: soft must be a 2-d array of likelihood rows, got shape {soft.shape}")
         k = due.shape[0]
         kept = self._kept_tail
+        # the same readings, and a state no earlier than the one the tail was last computed at (a state
+        # put back to an earlier one, as for a late event, may sit before slices that were clamped then)
         same = (key is not None and kept is not None and kept[0] == channel and kept[1] is key[0]
-                and kept[3] == key[2] and key[1] >= kept[2])
+                and kept[3] == key[2] and key[1] >= kept[2] and self.state[K.S_T] >= kept[6]
+                and self.state[K.S_S] >= kept[7])
         card = ahead.model.slice.variables[ahead.channel.node].card
         bad = 1 if not tau.shape == values.shape == soft_rows.shape == (k,) \
             else 0 if same else S.ahead_problem(due, tau, values, soft_rows, soft, card, 0, k, True)
@@ -1051,15 +1055,17 @@ class ForwardFilter:
         readings = (due, tau, values, soft_rows, soft)
         sub = ahead.model.compiled
         top = S.tail_top(self.state, due, tau, 0, k, kept[5]) if same else k
+        now = (float(self.state[K.S_T]), float(self.state[K.S_S]))
         if top < k:  # rows from top on stand; those before it are computed again from top's
             store = kept[4][key[1] - kept[2]:]
             if top > 0:
                 S.ahead_tail(self.state, sub.mi, sub.mf, astate, *readings, 0, k, top, store, awork, akmat)
+                self._kept_tail = kept[:6] + now
             return bufs, readings, store[0]
         store = np.empty((k, sub.model.size))
         S.ahead_tail(self.state, sub.mi, sub.mf, astate, *readings, 0, k, k - 1, store, awork, akmat)
         self._kept_tail = None if key is None else (channel, key[0], key[1], key[2], store,
-                                                    bool(tau[-1] <= self.state[K.S_T]))
+                                                    bool(tau[-1] <= now[0])) + now
         return bufs, readings, store[0]
 
     def copy(self) -> "ForwardFilter":

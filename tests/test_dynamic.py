@@ -427,6 +427,24 @@ def test_batch_kernel_with_readings_ahead_equals_single_rows(taken):
     np.testing.assert_array_equal(batch.state, single.state)
 
 
+def test_a_kept_tail_ahead_is_not_used_for_a_state_put_back_to_an_earlier_time():
+    # as RoadFilter does for a late event: the rows kept from a later time sat at slices clamped to it
+    model = dbn.road_model()
+    f = model.filter()
+    for k in range(10):
+        f.step(0.1 * k, 1.3 * k, "rcs_left", k % 3)
+    saved = f.state.copy()
+    for k in range(10, 16):
+        f.step(0.1 * k, 1.3 * k, "rcs_left", k % 3)
+    owner = np.arange(3)
+    readings = ("camera", np.array([22.0, 23.0, 24.5]), np.array([1.2, 1.4, 1.9]), np.array([2, 3, 3]),
+                np.zeros((1, 8)), np.full(3, -1))
+    f.marginal_row_ahead(*readings, key=(owner, 0, 3))  # at t = 1.5: the first two readings' times passed
+    f.state[:] = saved                                    # back to t = 0.9, before every reading's time
+    fresh = dbn.ForwardFilter(model, saved)
+    np.testing.assert_array_equal(f.marginal_row_ahead(*readings, key=(owner, 0, 3)), fresh.marginal_row_ahead(*readings))
+
+
 @pytest.mark.parametrize("transients", [
     {"X": ("A", "B"), "Y": ("C", "E"), "Z": ("B",)},  # the outermost axes; trailing axes; an inner one (a pass)
     {"Z": ("B", "D"), "Y": ("A", "C"), "V": ()},       # a leading axis with a trailing one (block sums); another
