@@ -225,6 +225,21 @@ def render_readme(doc: dict) -> str:
                   + (f" Without the frames ahead (`filter.frames_ahead = 0`, run after it): p50 "
                      f"{st['without_ahead']['median_us']:.1f} µs, p99 {st['without_ahead']['p99_us']:.1f} µs, p99.9 "
                      f"{st['without_ahead']['p999_us']:.1f} µs." if "without_ahead" in st else ""), ""]
+        if "parts" in st:
+            lines += [f"Where an update's time goes, by kind of event (a second run of the same events, each part "
+                      "timed around its calls; means, which add up: the whole update = compiled steps + belief row "
+                      f"+ Python). A reading takes a step, and its belief row conditions on up to "
+                      f"{st['frames_ahead']} camera frames ahead: the head of their message from the state's "
+                      "slice to the first frame's, weighed into the belief, and, when a frame has joined since "
+                      "the message was kept, the frames' whole tail computed again. A speed sample and a "
+                      "deferred frame take no step and share the latest step's row.", "",
+                      "| event | share | p50 µs | p99 µs | mean µs | compiled steps | belief row | of it: the tail "
+                      "again (share of events) | Python |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+            for kind, q in sorted(st["parts"].items(), key=lambda kv: -kv[1]["share"]):
+                lines.append(f"| {kind} | {q['share']:.3f} | {q['p50_us']:.1f} | {q['p99_us']:.1f} | "
+                             f"{q['mean_us']:.1f} | {q['step_us']:.1f} | {q['row_us']:.1f} | {q['tail_us']:.1f} "
+                             f"({q['tail_share']:.2f}) | {q['python_us']:.1f} |")
+            lines.append("")
     if "replay" in doc["suites"]:
         rp = doc["suites"]["replay"]
         tg = rp["targets"]

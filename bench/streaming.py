@@ -1,24 +1,87 @@
 """The streaming API: RoadFilter.update from Python, one event at a time (p50, p99, p99.9),
-on the simulated test-track drive."""
+on the simulated test-track drive; and where an update's time goes, by kind of event."""
 from __future__ import annotations
+
+import gc
+import time
+
+import numpy as np
 
 from streams import RoadFilter
 from streams.scenarios import simulate_scenario
 
 from .common import time_calls
 
+WARM = 1000
+
 
 def _timing(rows, config, n: int) -> dict:
     f = RoadFilter(config=config)
-    warm = 1000
-    for r in rows[:warm]:
+    for r in rows[:WARM]:
         f.update(*r)
-    it = iter(rows[warm:warm + n])
+    it = iter(rows[WARM:WARM + n])
 
     def next_update():
         f.update(*next(it))
 
     return time_calls(next_update, [()], repeats=n, warmup=0)
+
+
+def _parts(rows, n: int) -> dict:
+    """A second run of the same events, with the parts of an update timed around each call: the compiled
+    steps (``dbn.ForwardFilter.step``), the belief row given the frames ahead (``marginal_row_ahead``)
+    and, within it, the frames' tail computed again (``ahead_tail``); the rest is Python. Per kind of
+    event: its share of the events, the p50 and p99 of the whole update, and the means of the parts
+    (means add up; the timers add about 0.2 µs a timed call)."""
+    import dbn
+    from dbn import _smoother_kernels as S
+
+    spent = {"step": 0, "row": 0, "tail": 0}
+    clock = time.perf_counter_ns
+
+    def timed(owner, name, part):
+        plain = getattr(owner, name)
+
+        def call(*args, **kwargs):
+            t0 = clock()
+            try:
+                return plain(*args, **kwargs)
+            finally:
+                spent[part] += clock() - t0
+        setattr(owner, name, call)
+        return plain
+
+    f = RoadFilter()
+    for r in rows[:WARM]:
+        f.update(*r)
+    originals = [(dbn.ForwardFilter, "step", timed(dbn.ForwardFilter, "step", "step")),
+                 (dbn.ForwardFilter, "marginal_row_ahead", timed(dbn.ForwardFilter, "marginal_row_ahead", "row")),
+                 (S, "ahead_tail", timed(S, "ahead_tail", "tail"))]
+    samples = np.empty((n, 4))
+    gc_was = gc.isenabled()
+    gc.disable()
+    try:
+        for i, r in enumerate(rows[WARM:WARM + n]):
+            before = dict(spent)
+            t0 = clock()
+            f.update(*r)
+            samples[i] = [clock() - t0] + [spent[k] - before[k] for k in ("step", "row", "tail")]
+    finally:
+        for owner, name, plain in originals:
+            setattr(owner, name, plain)
+        if gc_was:
+            gc.enable()
+    samples /= 1e3
+    kinds = np.array([r[1] for r in rows[WARM:WARM + n]])
+    out = {}
+    for kind in dict.fromkeys(kinds.tolist()):
+        s = samples[kinds == kind]
+        total, step, row, tail = s.T
+        out[kind] = {"share": len(s) / n, "p50_us": float(np.median(total)), "p99_us": float(np.percentile(total, 99)),
+                     "mean_us": float(total.mean()), "step_us": float(step.mean()), "row_us": float(row.mean()),
+                     "tail_us": float(tail.mean()), "tail_share": float(np.mean(tail > 0)),
+                     "python_us": float((total - step - row).mean())}
+    return out
 
 
 def run(quick: bool) -> dict:
@@ -27,4 +90,5 @@ def run(quick: bool) -> dict:
     rows = list(zip(log.column("t").to_pylist(), log.column("sensor").to_pylist(), log.column("value").to_pylist()))
     n = 2000 if quick else 12000
     return {"update": _timing(rows, None, n), "without_ahead": _timing(rows, {"filter": {"frames_ahead": 0}}, n),
+            "parts": _parts(rows, n), "frames_ahead": RoadFilter().frames_ahead,
             "targets": {"update_p50_us": 8.0, "update_p99_us": 20.0}}

@@ -54,6 +54,7 @@ from sensors import AcousticSensor, AirTemperature, Camera, Speed, readings
 
 from ._schedule import HOLD, MAX_WAIT, NOTE_AT_ONCE, NOTE_DEFERRED, PREDICT, REFUSED, SPEED
 from .config import MAX_LOOK_AHEAD, MAX_REORDER_WINDOW, Config, load_config
+from .statuses import AT_ONCE, DEFERRED, NO_SPEED, PREFIX, REJECTED, Statuses, odometer_detail
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -61,6 +62,9 @@ if TYPE_CHECKING:
 
     from .baseline import CameraOnly, StaticBaseline
 
+_DEFERRED_TO, _AT_ONCE_NOTE = PREFIX[DEFERRED], PREFIX[AT_ONCE] + NO_SPEED
+#: The kernel's step codes' texts, for arrays of codes.
+_STATUS_TEXTS = np.array([STATUS_TEXT[c] for c in range(len(STATUS_TEXT))], object)
 #: Events per call of the batch kernel in ``update_many``.
 BATCH_SPAN = 16384
 #: Arrays of the reorder history's dropped states kept for reuse (``update`` allocates none in steady state).
@@ -196,7 +200,8 @@ class Posteriors:
     P: np.ndarray
     mu: np.ndarray
     log_evidence: np.ndarray
-    status: list
+    #: Each row's status text (a :class:`~streams.statuses.Statuses`, a sequence of them).
+    status: Statuses
     #: With :meth:`RoadFilter.record` on: the recorded kernel step that each row's belief is the one
     #: after (-1: the belief before any), for :meth:`RoadFilter.smoothed`. None otherwise.
     step: np.ndarray | None = None
@@ -208,7 +213,7 @@ class Posteriors:
             return np.array([getattr(p, name) for p in posts], dtype=np.float64).reshape(len(posts), k)
 
         return cls(col("t", 1)[:, 0], col("R", 3), col("W", 3), col("T", 4), col("P", 2), col("mu", 8),
-                   col("log_evidence", 1)[:, 0], [p.status for p in posts])
+                   col("log_evidence", 1)[:, 0], Statuses.of(p.status for p in posts))
 
     def __len__(self) -> int:
         return self.t.shape[0]
@@ -563,12 +568,12 @@ class RoadFilter:
                 dyn.stepped()
                 emit(t, s, channel, state, lik)
                 stepped = True
-                note = "applied at once: no speed known for the look-ahead"
+                note = _AT_ONCE_NOTE
             else:
                 due = s + self.look_ahead  # the odometer only grows: the pending frames stay in due order
                 tau = t + min(self.look_ahead / dyn.speed, MAX_WAIT) if dyn.speed > 0.0 else t
                 dyn.push((due, max(tau, dyn.frames[dyn.tail - 1][1]) if dyn.pending else tau, state, lik))
-                note = f"deferred by the look-ahead to odometer {due:.2f} m"
+                note = _DEFERRED_TO + odometer_detail(due)
         else:
             dyn.stepped()
             emit(t, s, channel, state, lik)
@@ -1023,7 +1028,8 @@ class RoadFilter:
         if refused.all():  # nothing to take, nothing changes
             num[:, :20] = before[:20]
             num[:, 20] = math.nan
-            status[offset:offset + n] = [readings.text[e] for e in range(n)]
+            for e in range(n):
+                status[offset + e] = readings.text[e]
             return
         # the events with a step of their own (the others' rows show the latest step before them)
         stepped = (readings.chan == PREDICT) | ((readings.chan >= 0) & (note != NOTE_DEFERRED))
@@ -1061,27 +1067,24 @@ class RoadFilter:
         num[:, 20] = np.where(refused, math.nan, np.where(from_kernel, k_logev[np.maximum(own, 0)], logev_before))
         # the statuses: "ok" but where a step was refused, a reading refused, or a camera frame noted
         code = np.where(stepped, codes[np.maximum(own, 0)], 0)
-        text = ["ok"] * n
-        for e in np.flatnonzero(note == NOTE_DEFERRED).tolist():
-            text[e] = f"deferred by the look-ahead to odometer {due_of[e]:.2f} m"
-        for e in np.flatnonzero(note == NOTE_AT_ONCE).tolist():
-            text[e] = "applied at once: no speed known for the look-ahead"
-        for e in np.flatnonzero(code != 0).tolist():
-            text[e] = self._status(int(code[e]), None)
-        for e in np.flatnonzero(refused).tolist():
-            text[e] = readings.text[e]
-        status[offset:offset + n] = text
+        deferred, at_once, failed = note == NOTE_DEFERRED, note == NOTE_AT_ONCE, code != 0
+        rows = status[offset:offset + n]
+        rows.code[deferred], rows.due[deferred] = DEFERRED, due_of[deferred]
+        rows.code[at_once], rows.detail[at_once] = AT_ONCE, NO_SPEED
+        rows.code[failed], rows.detail[failed] = REJECTED, _STATUS_TEXTS[code[failed]]
+        for e in np.flatnonzero(refused).tolist():  # texts made when the reading was refused
+            rows[e] = readings.text[e]
         # the counts of update (a refused reading changes nothing, its count neither)
         st = self.status
-        plain = ~refused & (code == 0)
+        plain = ~refused & ~failed
         st.applied += int(np.count_nonzero(plain & (note == 0)))
-        st.deferred += int(np.count_nonzero(plain & (note == NOTE_DEFERRED)))
-        st.without_look_ahead += int(np.count_nonzero(plain & (note == NOTE_AT_ONCE)))
-        for e in np.flatnonzero(~refused & (code != 0)).tolist():
-            self._count(text[e])
+        st.deferred += int(np.count_nonzero(plain & deferred))
+        st.without_look_ahead += int(np.count_nonzero(plain & at_once))
+        for e in np.flatnonzero(~refused & failed).tolist():
+            self._count(rows[e])
         taken = np.flatnonzero(~refused)
         if taken.size:
-            st.last = text[int(taken[-1])]
+            st.last = rows[int(taken[-1])]
 
     @property
     def latest(self) -> float:
@@ -1227,7 +1230,7 @@ def _columns(times: np.ndarray) -> tuple:
     """Rows to fill in for ``len(times)`` events at ``times`` (a copy): the times, one block of the 20
     probabilities (R, W, T, P, mu_max) and the log-evidence, and the statuses."""
     n = times.shape[0]
-    return times.copy(), np.empty((n, 21)), [""] * n
+    return times.copy(), np.empty((n, 21)), Statuses.ok(n)
 
 
 def _row(post: Posterior) -> np.ndarray:
@@ -1235,7 +1238,7 @@ def _row(post: Posterior) -> np.ndarray:
     return np.concatenate([post.R, post.W, post.T, post.P, post.mu, [post.log_evidence]])
 
 
-def _posteriors(t: np.ndarray, num: np.ndarray, status: list, steps: np.ndarray | None = None) -> Posteriors:
+def _posteriors(t: np.ndarray, num: np.ndarray, status: Statuses, steps: np.ndarray | None = None) -> Posteriors:
     """:class:`Posteriors` of the rows of :func:`_columns`, each field a view of the block."""
     return Posteriors(t, num[:, 0:3], num[:, 3:6], num[:, 6:10], num[:, 10:12], num[:, 12:20], num[:, 20], status,
                       step=steps)

@@ -43,6 +43,7 @@ from dbn.dynamic import MIN_LAG
 from .bus import OBSERVER_RESET, SILENT
 from .files import OutputError, check_output, commit, progress_bar, raise_if_interrupted, temp_beside
 from .filter import SENSORS, RoadFilter, mu_intervals, mu_means
+from .statuses import DEFERRED, STATUSES, Statuses
 
 _log = logging.getLogger(__name__)
 
@@ -97,10 +98,8 @@ MU_COLUMNS = ("mu_mean", "mu_lo90", "mu_hi90")
 VALUE_COLUMNS = (*PROB_COLUMNS, *MU_COLUMNS, "log_evidence")
 COLUMN_GROUPS = {"R": PROB_COLUMNS[0:3], "W": PROB_COLUMNS[3:6], "T": PROB_COLUMNS[6:10], "P": PROB_COLUMNS[10:12],
                  "mu": PROB_COLUMNS[12:20], "mu_stats": MU_COLUMNS}
-#: The rows' statuses, dictionary-encoded in this order; ``detail`` says more.
-STATUSES = ("ok", "deferred", "applied_at_once", "reordered", "rejected")
+#: The rows' statuses are dictionary-encoded (:data:`STATUSES` order); ``detail`` says more.
 STATUS_TYPE = pa.dictionary(pa.int8(), pa.string())
-_CODES = {c: i for i, c in enumerate(STATUSES)}
 #: The estimate table's version, in its schema metadata with the roadbn version and the configuration's digest.
 SCHEMA_VERSION = "2"
 
@@ -139,45 +138,40 @@ def parse_columns(spec: str | Iterable[str]) -> tuple[str, ...]:
     return tuple(c for c in VALUE_COLUMNS if c in keep)
 
 
-def split_status(text: str) -> tuple[str, str | None]:
-    """A filter's status text (``Posterior.status``) as the estimate table's (status, detail)."""
-    if text == "ok":
-        return "ok", None
-    for prefix, code in (("rejected: ", "rejected"), ("deferred by the look-ahead to ", "deferred"),
-                         ("applied at once: ", "applied_at_once")):
-        if text.startswith(prefix):
-            return code, text[len(prefix):]
-    if text.startswith("reordered: "):
-        inner = text[len("reordered: "):]
-        return "reordered", None if inner == "ok" else inner
-    return "ok", text  # what happened beside an ordinary row (a friction observer that started afresh)
-
-
-def _split_statuses(status) -> tuple[pa.Array, pa.Array]:
-    """:func:`split_status` of many texts at once: the status codes (int8, :data:`STATUSES` order) and details."""
+def _detail_column(status: Statuses) -> pa.Array:
+    """The ``detail`` column of rows' statuses, in bulk: the deferred frames' odometers written by
+    :func:`_hundredths`, the other details (few: reasons and notes) as they are."""
     n = len(status)
-    codes = np.zeros(n, np.int8)
-    special = np.flatnonzero(np.asarray(status, object) != "ok")
-    if special.size < 64:  # few rows to split (a short drive's batch): one at a time is quicker
-        detail = np.full(n, None, object)
-        for i in special.tolist():
-            code, detail[i] = split_status(status[i])
-            codes[i] = _CODES[code]
-        return _numbers(codes, np.int8), pa.array(detail, pa.string())
-    text = pa.array(status, pa.string())
-    none = pa.scalar(None, pa.string())
-    detail = pc.if_else(pc.equal(text, "ok"), none, text)
-    for prefix, code in (("rejected: ", "rejected"), ("deferred by the look-ahead to ", "deferred"),
-                         ("applied at once: ", "applied_at_once"), ("reordered: ", "reordered")):
-        at = pc.starts_with(text, prefix)
-        if not pc.any(at).as_py():
-            continue
-        rest = pc.utf8_slice_codeunits(text, len(prefix))
-        if code == "reordered":
-            rest = pc.if_else(pc.equal(rest, "ok"), none, rest)
-        detail = pc.if_else(at, rest, detail)
-        codes[at.to_numpy(zero_copy_only=False)] = _CODES[code]
-    return _numbers(codes, np.int8), detail
+    has = np.not_equal(status.detail, None)
+    deferred = (status.code == DEFERRED) & ~has
+    if not has.any() and not deferred.any():
+        return pa.nulls(n, pa.string())
+    texts = pa.array(status.detail[has].tolist(), pa.string())
+    if deferred.any():
+        odometers = pc.binary_join_element_wise("odometer ", _hundredths(status.due[deferred]), " m", "")
+        texts = pa.concat_arrays([texts, odometers])
+    at = np.full(n, -1, np.int64)  # each row's entry of texts (-1: no detail)
+    at[has] = np.arange(int(np.count_nonzero(has)))
+    at[deferred] = np.count_nonzero(has) + np.arange(int(np.count_nonzero(deferred)))
+    return texts.take(pa.array(at, mask=at < 0))
+
+
+def _hundredths(x: np.ndarray) -> pa.Array:
+    """``f"{v:.2f}"`` of each v in ``x``, in bulk: as Python writes it (the binary value rounded to the
+    nearest hundredth, an exact tie to even). Rounding x * 100 gives that wherever x * 100 is further
+    than its rounding error from a half; the few that are not, and values beyond 2^40, are written
+    one at a time."""
+    a = np.abs(x)
+    y = a * 100.0
+    with np.errstate(invalid="ignore"):
+        odd = ~(a < 2.0 ** 40) | (np.abs(y - np.floor(y) - 0.5) <= np.spacing(y))
+    c = np.rint(np.where(odd, 0.0, y)).astype(np.int64)
+    sign = pa.array(np.where(np.signbit(x), "-", ""))
+    fraction = pc.utf8_lpad(pc.cast(pa.array(c % 100), pa.string()), 2, "0")
+    out = pc.binary_join_element_wise(sign, pc.cast(pa.array(c // 100), pa.string()), ".", fraction, "")
+    if odd.any():
+        out = pc.replace_with_mask(out, pa.array(odd), pa.array([f"{v:.2f}" for v in x[odd].tolist()], pa.string()))
+    return out
 
 
 ESTIMATE_SCHEMA = estimate_schema()
@@ -475,7 +469,7 @@ class _DriveReplay:
         self.emitted = 0
         self.o_t = np.empty(0)
         self.o_sensor = np.empty(0, object)
-        self.o_status = np.empty(0, object)
+        self.o_status = Statuses.ok(0)
         self.o_row = np.empty(0, object)   # None: an ordinary row; False: no row; text: the row's status
         self.o_num = np.empty((0, 21))  # 20 probabilities, log-evidence
         self.o_step = np.empty(0, np.int64)  # when smoothing: the filter's recorded step behind the row
@@ -521,7 +515,7 @@ class _DriveReplay:
         if self.every is None:
             self.o_t = np.concatenate([self.o_t, times])
             self.o_sensor = np.concatenate([self.o_sensor, np.asarray(sensors, object)])
-            self.o_status = np.concatenate([self.o_status, np.full(n, "", object)])
+            self.o_status = Statuses.concat([self.o_status, Statuses.ok(n)])
             given = np.full(n, None, object)
             if rows is not None:
                 given[:] = rows
@@ -581,14 +575,13 @@ class _DriveReplay:
         self.o_num[pos, 20] = posts.log_evidence
         if posts.step is not None:
             self.o_step[pos] = posts.step
-        status = np.array(posts.status, object)
-        for k in np.flatnonzero(late).tolist():
-            status[k] = "reordered: " + status[k]
+        status = Statuses.of(posts.status)
+        status.reordered(np.flatnonzero(late))
         given = self.o_row[pos]
         for k in np.flatnonzero(np.not_equal(given, None)).tolist():
             if isinstance(given[k], str):
                 status[k] = given[k]
-        self.o_status[pos] = status
+        self.o_status.put(pos, status)
         self.o_done[pos] = True
         return self._emit()
 
@@ -651,7 +644,7 @@ class _DriveReplay:
             return []
         num = np.concatenate([posts.R, posts.W, posts.T, posts.P, posts.mu, posts.log_evidence[:, None]],
                              axis=1)[is_grid]
-        status = [posts.status[i] for i in np.flatnonzero(is_grid).tolist()]
+        status = Statuses.of(posts.status)[is_grid]
         return self._rows(all_t[order][is_grid], ["grid"] * len(status), status, num,
                           None if posts.step is None else posts.step[is_grid])
 
@@ -666,12 +659,13 @@ def _grid_range(g0: float, every: float, bound: np.ndarray) -> np.ndarray:
 
 
 
-def estimate_batch(drive: str, t: Sequence[float] | np.ndarray, sensors: list, status: list, num: np.ndarray,
-                   schema: pa.Schema = ESTIMATE_SCHEMA) -> pa.RecordBatch:
+def estimate_batch(drive: str, t: Sequence[float] | np.ndarray, sensors: list, status: Statuses | Sequence[str],
+                   num: np.ndarray, schema: pa.Schema = ESTIMATE_SCHEMA) -> pa.RecordBatch:
     """Estimate rows as a record batch of ``schema`` (:func:`estimate_schema`): ``status`` holds the filter's
-    status texts, ``num`` the 20 probabilities and the log-evidence."""
+    statuses (:class:`~streams.statuses.Statuses` or their texts), ``num`` the 20 probabilities and the
+    log-evidence."""
     n = len(sensors)
-    codes, detail = _split_statuses(np.asarray(status, object))
+    status = Statuses.of(status)
     names = schema.names[5:]
     by_column = np.ascontiguousarray(num.T)  # one transposing copy: each column then contiguous
     values = dict(zip(PROB_COLUMNS, by_column[:20]))
@@ -682,7 +676,8 @@ def estimate_batch(drive: str, t: Sequence[float] | np.ndarray, sensors: list, s
     values["log_evidence"] = by_column[20]
     cols = [pa.repeat(pa.scalar(drive, pa.string()), n), _numbers(t, np.float64),
             pa.array(np.asarray(sensors, object), pa.string()),
-            pa.DictionaryArray.from_arrays(codes, _STATUS_DICTIONARY), detail]
+            pa.DictionaryArray.from_arrays(_numbers(status.code, np.int8), _STATUS_DICTIONARY),
+            _detail_column(status)]
     for name, dtype in _value_dtypes(schema):
         cols.append(_numbers(values[name], dtype))
     return pa.record_batch(cols, schema=schema)

@@ -12,7 +12,8 @@ from streams import RoadFilter
 from streams.bus import SIGNALS, WHEELS
 from streams.cli import main
 from streams.config import load_config
-from streams.replay import LogError, replay, split_status
+from streams.replay import LogError, replay
+from streams.statuses import split_status
 from streams.scenarios import simulate_drive
 
 PROBS = [f"p_R_{s}" for s in ("asphalt", "concrete", "cobblestone")] + [f"p_W_{s}" for s in ("dry", "wet", "snow")] \

@@ -10,7 +10,8 @@ import pytest
 from streams import RoadFilter
 from streams.cli import main
 from streams.filter import apply_event
-from streams.replay import ESTIMATE_SCHEMA, LogError, replay, split_status
+from streams.replay import ESTIMATE_SCHEMA, LogError, replay
+from streams.statuses import split_status
 from tables import assert_same_rows
 
 SEED = 1414
@@ -176,7 +177,8 @@ def test_replay_table_is_the_file_replay_in_memory(tmp_path):
 def test_estimate_table_version_two(tmp_path):
     from streams import __version__
     from streams.config import load_config
-    from streams.replay import STATUSES, VALUE_COLUMNS, parse_columns, replay_table
+    from streams.replay import VALUE_COLUMNS, parse_columns, replay_table
+    from streams.statuses import STATUSES
 
     rows = make_log(np.random.default_rng(SEED + 2), n=200, drives=("a",))
     log = pq.read_table(write_log(tmp_path / "log.parquet", rows))
@@ -213,9 +215,11 @@ def test_estimate_table_version_two(tmp_path):
      "deferred by the look-ahead to odometer 3.00 m"),
 ])
 def test_statuses_split_into_code_and_detail(text, status, detail):
-    from streams.replay import split_status
+    from streams.statuses import Statuses
 
     assert split_status(text) == (status, detail)
+    kept = Statuses.of(["ok", text])  # kept as code and detail, read back as the same text
+    assert kept[1] == text and kept == ["ok", text] and list(kept[[1]]) == [text]
 
 
 LEAN = """
@@ -264,3 +268,22 @@ def test_a_replay_process_leaves_out_pandas_and_scipy_linalg(tmp_path, process, 
     there, here = pq.read_table(out), pq.read_table(tmp_path / "here.parquet")
     assert there.drop_columns(["log_evidence"]).equals(here.drop_columns(["log_evidence"]))
     np.testing.assert_array_equal(there["log_evidence"], here["log_evidence"])  # NaN where rejected
+
+
+def test_detail_column_writes_odometers_as_python_does():
+    """The deferred frames' odometers are written in bulk; each must read as Python's own ``f"{v:.2f}"``
+    (ties, values next to a half, negatives, -0.0, values beyond 2^40 included), beside other details."""
+    from streams.replay import _detail_column
+    from streams.statuses import Statuses
+
+    rng = np.random.default_rng(SEED + 9)
+    x = np.concatenate([rng.uniform(0, 5e4, 3000), rng.uniform(-10, 10, 500), np.round(rng.uniform(0, 1e3, 500), 3),
+                        np.arange(0, 20, 0.005), [0.125, 0.375, 2.675, 1.005, 0.0, -0.0, -0.001, 0.005, 2.0 ** 40,
+                                                  1e15, -3e14, 7.0149999999999997, 999.995]])
+    status = Statuses.ok(len(x) + 2)
+    status.code[:len(x)], status.due[:len(x)] = 1, x   # deferred frames, their details kept as numbers
+    status[len(x)] = "rejected: rcs_left: the level nan is not finite"
+    got = _detail_column(status).to_pylist()
+    assert got[:len(x)] == [f"odometer {v:.2f} m" for v in x.tolist()]
+    assert got[len(x):] == ["rcs_left: the level nan is not finite", None]
+    assert [split_status(t)[1] for t in status] == got
