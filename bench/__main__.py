@@ -276,10 +276,13 @@ def render_readme(doc: dict) -> str:
                       f"per event: only readings take a step, and a deferred camera frame's falls due later; "
                       f"{sp['kernel_us_per_step']:.2f} µs a step) and everything else "
                       f"{sp['rest_us_per_event']:.2f} µs"
-                      + (f", of which writing the zstd-compressed Parquet output {sp['write_us_per_event']:.2f} µs "
-                         "(24 float64 columns a row)" if "write_us_per_event" in sp else "")
-                      + ": besides, reading the log, converting the readings in bulk, the compiled schedule and "
-                      f"the statuses (target: at most 0.5 µs besides the kernel, {bound:,.0f} events per second "
+                      + (": reading the log {read:.2f} µs, converting the readings in bulk {parse:.2f} µs, the compiled "
+                         "schedule {schedule:.2f} µs, making the estimate rows (statuses, mu_max's mean and interval, "
+                         "the Arrow columns) {rows:.2f} µs, writing the zstd-compressed Parquet output (24 float64 "
+                         "columns a row) {write:.2f} µs, ".format(**sp["parts_us_per_event"])
+                         + f"and the rest (holding the rows for late events, putting them in order) "
+                         f"{sp['other_us_per_event']:.2f} µs" if "parts_us_per_event" in sp else "")
+                      + f" (target: at most 0.5 µs besides the kernel, {bound:,.0f} events per second "
                       "at this kernel's speed)."
                       + (f" The kernel's time includes the rows' conditioning on the camera frames ahead; without "
                          f"them (`filter.frames_ahead = 0`, run alternately with the default in this process) "

@@ -102,59 +102,87 @@ def first_estimate(env, cold: bool) -> dict:
     return {"import_to_estimate_s": float(inside), "process_s": float(whole)}
 
 
+#: The parts of replay timed in this process (``split``): (module, owner's name or None, function), by part.
+PARTS = {"kernel": ("dbn", "ForwardFilter", "run"), "schedule": ("streams._schedule", None, "schedule"),
+         "parse": ("streams.filter", "RoadFilter", "parse_many"), "read": ("streams.replay", None, "read_events"),
+         "rows": ("streams.replay", None, "estimate_batch"), "write": ("streams.replay", "_Writer", "flush")}
+
+
+def _timed(parts: dict, spent: dict) -> list:
+    """Each part's function replaced by one that adds its seconds to ``spent[part]`` (a generator's: those of
+    each item); the kernel also counts its steps in ``spent["steps"]``. Returns what to put back."""
+    import importlib
+    import inspect
+
+    put_back = []
+    for part, (module, owner, name) in parts.items():
+        where = importlib.import_module(module)
+        where = getattr(where, owner) if owner else where
+        plain = getattr(where, name)
+
+        def call(*args, _plain=plain, _part=part, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return _plain(*args, **kwargs)
+            finally:
+                spent[_part] += time.perf_counter() - t0
+                if _part == "kernel":
+                    spent["steps"] += len(args[1])
+
+        def items(*args, _plain=plain, _part=part, **kwargs):
+            it = _plain(*args, **kwargs)
+            while True:
+                t0 = time.perf_counter()
+                try:
+                    item = next(it)
+                except StopIteration:
+                    return
+                finally:
+                    spent[_part] += time.perf_counter() - t0
+                yield item
+
+        setattr(where, name, items if inspect.isgeneratorfunction(plain) else call)
+        put_back.append((where, name, plain))
+    return put_back
+
+
 def split(log: Path, tmp: Path, repeats: int = 3) -> dict:
-    """Replay in this process: the whole replay's seconds, those of the batch kernel's calls in it and
-    those of writing the Parquet output (the run with the least time besides the kernel); and the same
-    without the frames ahead (``filter.frames_ahead = 0``), run by run alternately."""
-    import dbn
-    from streams import replay as module
+    """Replay in this process: the whole replay's seconds and those of its parts (:data:`PARTS`: the batch
+    kernel's calls, the compiled schedule, converting the readings, reading the log, making the estimate
+    rows, writing them; the rest is replay's holding and ordering of the rows), in the run with the least
+    time besides the kernel; and the same without the frames ahead (``filter.frames_ahead = 0``), run by
+    run alternately."""
     from streams.replay import replay
-
-    kernel = [0.0, 0]
-    written = [0.0]
-    plain = dbn.ForwardFilter.run
-    flush = module._Writer.flush
-
-    def timed_flush(self):
-        t0 = time.perf_counter()
-        try:
-            return flush(self)
-        finally:
-            written[0] += time.perf_counter() - t0
-
-    def timed(self, times, *args, **kwargs):
-        t0 = time.perf_counter()
-        try:
-            return plain(self, times, *args, **kwargs)
-        finally:
-            kernel[0] += time.perf_counter() - t0
-            kernel[1] += len(times)
 
     out = tmp / "split.parquet"
     configs = {"default": None, "without_ahead": {"filter": {"frames_ahead": 0}}}
     for config in configs.values():
         replay(log, out, config=config, progress=False)  # compiled and warm
     runs = {name: [] for name in configs}
-    dbn.ForwardFilter.run, module._Writer.flush = timed, timed_flush
+    spent = dict.fromkeys([*PARTS, "steps"], 0.0)
+    put_back = _timed(PARTS, spent)
     try:
         for _ in range(repeats):
             for name, config in configs.items():
-                kernel[:] = [0.0, 0]
-                written[0] = 0.0
+                spent.update(dict.fromkeys(spent, 0.0))
                 t0 = time.perf_counter()
                 events = replay(log, out, config=config, progress=False)
-                runs[name].append({"events": events, "seconds": time.perf_counter() - t0, "kernel_s": kernel[0],
-                                   "kernel_steps": kernel[1], "write_s": written[0]})
+                runs[name].append({"events": events, "seconds": time.perf_counter() - t0, **spent})
     finally:
-        dbn.ForwardFilter.run, module._Writer.flush = plain, flush
-    best, alone = (min(runs[name], key=lambda r: r["seconds"] - r["kernel_s"]) for name in configs)
+        for where, name, plain in put_back:
+            setattr(where, name, plain)
+    best, alone = (min(runs[name], key=lambda r: r["seconds"] - r["kernel"]) for name in configs)
     n = best["events"]
-    return {**best, "us_per_event": best["seconds"] / n * 1e6, "kernel_us_per_event": best["kernel_s"] / n * 1e6,
-            "kernel_us_per_step": best["kernel_s"] / best["kernel_steps"] * 1e6,
-            "rest_us_per_event": (best["seconds"] - best["kernel_s"]) / n * 1e6,
-            "write_us_per_event": best["write_s"] / n * 1e6,
+    parts = {p: best[p] / n * 1e6 for p in PARTS}
+    return {"events": n, "seconds": best["seconds"], "kernel_steps": int(best["steps"]),
+            "us_per_event": best["seconds"] / n * 1e6, "kernel_us_per_event": parts["kernel"],
+            "kernel_us_per_step": best["kernel"] / best["steps"] * 1e6,
+            "rest_us_per_event": (best["seconds"] - best["kernel"]) / n * 1e6,
+            "parts_us_per_event": parts,
+            "other_us_per_event": (best["seconds"] - sum(best[p] for p in PARTS)) / n * 1e6,
+            "write_us_per_event": parts["write"],
             "without_ahead": {"us_per_event": alone["seconds"] / n * 1e6,
-                              "kernel_us_per_event": alone["kernel_s"] / n * 1e6}}
+                              "kernel_us_per_event": alone["kernel"] / n * 1e6}}
 
 
 def run(quick: bool) -> dict:

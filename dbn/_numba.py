@@ -36,7 +36,8 @@ SUMS = {"reassoc"}
 #: Every file that defines kernels with :func:`jit` (relative to the project's root; a file that is not
 #: installed, such as the benchmarks', is passed over).
 KERNEL_FILES = ("dbn/_numba.py", "dbn/_filter_kernels.py", "dbn/_smoother_kernels.py", "dbn/_static_kernels.py",
-                "sensors/vehicle.py", "sensors/observer.py", "streams/_schedule.py", "bench/dynamic.py")
+                "sensors/vehicle.py", "sensors/observer.py", "streams/_schedule.py", "streams/_intervals.py",
+                "bench/dynamic.py")
 _ROOT = Path(__file__).resolve().parent.parent
 
 

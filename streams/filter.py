@@ -52,6 +52,7 @@ import dbn
 from dbn.dynamic import STATUS_TEXT, is_belief
 from sensors import AcousticSensor, AirTemperature, Camera, Speed, readings
 
+from ._intervals import intervals
 from ._schedule import HOLD, MAX_WAIT, NOTE_AT_ONCE, NOTE_DEFERRED, PREDICT, REFUSED, SPEED
 from .config import MAX_LOOK_AHEAD, MAX_REORDER_WINDOW, Config, load_config
 from .statuses import AT_ONCE, DEFERRED, NO_SPEED, PREFIX, REJECTED, Statuses, odometer_detail
@@ -166,27 +167,14 @@ def mu_means(mu: np.ndarray) -> np.ndarray:
 
 
 def mu_intervals(mu: np.ndarray, mass: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
-    """Per row of mu_max probabilities, the central interval holding ``mass``, uniform within each class."""
+    """Per row of mu_max probabilities, the central interval holding ``mass``, uniform within each class
+    (``np.interp`` of the row's CDF at (1 - mass) / 2 and (1 + mass) / 2)."""
     if not 0.0 < mass < 1.0:
         raise ValueError(f"mass must be in (0, 1), got {mass!r}")
-    cdf = np.concatenate([np.zeros((mu.shape[0], 1)), np.cumsum(mu, axis=1)], axis=1)
-    cdf /= cdf[:, -1:]
-    return _interp_rows((1.0 - mass) / 2, cdf), _interp_rows((1.0 + mass) / 2, cdf)
-
-
-def _interp_rows(q: float, cdf: np.ndarray) -> np.ndarray:
-    """``np.interp(q, cdf[i], MU_EDGES)`` for every row i of a non-decreasing ``cdf``, as numpy does it."""
-    j = (cdf <= q).sum(axis=1) - 1          # the last j with cdf[j] <= q
-    last = cdf.shape[1] - 1
-    jj = np.clip(j, 0, last - 1)
-    rows = np.arange(cdf.shape[0])
-    x0, x1 = cdf[rows, jj], cdf[rows, jj + 1]
-    y0, y1 = MU_EDGES[jj], MU_EDGES[jj + 1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inner = (y1 - y0) / (x1 - x0) * (q - x0) + y0
-    out = np.where(x0 == q, y0, inner)
-    out = np.where(j < 0, MU_EDGES[0], out)
-    return np.where(j >= last, MU_EDGES[last], out)
+    mu = np.ascontiguousarray(mu, dtype=np.float64)
+    lo, hi = np.empty(mu.shape[0]), np.empty(mu.shape[0])
+    intervals(mu, MU_EDGES, (1.0 - mass) / 2, (1.0 + mass) / 2, lo, hi)
+    return lo, hi
 
 
 @dataclass(frozen=True)
