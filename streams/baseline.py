@@ -26,7 +26,8 @@ from dbn.paper import CAMERA_CLASSES
 from sensors import Evidence
 
 from .config import load_config
-from .filter import Posterior, Posteriors, ReadingList, _value, apply_event, event_time, read, rejected
+from .filter import (Posterior, Posteriors, ReadingList, _value, apply_event, event_time, read, rejected,
+                     sensor_names)
 
 _PAVEMENT_OF = {"AD": 0, "AW": 0, "CD": 1, "CW": 1, "CbD": 2, "CbW": 2}
 _WEATHER_OF = {"AD": 0, "AW": 1, "CD": 0, "CW": 1, "CbD": 0, "CbW": 1, "S": 2}
@@ -100,8 +101,8 @@ class _PerSample:
                    scores: Sequence[Sequence[float] | np.ndarray | None] | None = None) -> ReadingList:
         scores = [None] * len(times) if scores is None else scores
         values = values.tolist() if isinstance(values, np.ndarray) else values
-        return ReadingList(self.parse(t, s, v, sc) for t, s, v, sc in zip(np.asarray(times).tolist(), sensors,
-                                                                          values, scores))
+        return ReadingList(self.parse(t, s, v, sc) for t, s, v, sc in zip(np.asarray(times).tolist(),
+                                                                          sensor_names(sensors), values, scores))
 
     def as_readings(self, parsed: list) -> ReadingList:
         return ReadingList(parsed)

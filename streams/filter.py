@@ -71,6 +71,7 @@ BATCH_SPAN = 16384
 #: Arrays of the reorder history's dropped states kept for reuse (``update`` allocates none in steady state).
 SPARE_STATES = 64
 SENSORS = ("camera", "rcs_left", "rcs_right", "air_temperature", "friction_observer", "speed")
+_SENSOR_INDEX = {s: i for i, s in enumerate(SENSORS)}
 MU_EDGES = np.array(readings.MU_EDGES)
 #: The states of the reported variables, in the order of a Posterior's arrays.
 STATE_NAMES = {"R": readings.PAVEMENTS, "W": readings.WEATHERS, "T": ("T1", "T2", "T3", "T4"), "P": ("yes", "no")}
@@ -866,7 +867,8 @@ class RoadFilter:
                    values: Sequence[str | float | None] | np.ndarray,
                    scores: Sequence[Sequence[float] | np.ndarray | None] | None = None) -> Readings:
         """:meth:`parse` of many events at once, as :class:`Readings`: each sensor's readings converted in
-        bulk (the one-event path only for the readings it refuses, to name why)."""
+        bulk (the one-event path only for the readings it refuses, to name why). ``sensors``: names, or
+        their indices in :data:`SENSORS` (an integer array, as replay reads a log's column)."""
         n = len(times)
         t = np.asarray(times)
         t = t.astype(np.float64) if t.dtype.kind in "fiu" and t.ndim == 1 else np.full(n, math.nan)
@@ -876,7 +878,7 @@ class RoadFilter:
         else:  # labels and what is not a number go the one-event way; None is an empty value, as NaN
             x = np.fromiter((v if type(v) in (float, int) else math.nan for v in values), np.float64, n)
             by_one |= np.fromiter((type(v) not in (float, int) and v is not None for v in values), bool, n)
-        name = np.asarray(sensors, dtype=object) if n else np.empty(0, object)
+        code = sensor_codes(sensors, n)
         scored = (np.zeros(n, bool) if scores is None else
                   np.fromiter((sc is not None for sc in scores), bool, n))
         out = Readings.empty(n, self.model.compiled.kmax_obs)
@@ -890,7 +892,7 @@ class RoadFilter:
             soft.append(np.pad(lik[ok], ((0, 0), (0, out.soft.shape[1] - lik.shape[1]))))
 
         for sensor in SENSORS:
-            mine = (name == sensor) & ~by_one
+            mine = (code == _SENSOR_INDEX[sensor]) & ~by_one
             at = np.flatnonzero(mine & ~scored)
             reader = self.readers[sensor]
             if sensor == "camera" and scored.any():  # classifier scores, beside an empty value
@@ -916,16 +918,15 @@ class RoadFilter:
             by_one[at[~ok]] = True
         if soft:
             out.soft = np.concatenate(soft)
-        by_one |= scored & (name != "camera")
-        known = np.isin(name, SENSORS) if n else np.zeros(0, bool)
-        by_one |= ~known
+        by_one |= (scored & (code != _SENSOR_INDEX["camera"])) | (code < 0)
         one = np.flatnonzero(by_one)
         if one.size:
             def items(col):  # python values, as parse's messages show them
                 return col[one].tolist() if isinstance(col, np.ndarray) else [col[i] for i in one.tolist()]
 
             given = [None] * one.size if scores is None else items(scores)
-            parsed = [self.parse(*event) for event in zip(items(times), name[one].tolist(), items(values), given)]
+            parsed = [self.parse(*event) for event in zip(items(times), sensor_names(sensors, one), items(values),
+                                                          given)]
             out = self._put(out, one, parsed)
         return out
 
@@ -1207,6 +1208,22 @@ class _Recording:
         for part in self.parts:
             del part[mark[0]:]
         _, self.count, self._soft_rows = mark
+
+
+def sensor_codes(sensors: Sequence[str] | np.ndarray, n: int) -> np.ndarray:
+    """The indices in :data:`SENSORS` of ``n`` sensors, given as names (-1: not a sensor's) or as indices."""
+    if isinstance(sensors, np.ndarray) and sensors.dtype.kind in "iu":
+        return sensors.astype(np.int64)
+    index = _SENSOR_INDEX
+    return np.fromiter((index.get(s, -1) if isinstance(s, str) else -1 for s in sensors), np.int64, n)
+
+
+def sensor_names(sensors: Sequence[str] | np.ndarray, at: np.ndarray | None = None) -> list:
+    """The names of sensors given as names or as indices in :data:`SENSORS` (those at ``at``: all if None)."""
+    pick = slice(None) if at is None else at
+    if isinstance(sensors, np.ndarray) and sensors.dtype.kind in "iu":
+        return np.asarray(SENSORS, object)[sensors[pick]].tolist()
+    return np.asarray(sensors, object)[pick].tolist()
 
 
 def valid_mask(readings: list) -> np.ndarray:

@@ -363,8 +363,8 @@ def _drive_ids(path: Path, batch: pa.RecordBatch, row: int, as_list: bool = True
 
 def read_events(path: str | Path | pa.Table | _Table, time_unit: str | None = None,
                 batches: Iterable[tuple[int, pa.RecordBatch, np.ndarray | None]] | None = None) -> Iterator[tuple]:
-    """Batches of (first row number, drives, times, sensors, values, scores) from an event log (scores
-    None where the batch holds none).
+    """Batches of (first row number, drives, times, sensors, values, scores) from an event log: sensors as
+    their indices in ``SENSORS`` (int8), scores None where the batch holds none.
 
     ``batches`` replaces the file's own, for a log grouped by drive: ``(row, record batch, the
     input row number of each of its rows)``, so that an error names the row of the file.
@@ -383,7 +383,7 @@ def read_events(path: str | Path | pa.Table | _Table, time_unit: str | None = No
             i = int(np.flatnonzero(~known.to_numpy(zero_copy_only=False))[0])
             raise LogError(f"{path}: row {row + i if rows is None else rows[i]}: unknown sensor "
                            f"{names[i].as_py()!r} in column 'sensor'; sensors are {', '.join(SENSORS)}")
-        sensors = names.to_numpy(zero_copy_only=False)
+        sensors = pc.index_in(names, value_set=_SENSOR_NAMES).to_numpy().astype(np.int8)
         values = _column(batch, "value").cast(pa.float64()).to_numpy(zero_copy_only=False)
         scores_col = _column(batch, "scores")
         scores = scores_col.to_pylist() if scores_col is not None and scores_col.null_count < n else None
@@ -468,7 +468,7 @@ class _DriveReplay:
         # rows run or waiting, in arrival order from arrival number self.emitted
         self.emitted = 0
         self.o_t = np.empty(0)
-        self.o_sensor = np.empty(0, object)
+        self.o_sensor = np.empty(0, np.int8)  # indices in ROW_SENSORS
         self.o_status = Statuses.ok(0)
         self.o_row = np.empty(0, object)   # None: an ordinary row; False: no row; text: the row's status
         self.o_num = np.empty((0, 21))  # 20 probabilities, log-evidence
@@ -479,11 +479,11 @@ class _DriveReplay:
         self.g0 = math.nan
         self.last_applied = -math.inf
 
-    def parse(self, times: np.ndarray, sensors: list, values: np.ndarray, scores: list):
+    def parse(self, times: np.ndarray, sensors: np.ndarray, values: np.ndarray, scores: list):
         """The readings of events (the filter's ``parse_many``)."""
         return self.f.parse_many(times, sensors, values, scores)
 
-    def push(self, times: np.ndarray, sensors: list, readings, rows: list | None = None, last: bool = False
+    def push(self, times: np.ndarray, sensors: np.ndarray, readings, rows: list | None = None, last: bool = False
              ) -> list[pa.RecordBatch]:
         """Events in arrival order with their readings (:meth:`parse`); ``rows`` per event, None for an
         ordinary row, False for none (a step without evidence that writes nothing), or the text that
@@ -514,7 +514,7 @@ class _DriveReplay:
         self.h_late = np.concatenate([self.h_late, applied & (times < prev)])
         if self.every is None:
             self.o_t = np.concatenate([self.o_t, times])
-            self.o_sensor = np.concatenate([self.o_sensor, np.asarray(sensors, object)])
+            self.o_sensor = np.concatenate([self.o_sensor, sensors])
             self.o_status = Statuses.concat([self.o_status, Statuses.ok(n)])
             given = np.full(n, None, object)
             if rows is not None:
@@ -645,7 +645,7 @@ class _DriveReplay:
         num = np.concatenate([posts.R, posts.W, posts.T, posts.P, posts.mu, posts.log_evidence[:, None]],
                              axis=1)[is_grid]
         status = Statuses.of(posts.status)[is_grid]
-        return self._rows(all_t[order][is_grid], ["grid"] * len(status), status, num,
+        return self._rows(all_t[order][is_grid], np.full(len(status), _GRID, np.int8), status, num,
                           None if posts.step is None else posts.step[is_grid])
 
 
@@ -659,9 +659,11 @@ def _grid_range(g0: float, every: float, bound: np.ndarray) -> np.ndarray:
 
 
 
-def estimate_batch(drive: str, t: Sequence[float] | np.ndarray, sensors: list, status: Statuses | Sequence[str],
-                   num: np.ndarray, schema: pa.Schema = ESTIMATE_SCHEMA) -> pa.RecordBatch:
-    """Estimate rows as a record batch of ``schema`` (:func:`estimate_schema`): ``status`` holds the filter's
+def estimate_batch(drive: str, t: Sequence[float] | np.ndarray, sensors: Sequence[str] | np.ndarray,
+                   status: Statuses | Sequence[str], num: np.ndarray, schema: pa.Schema = ESTIMATE_SCHEMA
+                   ) -> pa.RecordBatch:
+    """Estimate rows as a record batch of ``schema`` (:func:`estimate_schema`): ``sensors`` holds the rows'
+    sensor names or their indices in :data:`ROW_SENSORS` (an integer array), ``status`` the filter's
     statuses (:class:`~streams.statuses.Statuses` or their texts), ``num`` the 20 probabilities and the
     log-evidence."""
     n = len(sensors)
@@ -675,7 +677,8 @@ def estimate_batch(drive: str, t: Sequence[float] | np.ndarray, sensors: list, s
         values["mu_lo90"], values["mu_hi90"] = mu_intervals(mu, 0.9)
     values["log_evidence"] = by_column[20]
     cols = [pa.repeat(pa.scalar(drive, pa.string()), n), _numbers(t, np.float64),
-            pa.array(np.asarray(sensors, object), pa.string()),
+            _ROW_SENSOR_NAMES.take(pa.array(sensors)) if isinstance(sensors, np.ndarray) and sensors.dtype.kind in "iu"
+            else pa.array(np.asarray(sensors, object), pa.string()),
             pa.DictionaryArray.from_arrays(_numbers(status.code, np.int8), _STATUS_DICTIONARY),
             _detail_column(status)]
     for name, dtype in _value_dtypes(schema):
@@ -704,6 +707,10 @@ def _strings(values: Sequence[str]) -> pa.Array:
 
 _STATUS_DICTIONARY = _strings(STATUSES)
 _SENSOR_NAMES = _strings(SENSORS)
+#: An estimate row's sensor: an event's, or a bus sample's without an estimate, or a grid point.
+ROW_SENSORS = (*SENSORS, "bus", "grid")
+_ROW_SENSOR_NAMES = _strings(ROW_SENSORS)
+_GRID = ROW_SENSORS.index("grid")
 
 
 _DTYPES: dict = {}  # id of a schema -> (the schema, its posterior columns' numpy types)
@@ -790,13 +797,15 @@ class _BusRows:
     that a rejected sample's wild time does not push the samples after it to the drive's end)."""
 
     def __init__(self, times: np.ndarray, sensors: list, readings: list):
-        self.t, self.sensors, self.readings = times, sensors, readings
+        self.t, self.readings = times, readings
+        self.sensors = np.array([ROW_SENSORS.index(s) for s in sensors], np.int8)  # indices in ROW_SENSORS
         rejected = np.array([isinstance(r, str) and r is not OBSERVER_RESET for r in readings], bool)
         self.order_t = np.where(rejected, -math.inf, times)
         self.k = 0
         self.latest = -math.inf
 
-    def merge(self, times: np.ndarray, sensors: list, readings, f) -> tuple[np.ndarray, list, object, list | None]:
+    def merge(self, times: np.ndarray, sensors: np.ndarray, readings, f
+              ) -> tuple[np.ndarray, np.ndarray, object, list | None]:
         """The events of a batch (times, sensors, parsed readings) with the bus rows due before them, and
         the ``rows`` list of ``_DriveReplay.push``; the drive's filter ``f`` reads an observer estimate as an
         event. Only valid events count for the running latest time, as in ``push``."""
@@ -809,8 +818,9 @@ class _BusRows:
         n_bus = int(np.searchsorted(pos, len(times), side="left"))  # rows due within this batch
         return self._merged(times, sensors, readings, pos[:n_bus], f)
 
-    def rest(self, f) -> tuple[np.ndarray, list, object, list | None]:
-        return self._merged(np.empty(0), [], f.as_readings([]), np.zeros(len(self.t) - self.k, np.int64), f)
+    def rest(self, f) -> tuple[np.ndarray, np.ndarray, object, list | None]:
+        pos = np.zeros(len(self.t) - self.k, np.int64)
+        return self._merged(np.empty(0), np.empty(0, np.int8), f.as_readings([]), pos, f)
 
     def _merged(self, times, sensors, readings, pos, f):
         n, m = len(times), len(pos)
@@ -830,9 +840,10 @@ class _BusRows:
             else:                        # the text of a rejected sample
                 bus_readings.append(r)
                 bus_rows.append(None)
-        merged = (list(sensors) + self.sensors[k:k + m], [None] * n + bus_rows)
-        return (np.concatenate([times, self.t[k:k + m]])[order], [merged[0][i] for i in order],
-                readings.join(f.as_readings(bus_readings)).take(order), [merged[1][i] for i in order])
+        rows = [None] * n + bus_rows
+        return (np.concatenate([times, self.t[k:k + m]])[order],
+                np.concatenate([sensors, self.sensors[k:k + m]])[order],
+                readings.join(f.as_readings(bus_readings)).take(order), [rows[i] for i in order])
 
 
 HOLD = ("hold", None, None)  # a bus sample without an estimate: no evidence, no step
