@@ -1,4 +1,5 @@
-"""mu_max's credible intervals of many rows, compiled (``streams.filter.mu_intervals``).
+"""mu_max's means and credible intervals of many rows, compiled (``streams.filter.mu_means`` and
+``mu_intervals``).
 
 A row's mu_max classes are uniform within each class, so an interval's ends
 are the row's CDF inverted by linear interpolation: exactly ``np.interp(q,
@@ -9,6 +10,16 @@ time besides the filter).
 import numpy as np
 
 from dbn._numba import jit
+
+
+@jit
+def means(mu, centres, out):
+    """``out[i]`` <- the sum over j of ``mu[i, j] centres[j]``, in order of j."""
+    for i in range(mu.shape[0]):
+        acc = 0.0
+        for j in range(mu.shape[1]):
+            acc += mu[i, j] * centres[j]
+        out[i] = acc
 
 
 @jit

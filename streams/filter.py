@@ -52,7 +52,7 @@ import dbn
 from dbn.dynamic import STATUS_TEXT, is_belief
 from sensors import AcousticSensor, AirTemperature, Camera, Speed, readings
 
-from ._intervals import intervals
+from ._intervals import intervals, means
 from ._schedule import HOLD, MAX_WAIT, NOTE_AT_ONCE, NOTE_DEFERRED, PREDICT, REFUSED, SPEED
 from .config import MAX_LOOK_AHEAD, MAX_REORDER_WINDOW, Config, load_config
 from .statuses import AT_ONCE, DEFERRED, NO_SPEED, PREFIX, REJECTED, Statuses, odometer_detail
@@ -73,6 +73,7 @@ SPARE_STATES = 64
 SENSORS = ("camera", "rcs_left", "rcs_right", "air_temperature", "friction_observer", "speed")
 _SENSOR_INDEX = {s: i for i, s in enumerate(SENSORS)}
 MU_EDGES = np.array(readings.MU_EDGES)
+_MU_CENTRES = 0.5 * (MU_EDGES[:-1] + MU_EDGES[1:])
 #: The states of the reported variables, in the order of a Posterior's arrays.
 STATE_NAMES = {"R": readings.PAVEMENTS, "W": readings.WEATHERS, "T": ("T1", "T2", "T3", "T4"), "P": ("yes", "no")}
 #: Event times beyond +-1e10 s (about 317 years from the epoch) are refused: the odometer and
@@ -164,7 +165,9 @@ class Posterior:
 
 def mu_means(mu: np.ndarray) -> np.ndarray:
     """Per row of mu_max probabilities, the mean with each class at its centre."""
-    return (mu * (0.5 * (MU_EDGES[:-1] + MU_EDGES[1:]))).sum(axis=1)
+    out = np.empty(mu.shape[0])
+    means(np.asarray(mu, dtype=np.float64), _MU_CENTRES, out)
+    return out
 
 
 def mu_intervals(mu: np.ndarray, mass: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
@@ -172,7 +175,7 @@ def mu_intervals(mu: np.ndarray, mass: float = 0.9) -> tuple[np.ndarray, np.ndar
     (``np.interp`` of the row's CDF at (1 - mass) / 2 and (1 + mass) / 2)."""
     if not 0.0 < mass < 1.0:
         raise ValueError(f"mass must be in (0, 1), got {mass!r}")
-    mu = np.ascontiguousarray(mu, dtype=np.float64)
+    mu = np.asarray(mu, dtype=np.float64)
     lo, hi = np.empty(mu.shape[0]), np.empty(mu.shape[0])
     intervals(mu, MU_EDGES, (1.0 - mass) / 2, (1.0 + mass) / 2, lo, hi)
     return lo, hi
@@ -194,6 +197,8 @@ class Posteriors:
     #: With :meth:`RoadFilter.record` on: the recorded kernel step that each row's belief is the one
     #: after (-1: the belief before any), for :meth:`RoadFilter.smoothed`. None otherwise.
     step: np.ndarray | None = None
+    #: The rows as one block (:meth:`block`) where they were made as one, else None.
+    _block: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @classmethod
     def of(cls, posts: list) -> "Posteriors":
@@ -218,6 +223,13 @@ class Posteriors:
     def mu_interval(self, mass: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
         return mu_intervals(self.mu, mass)
 
+    def block(self) -> np.ndarray:
+        """The rows as one (n, 21) array: R, W, T, P and mu_max's probabilities, then the log-evidence (the
+        arrays' own block, not a copy, where the rows were made as one)."""
+        if self._block is not None:
+            return self._block
+        return np.concatenate([self.R, self.W, self.T, self.P, self.mu, self.log_evidence[:, None]], axis=1)
+
     def to_arrow(self, drive: str = "", sensors: Iterable[str] | None = None) -> pa.Table:
         """The beliefs as an estimate table (``streams.replay.ESTIMATE_SCHEMA``): ``drive`` on every row,
         ``sensors`` per row (default empty)."""
@@ -225,9 +237,8 @@ class Posteriors:
 
         import pyarrow as pa
 
-        num = np.concatenate([self.R, self.W, self.T, self.P, self.mu, self.log_evidence[:, None]], axis=1)
         batch = estimate_batch(drive, self.t, list(sensors) if sensors is not None else [""] * len(self),
-                               self.status, num)
+                               self.status, self.block())
         return pa.Table.from_batches([batch])
 
     def to_pandas(self, drive: str = "", sensors: Iterable[str] | None = None) -> pd.DataFrame:
@@ -1050,7 +1061,7 @@ class RoadFilter:
         k_logev = np.where(last_ok >= 0, k_logev[np.maximum(last_ok, 0)], logev_before)
         from_kernel = own >= 0
         if nk:
-            num[:, :20] = out[np.maximum(own, 0)[:, None], self._out_columns]
+            np.take(out[:, self._out_columns], np.maximum(own, 0), axis=0, out=num[:, :20])
         if not from_kernel.all():  # the rows before the batch's first step
             num[~from_kernel, :20] = before[:20]
         num[:, 20] = np.where(refused, math.nan, np.where(from_kernel, k_logev[np.maximum(own, 0)], logev_before))
@@ -1246,7 +1257,7 @@ def _row(post: Posterior) -> np.ndarray:
 def _posteriors(t: np.ndarray, num: np.ndarray, status: Statuses, steps: np.ndarray | None = None) -> Posteriors:
     """:class:`Posteriors` of the rows of :func:`_columns`, each field a view of the block."""
     return Posteriors(t, num[:, 0:3], num[:, 3:6], num[:, 6:10], num[:, 10:12], num[:, 12:20], num[:, 20], status,
-                      step=steps)
+                      step=steps, _block=num)
 
 
 def _check_belief(belief: np.ndarray, what: str):

@@ -571,8 +571,7 @@ class _DriveReplay:
             return self._run_grid(times, readings, previous, cut)
         posts = self.f.run_final(times, readings)
         pos = seq - self.emitted
-        self.o_num[pos, :20] = np.concatenate([posts.R, posts.W, posts.T, posts.P, posts.mu], axis=1)
-        self.o_num[pos, 20] = posts.log_evidence
+        self.o_num[pos] = posts.block()
         if posts.step is not None:
             self.o_step[pos] = posts.step
         status = Statuses.of(posts.status)
@@ -642,8 +641,7 @@ class _DriveReplay:
         is_grid = order >= len(times)
         if not is_grid.any():
             return []
-        num = np.concatenate([posts.R, posts.W, posts.T, posts.P, posts.mu, posts.log_evidence[:, None]],
-                             axis=1)[is_grid]
+        num = posts.block()[is_grid]
         status = Statuses.of(posts.status)[is_grid]
         return self._rows(all_t[order][is_grid], np.full(len(status), _GRID, np.int8), status, num,
                           None if posts.step is None else posts.step[is_grid])
