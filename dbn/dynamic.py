@@ -420,6 +420,7 @@ class Ahead:
         # the code runs over consecutive sub-model entries between the axes that are not the sub-model's
         self.run = int(np.gcd.reduce(np.append(np.flatnonzero(np.diff(self.code) != 1) + 1, full.size)))
         self.full_channel = full.compiled.channel_index[channel]
+        self.card = self.model.slice.variables[ch.node].card  # the readings' states
 
     def __repr__(self):
         return f"Ahead({self.channel.name}: {self.model!r})"
@@ -707,8 +708,9 @@ class ForwardFilter:
         self._soft = np.zeros(self.compiled.kmax_obs)     # the unused likelihood of a hard reading
         self._soft_in = np.zeros(self.compiled.kmax_obs)  # a likelihood vector, scaled to at most 1
         self._ahead_bufs: dict = {}  # channel -> its ahead model and buffers (_ahead_buffers)
-        # (channel, owner, first, end, store, whether every reading's time had passed, and the time and
-        # odometer it was last computed at): _tail's kept tail
+        # (channel, owner, first, end, store, whether every reading's time had passed, the time and
+        # odometer it was last computed at, the readings' arrays as last given and as converted): _tail's
+        # kept tail
         self._kept_tail = None
 
     @property
@@ -1033,39 +1035,49 @@ class ForwardFilter:
         """The buffers of ``channel``'s ahead model, the readings as the kernels take them, and their tail
         message at the first one's slice (:func:`dbn._smoother_kernels.ahead_tail`, or the one kept for
         ``key`` while it stands). Readings are checked (``ValueError`` naming the first unfit) unless
-        they are those of the kept tail's key, which were checked then and have not changed since."""
+        they are those of the kept tail's key, which were checked then and have not changed since; the
+        very arrays given last time are taken as they were converted then."""
         bufs = self._ahead_buffers(channel)
         ahead, astate, awork, akmat, _ = bufs
-        due, tau, soft = (np.ascontiguousarray(a, dtype=np.float64) for a in (due, tau, soft))
-        values, soft_rows = _indices(values, "ahead values"), _indices(soft_rows, "ahead soft rows")
-        if soft.ndim != 2:
-            raise ValueError(f"ahead: soft must be a 2-d array of likelihood rows, got shape {soft.shape}")
-        k = due.shape[0]
         kept = self._kept_tail
         # the same readings, and a state no earlier than the one the tail was last computed at (a state
         # put back to an earlier one, as for a late event, may sit before slices that were clamped then)
         same = (key is not None and kept is not None and kept[0] == channel and kept[1] is key[0]
                 and kept[3] == key[2] and key[1] >= kept[2] and self.state[K.S_T] >= kept[6]
                 and self.state[K.S_S] >= kept[7])
-        card = ahead.model.slice.variables[ahead.channel.node].card
-        bad = 1 if not tau.shape == values.shape == soft_rows.shape == (k,) \
-            else 0 if same else S.ahead_problem(due, tau, values, soft_rows, soft, card, 0, k, True)
-        if bad:
-            raise _unfit(bad, card, " (entries in [0, 1], not all zero); one time, value and soft row per odometer")
-        readings = (due, tau, values, soft_rows, soft)
+        given = (due, tau, values, soft_rows, soft)
+        if same and all(a is b for a, b in zip(given, kept[8])):  # the very arrays: as converted then
+            readings = kept[9]
+        else:
+            due, tau, soft = (np.ascontiguousarray(a, dtype=np.float64) for a in (due, tau, soft))
+            values, soft_rows = _indices(values, "ahead values"), _indices(soft_rows, "ahead soft rows")
+            if soft.ndim != 2:
+                raise ValueError(f"ahead: soft must be a 2-d array of likelihood rows, got shape {soft.shape}")
+            k = due.shape[0]
+            card = ahead.card
+            bad = 1 if not tau.shape == values.shape == soft_rows.shape == (k,) \
+                else 0 if same else S.ahead_problem(due, tau, values, soft_rows, soft, card, 0, k, True)
+            if bad:
+                raise _unfit(bad, card, " (entries in [0, 1], not all zero); one time, value and soft row per "
+                                        "odometer")
+            readings = (due, tau, values, soft_rows, soft)
+        due, tau = readings[:2]
+        k = due.shape[0]
         sub = ahead.model.compiled
         top = S.tail_top(self.state, due, tau, 0, k, kept[5]) if same else k
-        now = (float(self.state[K.S_T]), float(self.state[K.S_S]))
         if top < k:  # rows from top on stand; those before it are computed again from top's
             store = kept[4][key[1] - kept[2]:]
             if top > 0:
                 S.ahead_tail(self.state, sub.mi, sub.mf, astate, *readings, 0, k, top, store, awork, akmat)
-                self._kept_tail = kept[:6] + now
+                self._kept_tail = (*kept[:6], float(self.state[K.S_T]), float(self.state[K.S_S]), given, readings)
+            elif kept[8] is not given:
+                self._kept_tail = (*kept[:8], given, readings)
             return bufs, readings, store[0]
         store = np.empty((k, sub.model.size))
         S.ahead_tail(self.state, sub.mi, sub.mf, astate, *readings, 0, k, k - 1, store, awork, akmat)
-        self._kept_tail = None if key is None else (channel, key[0], key[1], key[2], store,
-                                                    bool(tau[-1] <= now[0])) + now
+        now = float(self.state[K.S_T])
+        self._kept_tail = None if key is None else (channel, key[0], key[1], key[2], store, bool(tau[-1] <= now),
+                                                    now, float(self.state[K.S_S]), given, readings)
         return bufs, readings, store[0]
 
     def copy(self) -> "ForwardFilter":

@@ -372,7 +372,7 @@ class _FrameArrays:
     def __init__(self, frames: list, width: int):
         self.frames, self.done = frames, 0
         self.due, self.tau = np.empty(64), np.empty(64)
-        self.values, self.soft = np.empty(64, np.int64), np.zeros((64, width))
+        self.values, self.soft, self.rows = np.empty(64, np.int64), np.zeros((64, width)), np.empty(64, np.int64)
 
     def upto(self, lo: int, hi: int) -> tuple:
         """Frames lo..hi-1: (due odometers, expected times, states (-1: a likelihood), likelihood rows scaled
@@ -381,17 +381,23 @@ class _FrameArrays:
             if hi > len(self.due):  # new arrays: the views handed out keep the old ones
                 size = max(hi, 2 * len(self.due))
                 self.due, self.tau = np.resize(self.due, size), np.resize(self.tau, size)
-                self.values = np.resize(self.values, size)
+                self.values, self.rows = np.resize(self.values, size), np.resize(self.rows, size)
                 self.soft = np.concatenate([self.soft, np.zeros((size - len(self.soft), self.soft.shape[1]))])
             for j in range(self.done, hi):
                 self.due[j], self.tau[j], state, lik = self.frames[j]
                 if lik is None:
-                    self.values[j] = state
+                    self.values[j], self.rows[j] = state, -1
                 else:
-                    self.values[j] = -1
+                    self.values[j], self.rows[j] = -1, j
                     self.soft[j, :len(lik)] = lik / np.max(lik)
             self.done = hi
         return self.due[lo:hi], self.tau[lo:hi], self.values[lo:hi], self.soft[lo:hi]
+
+    def waiting(self, lo: int, hi: int) -> tuple:
+        """Frames lo..hi-1 as ``marginal_row_ahead``'s readings: :meth:`upto`'s, but all the likelihood rows
+        converted so far and each frame's row among them (-1: a state)."""
+        due, tau, values, _ = self.upto(lo, hi)
+        return due, tau, values, self.soft, self.rows[lo:hi]
 
 
 @dataclass
@@ -628,17 +634,20 @@ class RoadFilter:
         made = self._waiting
         if made is not None and made[5][0] is key[0] and made[5][1:] == key[1:]:
             return made
-        due, tau, values, soft = self._frames_as_arrays(dyn.head, dyn.head + k)
-        self._waiting = (due, tau, values, soft, np.where(values < 0, np.arange(k), -1), key)
+        self._waiting = (*self._frame_list().waiting(dyn.head, dyn.head + k), key)
         return self._waiting
 
-    def _frames_as_arrays(self, lo: int, hi: int) -> tuple:
-        """The deferred frames lo..hi-1 of the filter's list as arrays (:meth:`_FrameArrays.upto`)."""
+    def _frame_list(self) -> _FrameArrays:
+        """The filter's list of deferred frames as arrays (:class:`_FrameArrays`)."""
         frames = self._dyn.frames
         arrays = self._frame_arrays
         if arrays is None or arrays.frames is not frames:
             arrays = self._frame_arrays = _FrameArrays(frames, self.model.compiled.kmax_obs)
-        return arrays.upto(lo, hi)
+        return arrays
+
+    def _frames_as_arrays(self, lo: int, hi: int) -> tuple:
+        """The deferred frames lo..hi-1 of the filter's list as arrays (:meth:`_FrameArrays.upto`)."""
+        return self._frame_list().upto(lo, hi)
 
     def _count(self, status: str):
         st = self.status
