@@ -374,7 +374,30 @@ def _reading_factor(ami, amf, astate, t, odo, t_prev, odo_prev, obs, soft, awork
 
 
 @jit
-def ahead_tail(state, ami, amf, astate, due, tau, obs, rows, soft, lo, hi, top, store, awork, akmat):
+def _kept_factor(ami, amf, astate, t, odo, t_prev, odo_prev, obs, soft, beta, liks, keys, e):
+    """:func:`_reading_factor` of reading e, with its likelihood kept in ``liks[e]`` and the slice it was
+    computed for in ``keys[e]`` (t, odo, t_prev, odo_prev; NaN: none yet): for the same slice again it is
+    taken as it was, since a reading's tempered likelihood depends on nothing else (``e`` indexes the
+    readings, as in ``obs``)."""
+    k = keys[e]
+    lik = liks[e]
+    if not (k[0] == t and k[1] == odo and k[2] == t_prev and k[3] == odo_prev):
+        astate[S_T] = t
+        astate[S_S] = odo
+        astate[S_STARTED] = 1.0
+        astate[S_CH] = t_prev
+        astate[S_CH + ami[I_NCH]] = odo_prev
+        channel_likelihood(ami, amf, astate, 0, obs, soft, t, lik)
+        k[0] = t
+        k[1] = odo
+        k[2] = t_prev
+        k[3] = odo_prev
+    r = ami[I_CH]
+    scale_runs(beta, lik, ami, ami[r + 7], ami[r + 6])
+
+
+@jit
+def ahead_tail(state, ami, amf, astate, due, tau, obs, rows, soft, lo, hi, top, store, awork, akmat, liks, keys):
     """``store[j - lo]`` <- for j in [lo, top) (``top`` at most hi - 1: all of [lo, hi)): the message at
     reading j's slice of readings j+1..hi-1, which fall due at later slices than ``state``'s; the rows
     from ``top`` on are kept as they are and the new ones computed from row ``top``'s.
@@ -386,7 +409,9 @@ def ahead_tail(state, ami, amf, astate, due, tau, obs, rows, soft, lo, hi, top, 
     reading first: its factor as the filter's ``update`` applies it (tempered against the reading
     before it), then the transition back to that reading's slice, transposed. ``store[j - lo]`` does
     not depend on the state's time and odometer where ``tau[j]`` and ``due[j]`` are at least them
-    (:func:`tail_top`), and a row computed from a kept one is the one computed from scratch.
+    (:func:`tail_top`), and a row computed from a kept one is the one computed from scratch. Reading j's
+    tempered likelihood is kept in ``liks[j]`` for the slice it was computed for (``keys[j]``,
+    :func:`_kept_factor`), so that a tail computed again takes it as it was where the slice stands.
     """
     ba = ami[I_BELIEF]
     beta = astate[ba:ba + ami[I_N]]
@@ -404,7 +429,7 @@ def ahead_tail(state, ami, amf, astate, due, tau, obs, rows, soft, lo, hi, top, 
         de = max(due[e], now_s)
         dp = max(due[e - 1], now_s)
         row = rows[e]
-        _reading_factor(ami, amf, astate, te, de, tp, dp, obs[e], soft[row] if row >= 0 else soft[0], awork, beta)
+        _kept_factor(ami, amf, astate, te, de, tp, dp, obs[e], soft[row] if row >= 0 else soft[0], beta, liks, keys, e)
         if te > tp or de > dp:
             predict_t(ami, amf, beta, tp, te, de - dp, awork, akmat)
         if (hi - e) % AHEAD_SCALE == 0:
@@ -544,12 +569,14 @@ def weigh(mi, mf, state, beta, code, run, out, temp, work):
 
 @jit
 def run_ahead(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, work, kmat, scratch, out, logev, status,
-              want, ami, amf, astate, code, run, c, due, tau, q_obs, q_rows, lo, hi, store, temp, awork, akmat):
+              want, ami, amf, astate, code, run, c, due, tau, q_obs, q_rows, lo, hi, store, temp, awork, akmat, liks,
+              keys):
     """The batch kernel (``run``), where after event e the readings lo[e]..hi[e]-1 of channel ``c``
     wait for later slices: its marginals are those given them too (:func:`ahead_tail`,
     :func:`ahead_row`). The tail messages are kept while the last reading stays the same, and computed
     again only from the first of them that still stands (:func:`tail_top`; ``store``: a row for each
-    reading an event waits for, at most)."""
+    reading an event waits for, at most), and each reading's likelihood is kept for its slice (``liks``,
+    ``keys``: a row for each reading, as :func:`ahead_tail` takes them)."""
     c_lo = 0
     c_hi = -1  # no tail kept
     c_past = False
@@ -569,9 +596,10 @@ def run_ahead(mi, mf, state, times, odometer, channels, obs, soft_rows, soft, wo
         if top < b:  # rows from top on stand; those before it are computed again from top's
             if top > a:
                 ahead_tail(state, ami, amf, astate, due, tau, q_obs, q_rows, soft, a, b, top, store[a - c_lo:], awork,
-                           akmat)
+                           akmat, liks, keys)
         else:
-            ahead_tail(state, ami, amf, astate, due, tau, q_obs, q_rows, soft, a, b, b - 1, store, awork, akmat)
+            ahead_tail(state, ami, amf, astate, due, tau, q_obs, q_rows, soft, a, b, b - 1, store, awork, akmat,
+                       liks, keys)
             c_lo, c_hi = a, b
             c_past = tau[b - 1] <= state[S_T]
         ahead_row(mi, mf, state, ami, amf, astate, c, due, tau, q_obs, q_rows, soft, a, store[a - c_lo], awork, akmat,

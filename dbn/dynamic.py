@@ -422,6 +422,13 @@ class Ahead:
         self.full_channel = full.compiled.channel_index[channel]
         self.card = self.model.slice.variables[ch.node].card  # the readings' states
 
+    def likelihoods(self, m: int) -> tuple[np.ndarray, np.ndarray]:
+        """Room to keep the tempered likelihoods of ``m`` readings, none kept yet (``ahead_tail``'s ``liks``,
+        ``keys``)."""
+        sub = self.model.compiled
+        rows = int(sub.mi[sub.mi[K.I_CH] + 1])  # the channel's table rows
+        return np.empty((m, rows)), np.full((m, 4), np.nan)
+
     def __repr__(self):
         return f"Ahead({self.channel.name}: {self.model!r})"
 
@@ -709,8 +716,8 @@ class ForwardFilter:
         self._soft_in = np.zeros(self.compiled.kmax_obs)  # a likelihood vector, scaled to at most 1
         self._ahead_bufs: dict = {}  # channel -> its ahead model and buffers (_ahead_buffers)
         # (channel, owner, first, end, store, whether every reading's time had passed, the time and
-        # odometer it was last computed at, the readings' arrays as last given and as converted): _tail's
-        # kept tail
+        # odometer it was last computed at, the readings' arrays as last given and as converted, and their
+        # kept likelihoods): _tail's kept tail
         self._kept_tail = None
 
     @property
@@ -847,7 +854,8 @@ class ForwardFilter:
             store = np.empty((max(int(np.max(extra[5] - extra[4], initial=0)), 1), sub.model.size))
             S.run_ahead(self.compiled.mi, self.compiled.mf, self.state, *args[:4], args[5], args[4], self._work,
                         self._kmat, self._scratch, out, logev, status, wanted, sub.mi, sub.mf, astate, model.code,
-                        model.run, model.full_channel, *extra, store, temp, awork, akmat)
+                        model.run, model.full_channel, *extra, store, temp, awork, akmat,
+                        *model.likelihoods(extra[0].shape[0]))
         if want is not None:
             out[~wanted] = np.nan
         return out, logev, status
@@ -1066,18 +1074,29 @@ class ForwardFilter:
         sub = ahead.model.compiled
         top = S.tail_top(self.state, due, tau, 0, k, kept[5]) if same else k
         if top < k:  # rows from top on stand; those before it are computed again from top's
-            store = kept[4][key[1] - kept[2]:]
+            off = key[1] - kept[2]
+            store = kept[4][off:]
             if top > 0:
-                S.ahead_tail(self.state, sub.mi, sub.mf, astate, *readings, 0, k, top, store, awork, akmat)
-                self._kept_tail = (*kept[:6], float(self.state[K.S_T]), float(self.state[K.S_S]), given, readings)
+                liks, keys = kept[10]
+                S.ahead_tail(self.state, sub.mi, sub.mf, astate, *readings, 0, k, top, store, awork, akmat,
+                             liks[off:], keys[off:])
+                self._kept_tail = (*kept[:6], float(self.state[K.S_T]), float(self.state[K.S_S]), given, readings,
+                                   kept[10])
             elif kept[8] is not given:
-                self._kept_tail = (*kept[:8], given, readings)
+                self._kept_tail = (*kept[:8], given, readings, kept[10])
             return bufs, readings, store[0]
         store = np.empty((k, sub.model.size))
-        S.ahead_tail(self.state, sub.mi, sub.mf, astate, *readings, 0, k, k - 1, store, awork, akmat)
+        liks, keys = ahead.likelihoods(k)
+        if key is not None and kept is not None and kept[0] == channel and kept[1] is key[0]:
+            # the same readings' likelihoods kept before (the owner's entries never change), for their slices
+            a, b = max(key[1], kept[2]), min(key[2], kept[3])
+            if b > a:
+                liks[a - key[1]:b - key[1]] = kept[10][0][a - kept[2]:b - kept[2]]
+                keys[a - key[1]:b - key[1]] = kept[10][1][a - kept[2]:b - kept[2]]
+        S.ahead_tail(self.state, sub.mi, sub.mf, astate, *readings, 0, k, k - 1, store, awork, akmat, liks, keys)
         now = float(self.state[K.S_T])
         self._kept_tail = None if key is None else (channel, key[0], key[1], key[2], store, bool(tau[-1] <= now),
-                                                    now, float(self.state[K.S_S]), given, readings)
+                                                    now, float(self.state[K.S_S]), given, readings, (liks, keys))
         return bufs, readings, store[0]
 
     def copy(self) -> "ForwardFilter":
