@@ -219,15 +219,17 @@ def render_readme(doc: dict) -> str:
         st = doc["suites"]["streaming"]
         u, tg = st["update"], st["targets"]
         lines += ["## Streaming API (test-track drive, one core)", "",
-                  f"`RoadFilter.update` from Python, one event at a time: p50 {u['median_us']:.1f} µs, "
+                  f"`RoadFilter.update` from Python, one event at a time (each figure the median of three runs "
+                  f"of {u['calls']:,} events): p50 {u['median_us']:.1f} µs, "
                   f"p99 {u['p99_us']:.1f} µs, p99.9 {u['p999_us']:.1f} µs (targets {tg['update_p50_us']:.0f} "
                   f"and {tg['update_p99_us']:.0f} µs)."
                   + (f" Without the frames ahead (`filter.frames_ahead = 0`, run after it): p50 "
                      f"{st['without_ahead']['median_us']:.1f} µs, p99 {st['without_ahead']['p99_us']:.1f} µs, p99.9 "
                      f"{st['without_ahead']['p999_us']:.1f} µs." if "without_ahead" in st else ""), ""]
         if "parts" in st:
-            lines += [f"Where an update's time goes, by kind of event (a second run of the same events, each part "
-                      "timed around its calls; means, which add up: the whole update = compiled steps + belief row "
+            lines += [f"Where an update's time goes, by kind of event (three more runs of the same events, each part "
+                      "timed around its calls, the medians of the runs; means, which add up: the whole update = "
+                      "compiled steps + belief row "
                       f"+ Python). A reading takes a step, and its belief row conditions on up to "
                       f"{st['frames_ahead']} camera frames ahead: the head of their message from the state's "
                       "slice to the first frame's, weighed into the belief, and, when a frame has joined since "
@@ -266,7 +268,19 @@ def render_readme(doc: dict) -> str:
                   f"Time to the first estimate of a fresh process (`RoadFilter()` and one event): warm numba "
                   f"cache {w['process_s']:.2f} s in all, {w['import_to_estimate_s']:.2f} s of it from the first "
                   f"import (target {tg['warm_first_estimate_s']:.1f} s); empty cache {c['process_s']:.1f} s "
-                  f"(every kernel compiled; target {tg.get('cold_first_estimate_s', 5.0):.0f} s).", ""]
+                  f"(every kernel compiled; target {tg.get('cold_first_estimate_s', 5.0):.0f} s)."]
+        if "parts" in w:
+            small = min(rp["runs"], key=lambda r: r["events"])
+            lines += [
+                "Where the start goes (medians of the warm runs): importing numpy {numpy_s:.2f} s, numba {numba_s:.2f} "
+                "s, the rest of roadbn {roadbn_s:.2f} s, making the filter {model_s:.2f} s, its first event (the "
+                "kernels it needs loaded from the cache) {first_event_s:.2f} s; ".format(**w["parts"])
+                + "with an empty cache the first event compiles them: {first_event_s:.1f} s. ".format(**c["parts"])
+                + f"Memory: a process that makes one estimate peaks at {w['peak_rss_mb']:.0f} MB (numpy, numba "
+                f"with LLVM, the compiled kernels, the model), and replay's peak hardly grows with the log "
+                f"({small['peak_rss_mb']:.0f} MB at {small['events']:,} events, beside pyarrow's own and the "
+                "batches'): the floor is what is imported and compiled, not the data."]
+        lines.append("")
         sp = rp.get("split")
         if sp:
             bound = 1e6 / (sp["kernel_us_per_event"] + 0.5)
@@ -276,10 +290,10 @@ def render_readme(doc: dict) -> str:
                       f"per event: only readings take a step, and a deferred camera frame's falls due later; "
                       f"{sp['kernel_us_per_step']:.2f} µs a step) and everything else "
                       f"{sp['rest_us_per_event']:.2f} µs"
-                      + (": reading the log {read:.2f} µs, converting the readings in bulk {parse:.2f} µs, the compiled "
-                         "schedule {schedule:.2f} µs, making the estimate rows (statuses, mu_max's mean and interval, "
-                         "the Arrow columns) {rows:.2f} µs, writing the zstd-compressed Parquet output (24 float64 "
-                         "columns a row) {write:.2f} µs, ".format(**sp["parts_us_per_event"])
+                      + (": reading the log {read:.2f} µs, converting the readings in bulk {parse:.2f} µs, the "
+                         "compiled schedule {schedule:.2f} µs, making the estimate rows (statuses, mu_max's mean and "
+                         "interval, the Arrow columns) {rows:.2f} µs, writing the zstd-compressed Parquet output "
+                         "(24 float64 columns a row) {write:.2f} µs, ".format(**sp["parts_us_per_event"])
                          + f"and the rest (holding the rows for late events, putting them in order) "
                          f"{sp['other_us_per_event']:.2f} µs" if "parts_us_per_event" in sp else "")
                       + f" (target: at most 0.5 µs besides the kernel, {bound:,.0f} events per second "

@@ -33,8 +33,13 @@ REPLAY = ("import sys; from streams.cli import main; "
           "code = main(['replay', '--quiet'] + sys.argv[1:], own_process=True); "
           "print([l for l in open('/proc/self/status') if l.startswith('VmHWM')][0].split()[1]); "
           "sys.exit(code)")
-FIRST_ESTIMATE = ("import time; t0 = time.perf_counter(); from streams import RoadFilter; "
-                  "RoadFilter().update(0.0, 'camera', 0); print(time.perf_counter() - t0)")
+#: A fresh process's first estimate, timed in parts: numpy's and numba's imports, the rest of roadbn's,
+#: the filter made, its first event (the kernels loaded from the cache, or compiled); then its peak memory
+FIRST_ESTIMATE = ("import time; c = time.perf_counter; t0 = c(); import numpy; t1 = c(); import numba; t2 = c(); "
+                  "from streams import RoadFilter; t3 = c(); f = RoadFilter(); t4 = c(); f.update(0.0, 'camera', 0); "
+                  "t5 = c(); print(t5 - t0, t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, "
+                  "[l for l in open('/proc/self/status') if l.startswith('VmHWM')][0].split()[1])")
+FIRST_PARTS = ("numpy_s", "numba_s", "roadbn_s", "model_s", "first_event_s")
 
 
 def laps(events: int, seed: int = 11):
@@ -96,10 +101,11 @@ def first_estimate(env, cold: bool) -> dict:
         with tempfile.TemporaryDirectory() as cache:
             e = dict(env, NUMBA_CACHE_DIR=cache) if cold else env
             t0 = time.perf_counter()
-            out = _reap(_spawn([sys.executable, "-c", FIRST_ESTIMATE], e))
-            runs.append((float(out.strip()), time.perf_counter() - t0))
-    inside, whole = np.median(np.array(runs), axis=0)
-    return {"import_to_estimate_s": float(inside), "process_s": float(whole)}
+            out = _reap(_spawn([sys.executable, "-c", FIRST_ESTIMATE], e)).split()
+            runs.append([time.perf_counter() - t0, *map(float, out)])
+    whole, inside, *parts, rss = np.median(np.array(runs), axis=0)
+    return {"import_to_estimate_s": float(inside), "process_s": float(whole),
+            "parts": dict(zip(FIRST_PARTS, map(float, parts))), "peak_rss_mb": float(rss) / 1024}
 
 
 #: The parts of replay timed in this process (``split``): (module, owner's name or None, function), by part.

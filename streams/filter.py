@@ -1231,9 +1231,9 @@ class _Recording:
 
 
 def sensor_codes(sensors: Sequence[str] | np.ndarray, n: int) -> np.ndarray:
-    """The indices in :data:`SENSORS` of ``n`` sensors, given as names (-1: not a sensor's) or as indices."""
+    """The indices in :data:`SENSORS` of ``n`` sensors, given as names or as indices (-1: not a sensor's)."""
     if isinstance(sensors, np.ndarray) and sensors.dtype.kind in "iu":
-        return sensors.astype(np.int64)
+        return np.where((sensors >= 0) & (sensors < len(SENSORS)), sensors, -1).astype(np.int64)
     index = _SENSOR_INDEX
     return np.fromiter((index.get(s, -1) if isinstance(s, str) else -1 for s in sensors), np.int64, n)
 
@@ -1241,8 +1241,8 @@ def sensor_codes(sensors: Sequence[str] | np.ndarray, n: int) -> np.ndarray:
 def sensor_names(sensors: Sequence[str] | np.ndarray, at: np.ndarray | None = None) -> list:
     """The names of sensors given as names or as indices in :data:`SENSORS` (those at ``at``: all if None)."""
     pick = slice(None) if at is None else at
-    if isinstance(sensors, np.ndarray) and sensors.dtype.kind in "iu":
-        return np.asarray(SENSORS, object)[sensors[pick]].tolist()
+    if isinstance(sensors, np.ndarray) and sensors.dtype.kind in "iu":  # an index of no sensor stays a number
+        return [SENSORS[c] if 0 <= c < len(SENSORS) else c for c in sensors[pick].tolist()]
     return np.asarray(sensors, object)[pick].tolist()
 
 

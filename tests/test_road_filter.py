@@ -7,6 +7,7 @@ import pytest
 import dbn
 from sensors import AcousticSensor, AirTemperature, Camera
 from streams import Posterior, RoadFilter
+from streams.filter import SENSORS
 
 SEED = 2718
 
@@ -319,10 +320,14 @@ def test_parse_many_equals_parse_one_by_one():
         t = float(rng.uniform(-10, 10)) if rng.random() < 0.97 else rng.choice([float("nan"), 2e10, -float("inf")])
         events.append((t, s, v, sc))
     times, names, vals, scores = (list(c) for c in zip(*events))
-    for args in ((times, names, vals, scores), (np.array(times), names, np.array([v if isinstance(v, float) else
-                                                                                 float("nan") for v in vals]), None)):
+    floats = np.array([v if isinstance(v, float) else float("nan") for v in vals])
+    index = np.array([SENSORS.index(s) if isinstance(s, str) and s in SENSORS else 99 for s in names])  # 99: none
+    for args in ((times, names, vals, scores), (np.array(times), names, floats, None),
+                 (np.array(times), index, floats, None)):  # sensors by name, or by index (as replay reads them)
         bulk = f.parse_many(*args)
         plain = [a.tolist() if isinstance(a, np.ndarray) else a for a in args[:3]]  # as a log's values are shown
+        if args[1] is index:
+            plain[1] = [SENSORS[i] if i < len(SENSORS) else i for i in index.tolist()]
         one = f.as_readings([f.parse(*e) for e in zip(*plain, args[3] or [None] * len(times))])
         for col in ("chan", "obs"):
             np.testing.assert_array_equal(getattr(bulk, col), getattr(one, col), err_msg=col)
