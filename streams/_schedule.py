@@ -95,3 +95,15 @@ def schedule(times, chan, obs, value, row, camera, look_ahead, dyn, q_due, q_tau
             last_t = t
     dyn[0], dyn[1], dyn[2], dyn[3] = last_t, odo_t, odo_s, speed
     return nk, head, tail
+
+
+@jit
+def gather_rows(out, own, columns, num):
+    """``num[e, j]`` <- ``out[own[e], columns[j]]`` for every event e with a step (``own[e] >= 0``, as
+    :func:`schedule` gives it): each event's row, in one pass, from the kernel's rows of the steps."""
+    for e in range(own.shape[0]):
+        s = own[e]
+        if s < 0:
+            continue
+        for j in range(columns.shape[0]):
+            num[e, j] = out[s, columns[j]]

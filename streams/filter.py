@@ -1005,7 +1005,7 @@ class RoadFilter:
         scheduled in one compiled pass (:mod:`streams._schedule`) and run in one call. Nothing changes
         until the kernel has run. The rows go to ``num`` (:func:`_columns`' block) and
         ``status[offset:]``; ``steps`` (when recording) gets each row's recorded step."""
-        from ._schedule import schedule
+        from ._schedule import gather_rows, schedule
 
         compiled = self.model.compiled
         n = len(times)
@@ -1070,7 +1070,7 @@ class RoadFilter:
         k_logev = np.where(last_ok >= 0, k_logev[np.maximum(last_ok, 0)], logev_before)
         from_kernel = own >= 0
         if nk:
-            np.take(out[:, self._out_columns], np.maximum(own, 0), axis=0, out=num[:, :20])
+            gather_rows(out, own, self._out_columns, num)
         if not from_kernel.all():  # the rows before the batch's first step
             num[~from_kernel, :20] = before[:20]
         num[:, 20] = np.where(refused, math.nan, np.where(from_kernel, k_logev[np.maximum(own, 0)], logev_before))
