@@ -75,8 +75,9 @@ def test_standstill_camera_frames_cost_the_same_per_frame():
             f.update(0.01 + i / 30, "camera", 3)
         return time.perf_counter() - start, f
 
-    small, _ = run(2000)
-    large, f = run(8000)
+    # the best of three runs of each size: a shared machine's pauses slow single runs by several times
+    small = min(run(2000)[0] for _ in range(3))
+    large, f = min((run(8000) for _ in range(3)), key=lambda r: r[0])
     assert f._dyn.pending == 8000
     assert large < 8 * small  # linear (4x) with room for noise, not quadratic (16x)
     f.update(300.0, "speed", 20.0)
