@@ -81,6 +81,29 @@ def test_streaming_equals_replay(tmp_path, fmt):
     assert last[3] == "rejected" and last[4].startswith("rcs_left: the level nan is not finite")
 
 
+def test_late_events_get_the_statuses_update_gives_them(tmp_path):
+    """Events that arrive late (inside the reorder window, and one beyond it) in a replayed log: each row's
+    status and detail are those ``update`` gives the same event in the same arrival order (reordered, with
+    what it then was: a deferred frame's odometer too; rejected, with why)."""
+    rows = [r for r in make_log(np.random.default_rng(SEED + 7), n=300, drives=("a",)) if r[4] is None]
+    rng = np.random.default_rng(SEED + 8)
+    late = sorted(rng.choice(np.arange(20, len(rows) - 10), 25, replace=False).tolist())
+    arrival = list(rows)
+    for i in reversed(late):  # each arrives a few events (well inside the 0.5 s window) after its time
+        arrival.insert(i + int(rng.integers(2, 6)), arrival.pop(i))
+    arrival.insert(len(arrival) - 2, ("a", arrival[-1][1] - 2.0, "rcs_left", 900.0, None))  # 2 s late: refused
+    out = tmp_path / "est.parquet"
+    replay(write_log(tmp_path / "log.parquet", arrival), out, progress=False)
+    table = pq.read_table(out)
+    f = RoadFilter()
+    want = [split_status(apply_event(f, t, s, v, None).status) for _, t, s, v, _ in arrival]
+    got = list(zip(table.column("status").to_pylist(), table.column("detail").to_pylist()))
+    assert got == want
+    kinds = {w[0] for w in want}
+    assert {"reordered", "rejected", "deferred"} <= kinds
+    assert any(w[0] == "reordered" and w[1] and w[1].startswith("deferred by the look-ahead") for w in want)
+
+
 def test_drives_are_independent(tmp_path):
     rows = make_log(np.random.default_rng(SEED + 1), drives=("a", "b"))
     both = tmp_path / "both.parquet"
