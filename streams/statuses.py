@@ -27,7 +27,7 @@ STATUSES = ("ok", "deferred", "applied_at_once", "reordered", "rejected")
 OK, DEFERRED, AT_ONCE, REORDERED, REJECTED = range(len(STATUSES))
 #: The text that precedes a status's detail in ``Posterior.status`` (a row "ok" with a detail is its detail).
 PREFIX = {DEFERRED: "deferred by the look-ahead to ", AT_ONCE: "applied at once: ", REORDERED: "reordered: ",
-           REJECTED: "rejected: "}
+          REJECTED: "rejected: "}
 #: The detail of a frame applied at once.
 NO_SPEED = "no speed known for the look-ahead"
 
