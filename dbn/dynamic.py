@@ -25,6 +25,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from numbers import Real
+from typing import NamedTuple
 
 import numpy as np
 
@@ -33,6 +34,22 @@ from . import _smoother_kernels as S
 from .inference import expand
 from .network import BayesNet
 from .transitions import CTMC, BirthDeath, Relaxation, ticked
+
+class _KeptTail(NamedTuple):
+    """``ForwardFilter._tail``'s kept message of readings ahead, while they stay the same."""
+
+    channel: str
+    owner: object         # the key's owner: the readings are its entries first..end-1
+    first: int
+    end: int
+    store: np.ndarray     # the message at each reading's slice, from ``first`` on
+    past: bool            # every reading's time had passed when it was computed
+    t: float              # the filter's time and odometer it was last computed at
+    s: float
+    given: tuple          # the readings' arrays as last given, and as converted then
+    readings: tuple
+    liks: tuple           # (likelihoods, their slices): ``ahead_tail``'s kept likelihoods
+
 
 #: The shortest smoothing lag [s]: far below any sensor's period, and far above what would make the
 #: number of windows over a drive overflow.
@@ -715,10 +732,7 @@ class ForwardFilter:
         self._soft = np.zeros(self.compiled.kmax_obs)     # the unused likelihood of a hard reading
         self._soft_in = np.zeros(self.compiled.kmax_obs)  # a likelihood vector, scaled to at most 1
         self._ahead_bufs: dict = {}  # channel -> its ahead model and buffers (_ahead_buffers)
-        # (channel, owner, first, end, store, whether every reading's time had passed, the time and
-        # odometer it was last computed at, the readings' arrays as last given and as converted, and their
-        # kept likelihoods): _tail's kept tail
-        self._kept_tail = None
+        self._kept_tail: _KeptTail | None = None
 
     @property
     def started(self) -> bool:
@@ -777,7 +791,7 @@ class ForwardFilter:
                              "per event")
         if n and (lo.min() < 0 or np.any(hi < lo) or hi.max() > m):
             raise ValueError(f"ahead: every event needs 0 <= lo <= hi <= {m} (the readings ahead)")
-        card = model.model.slice.variables[model.channel.node].card
+        card = model.card
         rows_of = np.zeros((1, card)) if soft is None else np.asarray(soft)
         if rows_of.ndim != 2:
             raise ValueError(f"ahead: soft must be (rows, >= {card})")
@@ -1050,12 +1064,12 @@ class ForwardFilter:
         kept = self._kept_tail
         # the same readings, and a state no earlier than the one the tail was last computed at (a state
         # put back to an earlier one, as for a late event, may sit before slices that were clamped then)
-        same = (key is not None and kept is not None and kept[0] == channel and kept[1] is key[0]
-                and kept[3] == key[2] and key[1] >= kept[2] and self.state[K.S_T] >= kept[6]
-                and self.state[K.S_S] >= kept[7])
+        same = (key is not None and kept is not None and kept.channel == channel and kept.owner is key[0]
+                and kept.end == key[2] and key[1] >= kept.first and self.state[K.S_T] >= kept.t
+                and self.state[K.S_S] >= kept.s)
         given = (due, tau, values, soft_rows, soft)
-        if same and all(a is b for a, b in zip(given, kept[8])):  # the very arrays: as converted then
-            readings = kept[9]
+        if same and all(a is b for a, b in zip(given, kept.given)):  # the very arrays: as converted then
+            readings = kept.readings
         else:
             due, tau, soft = (np.ascontiguousarray(a, dtype=np.float64) for a in (due, tau, soft))
             values, soft_rows = _indices(values, "ahead values"), _indices(soft_rows, "ahead soft rows")
@@ -1072,31 +1086,32 @@ class ForwardFilter:
         due, tau = readings[:2]
         k = due.shape[0]
         sub = ahead.model.compiled
-        top = S.tail_top(self.state, due, tau, 0, k, kept[5]) if same else k
+        top = S.tail_top(self.state, due, tau, 0, k, kept.past) if same else k
         if top < k:  # rows from top on stand; those before it are computed again from top's
-            off = key[1] - kept[2]
-            store = kept[4][off:]
+            off = key[1] - kept.first
+            store = kept.store[off:]
             if top > 0:
-                liks, keys = kept[10]
+                liks, keys = kept.liks
                 S.ahead_tail(self.state, sub.mi, sub.mf, astate, *readings, 0, k, top, store, awork, akmat,
                              liks[off:], keys[off:])
-                self._kept_tail = (*kept[:6], float(self.state[K.S_T]), float(self.state[K.S_S]), given, readings,
-                                   kept[10])
-            elif kept[8] is not given:
-                self._kept_tail = (*kept[:8], given, readings, kept[10])
+                self._kept_tail = kept._replace(t=float(self.state[K.S_T]), s=float(self.state[K.S_S]),
+                                                given=given, readings=readings)
+            elif kept.given is not given:
+                self._kept_tail = kept._replace(given=given, readings=readings)
             return bufs, readings, store[0]
         store = np.empty((k, sub.model.size))
         liks, keys = ahead.likelihoods(k)
-        if key is not None and kept is not None and kept[0] == channel and kept[1] is key[0]:
+        if key is not None and kept is not None and kept.channel == channel and kept.owner is key[0]:
             # the same readings' likelihoods kept before (the owner's entries never change), for their slices
-            a, b = max(key[1], kept[2]), min(key[2], kept[3])
+            a, b = max(key[1], kept.first), min(key[2], kept.end)
             if b > a:
-                liks[a - key[1]:b - key[1]] = kept[10][0][a - kept[2]:b - kept[2]]
-                keys[a - key[1]:b - key[1]] = kept[10][1][a - kept[2]:b - kept[2]]
+                liks[a - key[1]:b - key[1]] = kept.liks[0][a - kept.first:b - kept.first]
+                keys[a - key[1]:b - key[1]] = kept.liks[1][a - kept.first:b - kept.first]
         S.ahead_tail(self.state, sub.mi, sub.mf, astate, *readings, 0, k, k - 1, store, awork, akmat, liks, keys)
         now = float(self.state[K.S_T])
-        self._kept_tail = None if key is None else (channel, key[0], key[1], key[2], store, bool(tau[-1] <= now),
-                                                    now, float(self.state[K.S_S]), given, readings, (liks, keys))
+        self._kept_tail = None if key is None else _KeptTail(channel, key[0], key[1], key[2], store,
+                                                             bool(tau[-1] <= now), now, float(self.state[K.S_S]),
+                                                             given, readings, (liks, keys))
         return bufs, readings, store[0]
 
     def copy(self) -> "ForwardFilter":
